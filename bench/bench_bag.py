@@ -11,6 +11,9 @@
   days, global state 55) called in process, and through TopicTrainer fed transition by
   transition (the assembly the trainer node adds), and over topics (a trainer node process fed
   by this process, one round trip per episode).
+- training on the real graph: `v2g bringup --train --days 2` (8-EV scenario, one graph, default
+  networks; every node process restarts per day) from the command to its exit, against the same
+  two episodes of `v2g train`'s loop in process; plus the largest differences between the two.
 
 Run: .venv/bin/python bench/bench_bag.py (through scripts/env, or with v2g_interfaces sourced).
 """
@@ -245,8 +248,51 @@ def trainer_figures(episodes: int = 5) -> list[dict]:
     ]
 
 
+def graph_training_figures(days: int = 2) -> list[dict]:
+    """`v2g bringup --train --days N` on an 8-EV scenario (one graph) against the same episodes in process."""
+    import yaml
+
+    from v2g_ros.bag.training_check import compare, in_process_run, read_trainer_bag
+    from v2g_ros.rl.config import load_train_config
+
+    with tempfile.TemporaryDirectory(prefix="bench_bag_graph_") as tmp:
+        tmp = Path(tmp)
+        scenario = yaml.safe_load((REPO / "config" / "scenario_default.yaml").read_text())
+        scenario["fleet"]["n_ev"], scenario["fleet"]["eva_sizes"] = 8, [2, 2, 2, 2]
+        (tmp / "scenario.yaml").write_text(yaml.safe_dump(scenario))
+        training = yaml.safe_load((REPO / "config" / "train_default.yaml").read_text())
+        training.update(episodes=days, n_parallel_days=1, scenario_config=str(tmp / "scenario.yaml"))
+        (tmp / "train.yaml").write_text(yaml.safe_dump(training))
+        started = time.perf_counter()
+        result = subprocess.run([sys.executable, "-m", "v2g_ros.commands.bringup", "--config", str(tmp / "scenario.yaml"),
+                                 "--train", "--train-config", str(tmp / "train.yaml"), "--days", str(days),
+                                 "--log-dir", str(tmp / "logs"), "--trainer-bag", str(tmp / "trainer_bag"),
+                                 "--shutdown-timeout-s", "5"], env=dict(os.environ), capture_output=True, text=True,
+                                cwd=REPO, timeout=1800)
+        over_graph_s = time.perf_counter() - started
+        if result.returncode != 0:
+            raise RuntimeError(f"bringup --train failed:\n{result.stdout}\n{result.stderr}")
+        started = time.perf_counter()
+        reference = in_process_run(load_train_config(tmp / "train.yaml"), days)
+        in_process_s = time.perf_counter() - started
+        worst = compare(read_trainer_bag(tmp / "trainer_bag"), reference, "graph_0")
+    label = f"8 EVs, 1 graph, {days} days, default networks"
+    return [
+        {"benchmark": "bag trainer", "figure": f"real graph: v2g bringup --train ({label})",
+         "value": days / over_graph_s, "unit": "episodes/s (wall)", "command": COMMAND},
+        {"benchmark": "bag trainer", "figure": f"in process: v2g train's episodes ({label})",
+         "value": days / in_process_s, "unit": "episodes/s (wall)", "command": COMMAND},
+        {"benchmark": "bag trainer", "figure": "real graph vs in process: largest weight difference",
+         "value": worst["weights"], "unit": "abs", "command": COMMAND},
+        {"benchmark": "bag trainer", "figure": "real graph vs in process: largest rollout difference (rel.)",
+         "value": max(worst[k] for k in ("obs", "global_state", "actions", "log_probs", "rewards", "costs")),
+         "unit": "rel", "command": COMMAND},
+    ]
+
+
 def run() -> list[dict]:
-    return recorder_figures("graph") + recorder_figures("burst") + replay_figures() + trainer_figures()
+    return (recorder_figures("graph") + recorder_figures("burst") + replay_figures() + trainer_figures()
+            + graph_training_figures())
 
 
 if __name__ == "__main__":

@@ -3,8 +3,10 @@ SOX updates per second for 10,000 EVs, and the estimated environment time of a p
 run (3500 episodes x 20 steps x 5 parallel days, MACPO Section IV-B).
 
 Run: .venv/bin/python bench/bench_env.py   (rows for bench/run_all.py via run())
-Times are process CPU time (time.process_time), so a machine shared with other jobs does not
-inflate them; the env is single-threaded numpy.
+Times are process CPU time (time.process_time): the env is single-threaded numpy, and CPU time is
+less inflated than wall time on a machine shared with other jobs (it still grows when they compete
+for caches and cores). The paper-size figure is 3500 times the median CPU time of 20 episodes at
+B = 5 (the mean is reported beside it): a few episodes slowed by other jobs then do not move it.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 COMMAND = ".venv/bin/python bench/bench_env.py"
 PAPER_EPISODES = 3500
 PAPER_PARALLEL_DAYS = 5
+PAPER_SAMPLE_EPISODES = 20  # episodes measured at B = 5 for the paper-size figure
 
 
 def _episode_timings(config, n_days: int, episodes: int) -> dict:
@@ -25,27 +28,31 @@ def _episode_timings(config, n_days: int, episodes: int) -> dict:
     rng = np.random.default_rng(0)
     env.reset()  # warm-up: profiles cache, imports
     reset_s = step_s = last_s = 0.0
+    episode_times_s = []
     for _ in range(episodes):
         start = time.process_time()
         env.reset()
-        reset_s += time.process_time() - start
+        episode_s = time.process_time() - start
+        reset_s += episode_s
         for k in range(env.n_slots):
             actions = rng.uniform(-1.0, 1.0, (n_days, env.n_agents))
             start = time.process_time()
             env.step(actions)
             elapsed = time.process_time() - start
+            episode_s += elapsed
             if k == env.n_slots - 1:
                 last_s += elapsed  # end of day: SOH by age_over_trajectory, F1-F3
             else:
                 step_s += elapsed
+        episode_times_s.append(episode_s)
     n_slots = env.n_slots
-    episode_s = (reset_s + step_s + last_s) / episodes
     return {
         "steps_per_s": episodes * n_slots / (reset_s + step_s + last_s),
         "inner_step_ms": 1e3 * step_s / (episodes * (n_slots - 1)),
         "day_end_ms": 1e3 * last_s / episodes,
         "reset_ms": 1e3 * reset_s / episodes,
-        "episode_s": episode_s,
+        "episode_s": float(np.mean(episode_times_s)),
+        "median_episode_s": float(np.median(episode_times_s)),
     }
 
 
@@ -71,7 +78,7 @@ def run() -> list[dict]:
     config = load_config()
     rows = []
     timings = {}
-    for n_days, episodes in ((1, 5), (5, 3), (64, 1)):
+    for n_days, episodes in ((1, 5), (PAPER_PARALLEL_DAYS, PAPER_SAMPLE_EPISODES), (64, 1)):
         timings[n_days] = _episode_timings(config, n_days, episodes)
         t = timings[n_days]
         rows.append({"benchmark": "env", "figure": f"vector steps/s, B = {n_days} (default fleet, 509 EVs)",
@@ -83,9 +90,12 @@ def run() -> list[dict]:
         rows.append({"benchmark": "env", "figure": f"reset (sample {n_days} days), B = {n_days}", "value": t["reset_ms"], "unit": "ms", "command": COMMAND})
     rows.append({"benchmark": "env", "figure": "SOX updates/s (SOP + energy step), 10,000 EVs",
                  "value": _sox_updates_per_s(), "unit": "EV-updates/s", "command": COMMAND})
-    paper = timings[PAPER_PARALLEL_DAYS]["episode_s"] * PAPER_EPISODES
-    rows.append({"benchmark": "env", "figure": "env time of a paper-size run (3500 episodes x 20 steps x 5 days; target < 60 s)",
-                 "value": paper, "unit": "s", "command": COMMAND})
+    paper = timings[PAPER_PARALLEL_DAYS]
+    rows.append({"benchmark": "env", "figure": "env time of a paper-size run (3500 episodes x 20 steps x 5 days, "
+                                               f"median of {PAPER_SAMPLE_EPISODES} episodes; target < 60 s)",
+                 "value": paper["median_episode_s"] * PAPER_EPISODES, "unit": "s", "command": COMMAND})
+    rows.append({"benchmark": "env", "figure": f"env time of a paper-size run, mean of {PAPER_SAMPLE_EPISODES} episodes",
+                 "value": paper["episode_s"] * PAPER_EPISODES, "unit": "s", "command": COMMAND})
     return rows
 
 

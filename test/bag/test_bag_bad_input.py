@@ -150,3 +150,17 @@ def test_bag_unknown_types_listed_and_exported_from_stored_schema(tmp_path, caps
     assert [r["label"] for r in rows] == ["s0", "s1", "s2"] and float(rows[2]["values_kw.1"]) == 5.0
     err = expect_failure(capsys, "replay", str(bag_dir))
     assert "other_msgs/msg/Reading" in err and "not installed" in err
+
+
+def test_bag_bringup_record_refuses_an_existing_bag_before_starting_anything(capsys, tmp_path):
+    from v2g_ros.commands import bringup
+
+    existing = tmp_path / "day_bag"
+    write_sample_bag(existing)
+    parser = argparse.ArgumentParser()
+    bringup.add_arguments(parser)
+    args = parser.parse_args(["--record", str(existing), "--log-dir", str(tmp_path / "logs"), "--domain-id", "0"])
+    assert bringup.run(args) == 1
+    err = capsys.readouterr().err
+    assert f"--record {existing}: exists; the recorder never overwrites a bag" in err and "Traceback" not in err
+    assert not (tmp_path / "logs" / "recorder.log").exists()  # no process was started

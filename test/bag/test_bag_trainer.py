@@ -14,6 +14,7 @@ from v2g_ros.bag.trainer import Transition, TopicTrainer, load_release
 from v2g_ros.rl.buffer import EpisodeBatch
 from v2g_ros.rl.checkpoint import load_policy
 from v2g_ros.rl.macpo import MACPO
+from v2g_ros.rl.normalizer import RunningNormalizer
 
 N_AGENTS, OBS_DIM, STATE_DIM, K = 2, 28, 6, 4
 
@@ -35,10 +36,21 @@ def test_bag_trainer_update_equals_in_process_macpo_update():
     torch.manual_seed(cfg.seed)  # the in-process path: v2g_ros.rl.train builds exactly this
     reference = MACPO(N_AGENTS, OBS_DIM, STATE_DIM, cfg)
     order = sorted(GRAPHS)
-    identity = lambda x: np.clip(x / np.sqrt(1.0 + 1e-8), -cfg.obs_clip, cfg.obs_clip).astype(np.float32)  # noqa: E731
+    raw_obs = np.stack([days[g]["obs"] for g in order], axis=1)
+    raw_states = np.stack([days[g]["states"] for g in order], axis=1)
+    # run_episode's normalisation: each slot joins the running statistics, then is normalised
+    obs_norm = RunningNormalizer.zeros((N_AGENTS, OBS_DIM), clip=cfg.obs_clip)
+    state_norm = RunningNormalizer.zeros((STATE_DIM,), clip=cfg.obs_clip)
+    obs, states = [], []
+    for k in range(K):
+        obs_norm.update(raw_obs[k])
+        state_norm.update(raw_states[k])
+        obs.append(obs_norm.normalize(raw_obs[k]))
+        states.append(state_norm.normalize(raw_states[k]))
+    states.append(state_norm.normalize(raw_states[K]))
     batch = EpisodeBatch(
-        obs=identity(np.stack([days[g]["obs"] for g in order], axis=1)),
-        global_state=identity(np.stack([days[g]["states"] for g in order], axis=1)),
+        obs=np.stack(obs),
+        global_state=np.stack(states),
         actions=np.stack([days[g]["actions"] for g in order], axis=1),
         log_probs=np.stack([days[g]["log_probs"] for g in order], axis=1),
         rewards=np.stack([days[g]["rewards"] for g in order], axis=1),
@@ -48,10 +60,11 @@ def test_bag_trainer_update_equals_in_process_macpo_update():
     assert stats["update_order"] and metrics[0]["line_search_accepts"] == stats["line_search_accepts"]
     for ours, theirs in zip(trainer.algorithm.state_dict().values(), reference.state_dict().values()):
         assert torch.equal(ours, theirs)
-    # the normaliser now holds the day's raw observations (both graphs, K slots)
-    stacked = np.stack([days[g]["obs"] for g in order])
-    np.testing.assert_allclose(trainer.obs_normalizer.mean, stacked.reshape(-1, N_AGENTS, OBS_DIM).mean(axis=0),
-                               atol=1e-6)
+    # the normalisers now hold what the in-process ones hold after the day (both graphs, K slots)
+    np.testing.assert_array_equal(trainer.obs_normalizer.mean, obs_norm.mean)
+    np.testing.assert_array_equal(trainer.state_normalizer.var, state_norm.var)
+    np.testing.assert_allclose(trainer.obs_normalizer.mean, raw_obs.reshape(-1, N_AGENTS, OBS_DIM).mean(axis=0),
+                               atol=1e-5)
 
 
 def test_bag_trainer_waits_for_every_graph_and_rejects_bad_input():

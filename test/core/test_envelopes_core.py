@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from v2g_ros.core.envelopes import energy_envelopes_kwh, ev_power_bounds_kw, unreachable_targets
+from v2g_ros.core.envelopes import (energy_envelopes_kwh, ev_power_bounds_kw, ev_power_intervals_kw,
+                                    grid_aware_lower_envelope_kwh, safety_envelopes_by_boundary_kwh,
+                                    safety_envelopes_kwh, unreachable_targets)
 from v2g_ros.core.scenario import Fleet, TimeAxis
 
 
@@ -103,3 +105,95 @@ def test_grid_aware_envelope_stays_invariant(seed):
     rise = np.diff(low, axis=1)
     assert np.all(rise[np.isfinite(rise)] <= np.broadcast_to(step, rise.shape)[np.isfinite(rise)] + 1e-9)
     np.testing.assert_allclose(low[np.arange(n), departure], e_min[np.arange(n), departure])
+
+
+# The envelope functions before the speed-up (boundary-major layout, in-place updates), verbatim: the
+# faster ones must give the same bits.
+def reference_energy_envelopes_kwh(fleet, time, eta_charge, eta_discharge):
+    k = np.arange(time.n_slots + 1)
+    arrival = np.asarray(fleet.arrival_slot)[..., None]
+    departure = np.asarray(fleet.departure_slot)[..., None]
+    capacity = np.asarray(fleet.capacity_kwh, dtype=float)[..., None]
+    e_arrival = np.asarray(fleet.soc_arrival)[..., None] * capacity
+    e_target = np.asarray(fleet.soc_departure_target)[..., None] * capacity
+    charge_step_kwh = eta_charge * np.asarray(fleet.p_charge_max_kw)[..., None] * time.slot_hours
+    discharge_step_kwh = np.asarray(fleet.p_discharge_max_kw)[..., None] * time.slot_hours / eta_discharge
+    since_arrival = k - arrival
+    e_max = np.minimum(np.asarray(fleet.soc_max)[..., None] * capacity, e_arrival + charge_step_kwh * since_arrival)
+    e_min = np.maximum.reduce([
+        np.broadcast_to(np.asarray(fleet.soc_min)[..., None] * capacity, e_max.shape),
+        e_target - charge_step_kwh * (departure - k),
+        e_arrival - discharge_step_kwh * since_arrival,
+    ])
+    e_min = np.minimum(e_min, e_max)
+    outside = (k < arrival) | (k > departure)
+    return np.where(outside, np.nan, e_min), np.where(outside, np.nan, e_max)
+
+
+def reference_grid_aware_lower_envelope_kwh(e_min_kwh, e_max_kwh, p_charge_max_kw, headroom_kw, eta_charge, dt_h):
+    low = np.array(e_min_kwh, dtype=float, copy=True)
+    step_kwh = eta_charge * np.asarray(p_charge_max_kw, dtype=float) * dt_h
+    n_slots = low.shape[-1] - 1
+    for k in range(n_slots - 1, -1, -1):
+        both = np.isfinite(low[..., k]) & np.isfinite(low[..., k + 1])
+        ramp = np.where(both, np.maximum(low[..., k], low[..., k + 1] - step_kwh), low[..., k])
+        low[..., k] = np.where(both, np.minimum(ramp, e_max_kwh[..., k]), low[..., k])
+        forced_kwh = np.where(both, np.maximum(low[..., k + 1] - low[..., k], 0.0), 0.0)
+        forced_kw = forced_kwh.sum(axis=-1) / (eta_charge * dt_h)
+        excess_kw = forced_kw - np.maximum(headroom_kw[..., k], 0.0)
+        fraction = np.divide(excess_kw, forced_kw, out=np.zeros_like(forced_kw), where=(excess_kw > 0) & (forced_kw > 0))
+        raised = low[..., k] + fraction[..., None] * forced_kwh
+        low[..., k] = np.where(both, np.minimum(raised, e_max_kwh[..., k]), low[..., k])
+    return low
+
+
+def stacked_fleet(rng, lead_shape, n_ev, n_slots):
+    from types import SimpleNamespace
+
+    shape = lead_shape + (n_ev,)
+    arrival = rng.integers(0, n_slots, shape)
+    return SimpleNamespace(
+        arrival_slot=arrival, departure_slot=np.minimum(arrival + rng.integers(1, n_slots + 1, shape), n_slots),
+        capacity_kwh=rng.choice([24.0, 40.0, 60.0], shape), soc_arrival=rng.uniform(0.2, 0.8, shape),
+        soc_departure_target=rng.uniform(0.5, 0.9, shape), p_charge_max_kw=rng.choice([3.7, 6.0, 11.0], shape),
+        p_discharge_max_kw=rng.choice([0.0, 6.0], shape), soc_min=np.full(shape, 0.2), soc_max=np.full(shape, 0.9))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([(), (1,), (3,), (2, 2)]))
+def test_envelopes_are_bit_identical_to_the_reference(seed, lead_shape):
+    rng = np.random.default_rng(seed)
+    n_slots = int(rng.integers(1, 14))
+    fleet, time = stacked_fleet(rng, lead_shape, int(rng.integers(1, 50)), n_slots), TimeAxis(n_slots=n_slots)
+    e_min, e_max = energy_envelopes_kwh(fleet, time, 0.95, 0.92)
+    reference_min, reference_max = reference_energy_envelopes_kwh(fleet, time, 0.95, 0.92)
+    assert np.array_equal(e_min, reference_min, equal_nan=True) and np.array_equal(e_max, reference_max, equal_nan=True)
+    exogenous = rng.uniform(0.0, 150.0, lead_shape + (n_slots,))  # headroom 120 - exogenous, often < 0
+    raised = grid_aware_lower_envelope_kwh(e_min, e_max, fleet.p_charge_max_kw, 120.0 - exogenous, 0.95, time.slot_hours)
+    reference_raised = reference_grid_aware_lower_envelope_kwh(reference_min, reference_max, fleet.p_charge_max_kw,
+                                                               120.0 - exogenous, 0.95, time.slot_hours)
+    assert np.array_equal(raised, reference_raised, equal_nan=True)
+    safety_min, safety_max = safety_envelopes_kwh(fleet, time, exogenous, 120.0, 0.95, 0.92)
+    assert np.array_equal(safety_min, reference_raised, equal_nan=True) and np.array_equal(safety_max, reference_max, equal_nan=True)
+    by_boundary = safety_envelopes_by_boundary_kwh(fleet, time, exogenous, 120.0, 0.95, 0.92)
+    assert np.array_equal(np.moveaxis(by_boundary[0], 0, -1), safety_min, equal_nan=True)
+    assert np.array_equal(np.moveaxis(by_boundary[1], 0, -1), safety_max, equal_nan=True)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([(7,), (2, 7), (3, 7)]), st.booleans())
+def test_power_intervals_equal_two_bound_calls_bit_for_bit(seed, shape, shared_envelope):
+    rng = np.random.default_rng(seed)
+    energy = rng.uniform(4.0, 22.0, shape)
+    energy[rng.random(shape) < 0.1] = np.nan  # unplugged EVs may carry NaN
+    envelope_shape = shape[-1:] if shared_envelope else shape  # (N,) envelopes broadcast over the days
+    e_min = rng.uniform(4.0, 22.0, envelope_shape)
+    e_max = np.maximum(e_min, e_min + rng.normal(2.0, 4.0, envelope_shape))
+    p_charge, p_discharge = rng.uniform(0.0, 7.0, shape), rng.choice([0.0, 6.0], shape)
+    plugged = rng.random(shape) < 0.8
+    intervals = ev_power_intervals_kw(energy, np.stack((e_min, e_max)), p_charge, p_discharge, plugged, 0.95, 0.92, 0.5)
+    low, high = ev_power_bounds_kw(energy, e_min, e_max, p_charge, p_discharge, plugged, 0.95, 0.92, 0.5)
+    envelope_low, envelope_high = ev_power_bounds_kw(energy, e_min, e_max, np.inf, np.inf, plugged, 0.95, 0.92, 0.5)
+    assert intervals.shape == (4,) + shape
+    for row, expected in zip(intervals, (low, high, envelope_low, envelope_high)):
+        assert row.tobytes() == np.ascontiguousarray(expected).tobytes()  # every bit, signed zeros and NaN included

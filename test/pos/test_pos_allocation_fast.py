@@ -217,3 +217,76 @@ def tied_case(draw):
 def test_property_bit_identical_to_the_reference_with_ties(case):
     setpoint, group_index, per_ev, eta = case
     assert_bit_identical(setpoint, group_index, per_ev, eta, eta)
+
+
+def same_bits(mine, reference) -> bool:
+    """Equal values and equal signs of zero (np.array_equal alone treats -0.0 == 0.0)."""
+    mine, reference = np.asarray(mine), np.asarray(reference)
+    return np.array_equal(mine, reference) and np.array_equal(np.signbit(mine), np.signbit(reference))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_from_intervals_equals_allocate_grouped_and_may_skip_the_feasible_sums(seed):
+    from v2g_ros.core.envelopes import ev_power_intervals_kw
+    from v2g_ros.core.pos.allocation import allocate_grouped_from_intervals
+
+    rng = np.random.default_rng(100 + seed)
+    energy, e_min, e_max, p_ch, p_dis, plugged = default_like_fleet(rng, 5, 509)
+    group_index = np.repeat(np.arange(4), [128, 127, 127, 127]) if seed % 2 else rng.integers(0, 4, 509)
+    setpoint = rng.uniform(-600, 600, (5, 4))
+    grouped = allocate_grouped(setpoint, group_index, energy, e_min, e_max, p_ch, p_dis, plugged, 0.95, 0.92, 1.0)
+    intervals = ev_power_intervals_kw(energy, np.stack((e_min, e_max)), p_ch, p_dis, plugged, 0.95, 0.92, 1.0)
+    full = allocate_grouped_from_intervals(setpoint, group_index, intervals)
+    lean = allocate_grouped_from_intervals(setpoint, group_index, intervals, feasible_sums=False)
+    for field in FIELDS:
+        assert same_bits(getattr(full, field), getattr(grouped, field)), field
+        if field.startswith("feasible"):
+            assert getattr(lean, field) is None
+        else:
+            assert same_bits(getattr(lean, field), getattr(grouped, field)), field
+
+
+@pytest.mark.parametrize("setpoint_kw", [0.0, -0.0])
+def test_nothing_plugged_in_and_nothing_asked_gives_the_reference_zeros(setpoint_kw):
+    rng = np.random.default_rng(5)
+    energy, e_min, e_max, p_ch, p_dis, _ = default_like_fleet(rng, 3, 40)
+    per_ev = (energy, e_min, e_max, p_ch, p_dis, np.zeros((3, 40), dtype=bool))
+    group_index = rng.integers(0, 2, 40)
+    setpoint = np.full((3, 2), setpoint_kw)
+    mine = allocate_grouped(setpoint, group_index, *per_ev, 0.95, 0.95, 1.0)
+    reference = reference_allocate_grouped(setpoint, group_index, *per_ev, 0.95, 0.95, 1.0)
+    for field in FIELDS:
+        assert same_bits(getattr(mine, field), reference[field]), field
+
+
+def test_a_remaining_rate_that_cancels_still_delivers_the_feasible_setpoint():
+    """A discharging EVA asked for exactly its feasible low (the safety layer's clip): the last EV to
+    stop has a rate ~1e-15 kW beside a ~20 kW total, so total - prefix cancels to 0. The reference
+    then took zeta = 0 and left every EV at p0 (3.69 kW delivered for -5.34 kW asked); zeta is now
+    held in its segment of breakpoints. Inputs from a failing hypothesis case of test_safety_core."""
+    def values(*hex_floats):
+        return np.array([float.fromhex(h) for h in hex_floats])
+
+    energy = values("0x1.afc4f3e9192c1p+4", "0x1.935c8333ae1c0p+2", "0x1.7fc291d4802e7p+4", "0x1.37686636727adp+5",
+                    "0x1.2fd1c35640003p+3", "0x1.2f8ade72ab586p+3", "0x1.8c092331b8881p+4", "0x1.d03f9a95f0284p+3")
+    e_min_next = values("0x1.0fe27ed1d9dc6p+4", "0x1.2d49d41798c47p+3", "nan", "0x1.9e26931d6e9afp+4", "nan",
+                        "0x1.2f8ade72ab585p+3", "nan", "0x1.d4190aba76b8ep+3")
+    e_max_next = values("0x1.097f302000ea0p+5", "0x1.cab899de2c03ep+3", "nan", "0x1.3d18132abaa87p+5", "nan",
+                        "0x1.29adf8d7eb716p+5", "nan", "0x1.96767572b278ap+5")
+    p_charge = values("0x1.c50b83d77e3cep+2", "0x1.c6cba68105b8cp+1", "0x1.6ba3e57ea7c95p+2", "0x1.b030d3f984cccp+2",
+                      "0x1.11fe7d587ef8ep+2", "0x1.a4861004c47a8p+1", "0x1.4311ca2f49c16p+3", "0x1.164d0da850f82p+2")
+    p_discharge = values("0x1.172a968f1fcc0p+3", "0x1.452737e2cbee7p+3", "0x1.0e102c866d127p+3", "0x1.3db5cb53020c8p-2",
+                         "0x1.dae2a99cbf910p+2", "0x1.42ddfeca8a95cp+3", "0x1.75cfc5cdf34c8p+2", "0x1.44a20d4127605p+3")
+    plugged = np.array([True, True, False, True, False, True, False, True])
+    eta_charge, eta_discharge = float.fromhex("0x1.c08bb41bf4e76p-1"), float.fromhex("0x1.befd12d4ec93cp-1")
+    per_ev = (energy, e_min_next, e_max_next, p_charge, p_discharge, plugged)
+    low, _ = ev_power_bounds_kw(*per_ev, eta_charge, eta_discharge, 1.0)
+    setpoint = float.fromhex("-0x1.56010612a463fp+2")  # = the sum of low, as the safety layer clips to it
+    assert setpoint == pytest.approx(low.sum(), abs=1e-12)
+    result = allocate_grouped(np.array([[setpoint]]), np.zeros(8, dtype=np.int64), *(a[None] for a in per_ev),
+                              eta_charge, eta_discharge, 1.0)
+    assert result.delivered_kw[0, 0] == pytest.approx(setpoint, abs=1e-9)
+    np.testing.assert_allclose(result.power_kw[0], low, atol=1e-9)  # every EV at its lower bound
+    reference = reference_allocate_grouped(np.array([[setpoint]]), np.zeros(8, dtype=np.int64), *(a[None] for a in per_ev),
+                                           eta_charge, eta_discharge, 1.0)
+    assert reference["delivered_kw"][0, 0] > 3.0  # what the clamp fixes

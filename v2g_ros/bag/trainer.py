@@ -7,18 +7,23 @@ v2g_ros.rl.buffer) and ignored action, reward and cost fields. When every expect
 sent a complete day (K slots x n_agents, plus the day-end record) the trainer assembles the same
 EpisodeBatch layout `v2g train` builds in v2g_ros.rl.train.run_episode, (K, B, N, ...) with the
 graphs in sorted graph_id order as the B axis, and calls the same ``MACPO.update(batch, rng)``.
-It then merges the day's raw observations into its normalisers and publishes policy version
-v + 1: the bytes of a v2g_ros.rl.checkpoint policy file (weights, config, observation
-normaliser, version in its metadata) with their SHA-256. Agents verify the hash and swap to the
-new version at their next day boundary; each transition reports the version that acted.
+It normalises the day the way run_episode does while it rolls out: slot by slot, the running
+normalisers first take the slot's raw observations and global states, then normalise them (the
+final global state with the statistics after the last slot), so after the day they hold what the
+in-process normalisers hold. It then publishes policy version v + 1: the bytes of a
+v2g_ros.rl.checkpoint policy file (weights, config, observation normaliser, version in its
+metadata) with their SHA-256. Agents verify the hash and swap to the new version at their next day
+boundary; each transition reports the version that acted.
 
-Observations are normalised with the normaliser of the policy version that acted (the agents
-had exactly those inputs, so the importance ratios start at 1). Why this is not bit-identical to
-in-process training with the same seeds (docs/bags.md): `v2g train` updates its normalisers at
-every step within the day while a shipped policy version is frozen for its day; and its
-exploration noise comes from one torch.Generator over all B x N actions in a fixed order, while
-distributed agents draw from their own generators. Given the same transitions and normaliser
-state, the update itself is the same function and gives the same weights (tested).
+With one graph (B = 1) the agents reproduce the in-process rollout exactly (v2g_ros.bag.rollout:
+each agent updates its own row of the version's observation normaliser slot by slot, which is what
+the in-process normaliser does to that row, and draws its element of the in-process noise stream),
+so training over topics follows `v2g train` for the same seeds up to float32 rounding of the
+rewards in RolloutTransition (measured in docs/bags.md). With B > 1 an agent cannot see the other
+graphs' observations, so its in-day normaliser differs from the one the trainer rebuilds over all
+B graphs; the update then starts with importance ratios slightly off 1 (a valid but different run).
+Given the same transitions and normaliser state, the update itself is the same function and gives
+the same weights (tested).
 """
 
 from __future__ import annotations
@@ -172,13 +177,23 @@ class TopicTrainer:
         self.stale_batches = 0
 
     def batch_of(self, days: list[DayRollout]) -> EpisodeBatch:
-        """(K, B, N, ...) arrays, B in sorted graph order, normalised with the acting version's statistics."""
+        """(K, B, N, ...) arrays, B in sorted graph order, normalised slot by slot as run_episode does
+        (each slot's raw inputs join the running statistics, then are normalised with them)."""
         def stack(name):
             return np.stack([getattr(d, name) for d in days], axis=1)
 
+        raw_obs, raw_states = stack("obs"), stack("global_state")
+        obs = np.empty_like(raw_obs)
+        states = np.empty_like(raw_states)
+        for k in range(raw_obs.shape[0]):
+            self.obs_normalizer.update(raw_obs[k])
+            self.state_normalizer.update(raw_states[k])
+            obs[k] = self.obs_normalizer.normalize(raw_obs[k])
+            states[k] = self.state_normalizer.normalize(raw_states[k])
+        states[-1] = self.state_normalizer.normalize(raw_states[-1])
         return EpisodeBatch(
-            obs=self.obs_normalizer.normalize(stack("obs")),
-            global_state=self.state_normalizer.normalize(stack("global_state")),
+            obs=obs,
+            global_state=states,
             actions=stack("actions"),
             log_probs=stack("log_probs"),
             rewards=stack("rewards"),
@@ -204,9 +219,6 @@ class TopicTrainer:
         self.stale_batches += int(versions != {self.version})
         batch = self.batch_of(days)
         stats = self.algorithm.update(batch, self.rng)
-        for day in days:  # the day's raw inputs join the statistics the next version ships with
-            self.obs_normalizer.update(day.obs)
-            self.state_normalizer.update(day.global_state[:-1])
         self.episodes += 1
         self.version += 1
         rewards = np.stack([d.rewards for d in days], axis=1)

@@ -12,7 +12,8 @@ Agents are the EVAs. One step is one slot k (K = 20 per day); per step and day:
 3. Safety layer (v2g_ros.core.safety): projection onto the feasible set of eqs. (5)-(7) and every
    EV's envelope (lower envelopes raised by envelopes.grid_aware_lower_envelope_kwh so later forced
    charging fits the transformer); the cost is that of the unprojected power.
-4. Allocation of each EVA's power over its EVs by the PoS engineer's allocate_grouped (eqs. 18-24).
+4. Allocation of each EVA's power over its EVs by the PoS engineer's allocator (eqs. 18-24):
+   allocate_grouped_from_intervals on the intervals of step 3, allocate_grouped's result bit for bit.
 5. Energies by battery.apply_power_kwh; at the end of the day the SOH by battery.age_over_trajectory.
 Reward (B,): the dense training reward of objective.py (per-step share of -(F1+F2+F3)/scale, the
 day's sum exact); info carries F1, F2, F3, sigma^2 and the paper's 1/(F1+F2+F3) at the last step.
@@ -28,8 +29,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from v2g_ros.core import battery, objective
-from v2g_ros.core.envelopes import ev_power_bounds_kw, safety_envelopes_kwh
-from v2g_ros.core.pos.allocation import allocate_grouped
+from v2g_ros.core.envelopes import ev_power_intervals_kw, safety_envelopes_by_boundary_kwh
+from v2g_ros.core.pos.allocation import allocate_grouped_from_intervals
 from v2g_ros.core.safety import eva_power_interval_kw, project_eva_power
 from v2g_ros.core.scenario import Scenario
 
@@ -42,6 +43,17 @@ GLOBAL_PER_AGENT = 7
 
 class EnvError(RuntimeError):
     """Misuse of the environment (wrong action shape, step after the day ended)."""
+
+
+def _row_variance(values: np.ndarray) -> np.ndarray:
+    """np.var(values, axis=1) bit for bit (numpy's two-pass mean / squared deviations) without its
+    Python-level overhead: the observation needs it every step."""
+    n = values.shape[1]
+    mean = np.add.reduce(values, axis=1, keepdims=True)
+    np.true_divide(mean, n, out=mean)
+    deviation = np.subtract(values, mean)
+    np.square(deviation, out=deviation)
+    return np.add.reduce(deviation, axis=1) / n
 
 
 def _stack(scenarios: Sequence[Scenario], get) -> np.ndarray:
@@ -97,34 +109,42 @@ class V2GVecEnv:
         self.eta_charge, self.eta_discharge = first.eta_charge, first.eta_discharge
         self.grid = first.grid
         self.costs = first.costs
-        self.eva_index = first.fleet.eva_index
-        self.eva_one_hot = (self.eva_index[:, None] == np.arange(self.n_agents)[None, :]).astype(float)
+        if getattr(self, "eva_index", None) is None or not np.array_equal(self.eva_index, first.fleet.eva_index):
+            self.eva_index = first.fleet.eva_index
+            self.eva_one_hot = (self.eva_index[:, None] == np.arange(self.n_agents)[None, :]).astype(float)
         fleets = [s.fleet for s in scenarios]
-        self.arrival_slot = np.stack([f.arrival_slot for f in fleets])
-        self.departure_slot = np.stack([f.departure_slot for f in fleets])
-        self.capacity_kwh = _stack(fleets, lambda f: f.capacity_kwh)
-        self.charger_charge_kw = _stack(fleets, lambda f: f.p_charge_max_kw)
-        self.charger_discharge_kw = _stack(fleets, lambda f: f.p_discharge_max_kw)
-        self.soc_min = _stack(fleets, lambda f: f.soc_min)
-        self.soc_max = _stack(fleets, lambda f: f.soc_max)
-        self.target_kwh = _stack(fleets, lambda f: f.soc_departure_target * f.capacity_kwh)
+        # One (name, B, N) block per dtype: each [i] is a C-ordered (B, N) array, as np.stack gives.
+        self.arrival_slot, self.departure_slot = np.array([[f.arrival_slot for f in fleets], [f.departure_slot for f in fleets]])
+        (self.capacity_kwh, self.charger_charge_kw, self.charger_discharge_kw, self.soc_min, self.soc_max, soc_arrival,
+         soc_departure_target) = np.array([[np.asarray(getattr(f, name), dtype=float) for f in fleets] for name in (
+             "capacity_kwh", "p_charge_max_kw", "p_discharge_max_kw", "soc_min", "soc_max", "soc_arrival",
+             "soc_departure_target")])
+        self.target_kwh = soc_departure_target * self.capacity_kwh
         stacked = SimpleNamespace(arrival_slot=self.arrival_slot, departure_slot=self.departure_slot,
                                   capacity_kwh=self.capacity_kwh, p_charge_max_kw=self.charger_charge_kw,
                                   p_discharge_max_kw=self.charger_discharge_kw, soc_min=self.soc_min, soc_max=self.soc_max,
-                                  soc_arrival=_stack(fleets, lambda f: f.soc_arrival),
-                                  soc_departure_target=_stack(fleets, lambda f: f.soc_departure_target))
+                                  soc_arrival=soc_arrival, soc_departure_target=soc_departure_target)
         self.exogenous_kw = _stack(scenarios, lambda s: s.profiles.net_exogenous_kw())  # (B, K)
-        # (B, N, K+1); the lower bound raised so later forced charging fits the transformer (eq. 6).
-        self.e_min, self.e_max = safety_envelopes_kwh(stacked, first.time, self.exogenous_kw, self.grid.transformer_limit_kw,
-                                                      self.eta_charge, self.eta_discharge)
+        # Per-day constants of every slot, laid out slot-major so each step reads contiguous blocks:
+        # the envelope at each boundary (K+1, 2, B, N; the lower bound raised so later forced charging
+        # fits the transformer, eq. 6) and the plugged-in mask of each slot (K, B, N).
+        self._envelope_by_boundary = np.stack(safety_envelopes_by_boundary_kwh(
+            stacked, first.time, self.exogenous_kw, self.grid.transformer_limit_kw, self.eta_charge, self.eta_discharge), axis=1)
+        self.e_min, self.e_max = np.moveaxis(self._envelope_by_boundary, 0, -1)  # (B, N, K+1) views
+        slots = np.arange(first.time.n_slots)[:, None, None]
+        self._plugged_by_slot = (slots >= self.arrival_slot) & (slots < self.departure_slot)
         self.renewable_kw = _stack(scenarios, lambda s: s.profiles.pv_kw + s.profiles.wind_kw)
         self.tariff = _stack(scenarios, lambda s: s.profiles.tariff_per_kwh)
-        arrival_energy = _stack(fleets, lambda f: f.soc_arrival * f.capacity_kwh)
+        arrival_energy = soc_arrival * self.capacity_kwh
         self.energy_kwh = arrival_energy.copy()
         b, n, k_slots = self.n_days, n_ev, self.n_slots
-        self.energy_trajectory = np.empty((b, n, k_slots + 1))
-        self.energy_trajectory[:, :, 0] = arrival_energy
-        self.ev_power_kw = np.zeros((b, n, k_slots))
+        # Stored slot-major, (K+1, B, N) and (K, B, N), so each step writes one contiguous block;
+        # energy_trajectory (B, N, K+1) and ev_power_kw (B, N, K) are views in the documented layout.
+        self._energy_by_boundary = np.empty((k_slots + 1, b, n))
+        self._energy_by_boundary[0] = arrival_energy
+        self._ev_power_by_slot = np.zeros((k_slots, b, n))
+        self.energy_trajectory = np.moveaxis(self._energy_by_boundary, 0, -1)
+        self.ev_power_kw = np.moveaxis(self._ev_power_by_slot, 0, -1)
         self.eva_power_kw = np.zeros((b, self.n_agents, k_slots))
         self.eva_battery_power_kw = np.zeros((b, self.n_agents, k_slots))
         self.costs_history = np.zeros((b, k_slots, self.n_agents))
@@ -149,20 +169,32 @@ class V2GVecEnv:
         k = self._k
         if k >= self.n_slots:
             return
-        self.plugged = (k >= self.arrival_slot) & (k < self.departure_slot)
-        soc = self.energy_kwh / self.capacity_kwh
-        sop_charge, sop_discharge = battery.sop_limits_kw(np.clip(soc, 0.0, 1.0), self.capacity_kwh, self.battery_params,
-                                                          self.dt_h, self.soc_min, self.soc_max)
-        # battery-side SOP to grid side: charging p gives eta_ch p to the battery; discharging takes |p| / eta_dis.
-        self.p_charge_kw = np.where(self.plugged, np.minimum(self.charger_charge_kw, sop_charge / self.eta_charge), 0.0)
-        self.p_discharge_kw = np.where(self.plugged, np.minimum(self.charger_discharge_kw, sop_discharge * self.eta_discharge), 0.0)
+        self.plugged = self._plugged_by_slot[k]
+        any_plugged = bool(self.plugged.any())
+        if not any_plugged:  # no EV plugged in (the last slot): every limit and interval is 0
+            self.p_charge_kw = np.zeros(self.plugged.shape)
+            self.p_discharge_kw = np.zeros(self.plugged.shape)
+        else:
+            soc = (self.energy_kwh / self.capacity_kwh).clip(0.0, 1.0)
+            sop_charge, sop_discharge = battery.sop_limits_kw(soc, self.capacity_kwh, self.battery_params,
+                                                              self.dt_h, self.soc_min, self.soc_max)
+            # battery-side SOP to grid side: charging p gives eta_ch p to the battery; discharging takes |p| / eta_dis.
+            self.p_charge_kw = np.where(self.plugged, np.minimum(self.charger_charge_kw, sop_charge / self.eta_charge), 0.0)
+            self.p_discharge_kw = np.where(self.plugged, np.minimum(self.charger_discharge_kw, sop_discharge * self.eta_discharge),
+                                           0.0)
         self.sop_low_kw = -(self.p_discharge_kw @ self.eva_one_hot)  # eq. (7)
         self.sop_high_kw = self.p_charge_kw @ self.eva_one_hot
-        self.e_min_next = self.e_min[:, :, k + 1]
-        self.e_max_next = self.e_max[:, :, k + 1]
-        low, high = ev_power_bounds_kw(self.energy_kwh, self.e_min_next, self.e_max_next, self.p_charge_kw,
-                                       self.p_discharge_kw, self.plugged, self.eta_charge, self.eta_discharge, self.dt_h)
-        self.eva_low_kw, self.eva_high_kw = eva_power_interval_kw(low, high, self.eva_one_hot)
+        self.e_min_next, self.e_max_next = self._envelope_by_boundary[k + 1]
+        # Per-EV [low, high] with the SOP limits and with infinite ones (rows 2-3), computed once for
+        # the safety layer and the allocator.
+        if any_plugged:
+            self._ev_intervals_kw = ev_power_intervals_kw(self.energy_kwh, self._envelope_by_boundary[k + 1], self.p_charge_kw,
+                                                          self.p_discharge_kw, self.plugged, self.eta_charge, self.eta_discharge,
+                                                          self.dt_h)
+        else:
+            self._ev_intervals_kw = np.zeros((4,) + self.plugged.shape)
+        self.eva_low_kw, self.eva_high_kw = eva_power_interval_kw(self._ev_intervals_kw[0], self._ev_intervals_kw[1],
+                                                                  self.eva_one_hot)
 
     # ------------------------------------------------------------------ observations
     def _eva_energy_kwh(self) -> np.ndarray:
@@ -178,7 +210,7 @@ class V2GVecEnv:
 
     def _observe(self) -> np.ndarray:
         window = self._load_window()  # (B, 24)
-        variance = window.var(axis=1)
+        variance = _row_variance(window)
         tariff = self.tariff[:, min(self._k, self.n_slots - 1)]
         b, g = self.n_days, self.n_agents
         obs = np.empty((b, g, OBS_DIM), dtype=np.float32)
@@ -205,7 +237,7 @@ class V2GVecEnv:
             zeros if done else self.sop_low_kw, zeros if done else self.sop_high_kw,
             zeros if done else self.eva_low_kw, zeros if done else self.eva_high_kw, deficit,
         ], axis=-1)  # (B, G, 7)
-        fixed = np.concatenate([window, window.var(axis=1, keepdims=True), tariff[:, None],
+        fixed = np.concatenate([window, _row_variance(window)[:, None], tariff[:, None],
                                 np.full((self.n_days, 1), k / self.n_slots)], axis=1)
         return np.concatenate([fixed, per_agent.reshape(self.n_days, -1)], axis=1).astype(np.float32)
 
@@ -234,16 +266,15 @@ class V2GVecEnv:
         k = self._k
         projection = project_eva_power(proposed_kw, self.eva_low_kw, self.eva_high_kw, self.exogenous_kw[:, k],
                                        self.grid.tie_line_min_kw, self.grid.transformer_limit_kw)
-        allocation = allocate_grouped(projection.power_kw, self.eva_index, self.energy_kwh, self.e_min_next, self.e_max_next,
-                                      self.p_charge_kw, self.p_discharge_kw, self.plugged,
-                                      self.eta_charge, self.eta_discharge, self.dt_h)
+        allocation = allocate_grouped_from_intervals(projection.power_kw, self.eva_index, self._ev_intervals_kw,
+                                                     feasible_sums=False)  # the safety layer's EVA intervals stand
         power = allocation.power_kw
         new_energy = battery.apply_power_kwh(self.energy_kwh, power, self.dt_h, self.eta_charge, self.eta_discharge)
         battery_power = (new_energy - self.energy_kwh) / self.dt_h
         self.eva_energy_moved_kwh = (battery_power @ self.eva_one_hot) * self.dt_h
         self.energy_kwh = new_energy
-        self.energy_trajectory[:, :, k + 1] = new_energy
-        self.ev_power_kw[:, :, k] = power
+        self._energy_by_boundary[k + 1] = new_energy
+        self._ev_power_by_slot[k] = power
         delivered = allocation.delivered_kw
         self.eva_power_kw[:, :, k] = delivered
         self.eva_battery_power_kw[:, :, k] = self.eva_energy_moved_kwh / self.dt_h
@@ -278,25 +309,26 @@ class V2GVecEnv:
 
     # ------------------------------------------------------------------ end of day
     def _soc_trajectory(self) -> np.ndarray:
-        """(B, N, K+1) SOC at the boundaries, NaN where the EV is not plugged in (outside [a, d])."""
-        boundary = np.arange(self.n_slots + 1)[None, None, :]
-        present = (boundary >= self.arrival_slot[:, :, None]) & (boundary <= self.departure_slot[:, :, None])
-        soc = self.energy_trajectory / self.capacity_kwh[:, :, None]
-        return np.where(present, soc, np.nan)
+        """(B * N, K+1) SOC at the boundaries clipped to [0, 1], NaN where the EV is not plugged in
+        (outside [a, d]: exactly where the envelope is NaN), one row per EV as age_over_trajectory reads it."""
+        soc = np.clip(self._energy_by_boundary / self.capacity_kwh, 0.0, 1.0)
+        np.copyto(soc, np.nan, where=np.isnan(self._envelope_by_boundary[:, 1]))
+        # C order matters: age_over_trajectory's sums along a row are pairwise only on contiguous rows.
+        return np.ascontiguousarray(np.moveaxis(soc, 0, -1)).reshape(-1, self.n_slots + 1)
 
     def _day_terms(self) -> objective.ObjectiveTerms:
         b, n = self.energy_kwh.shape
-        soc = np.clip(self._soc_trajectory(), 0.0, 1.0).reshape(b * n, -1)
-        soh_after, self.final_aging_state = battery.age_over_trajectory(soc, self.aging_state, self.battery_params, self.dt_h)
+        soh_after, self.final_aging_state = battery.age_over_trajectory(self._soc_trajectory(), self.aging_state,
+                                                                        self.battery_params, self.dt_h)
         self.soh_after_pct = soh_after.reshape(b, n)
         profiles = _BatchProfiles(self)
         return objective.objective_terms(profiles, self.eva_power_kw, self.soh_before_pct, self.soh_after_pct,
                                          self.capacity_kwh, self.eva_index, self.costs, self.dt_h)
 
     def _day_info(self, terms: objective.ObjectiveTerms) -> dict:
-        rows = np.arange(self.n_days)[:, None]
         departure = np.clip(self.departure_slot, 0, self.n_slots)
-        departure_soc = self.energy_trajectory[rows, np.arange(self.energy_kwh.shape[1])[None, :], departure] / self.capacity_kwh
+        departure_energy = np.take_along_axis(self._energy_by_boundary, departure[None], axis=0)[0]
+        departure_soc = departure_energy / self.capacity_kwh
         load = self.load_history[:, HISTORY_SLOTS:]
         limit = self.grid.transformer_limit_kw
         return {
@@ -307,8 +339,7 @@ class V2GVecEnv:
             "peak_load_kw": load.max(axis=1),
             "overload_kwh": np.maximum(load - limit, 0.0).sum(axis=1) * self.dt_h,
             "departure_soc_min": departure_soc.min(axis=1), "departure_soc_mean": departure_soc.mean(axis=1),
-            "departure_short_count": (self.energy_trajectory[rows, np.arange(self.energy_kwh.shape[1])[None, :], departure]
-                                      < self.target_kwh - 1e-6).sum(axis=1),
+            "departure_short_count": (departure_energy < self.target_kwh - 1e-6).sum(axis=1),
             "violation_steps": self.costs_history.sum(axis=(1, 2)),
             "tracking_error_kw": np.abs(self.tracking_error_history).mean(axis=(1, 2)),
             "soh_after_pct": self.soh_after_pct,

@@ -40,11 +40,8 @@ def ev_power_bounds_kw(
     EVs not plugged in get [0, 0]. Where the envelope cannot be met even at the power limits the
     interval collapses to the limit closest to it (low == high), so callers always get low <= high.
     """
-    def power_for_energy_change(delta_kwh: np.ndarray) -> np.ndarray:
-        return np.where(delta_kwh > 0, delta_kwh / (eta_charge * dt_h), delta_kwh * eta_discharge / dt_h)
-
-    low = np.maximum(power_for_energy_change(e_min_next_kwh - energy_kwh), -p_discharge_max_kw)
-    high = np.minimum(power_for_energy_change(e_max_next_kwh - energy_kwh), p_charge_max_kw)
+    low = np.maximum(_power_for_energy_change(e_min_next_kwh - energy_kwh, eta_charge, eta_discharge, dt_h), -p_discharge_max_kw)
+    high = np.minimum(_power_for_energy_change(e_max_next_kwh - energy_kwh, eta_charge, eta_discharge, dt_h), p_charge_max_kw)
     low = np.minimum(low, p_charge_max_kw)
     high = np.maximum(high, low)
     low = np.where(plugged, low, 0.0)
@@ -52,29 +49,88 @@ def ev_power_bounds_kw(
     return low, high
 
 
+def ev_power_intervals_kw(
+    energy_kwh: np.ndarray,
+    envelope_next_kwh: np.ndarray,
+    p_charge_max_kw: np.ndarray,
+    p_discharge_max_kw: np.ndarray,
+    plugged: np.ndarray,
+    eta_charge: float,
+    eta_discharge: float,
+    dt_h: float,
+) -> np.ndarray:
+    """(4, ..., N): ev_power_bounds_kw's [low, high] with the given power limits and, rows 2-3, with
+    infinite ones (the power of the full envelope headroom), bit for bit as two calls would give;
+    envelope_next_kwh is (2, ..., N) = (e_min_next, e_max_next). One pass shares the energy-to-power
+    conversion: the PoS allocator and the env need both intervals every slot."""
+    envelope_next_kwh, energy_kwh = np.asarray(envelope_next_kwh, dtype=float), np.asarray(energy_kwh, dtype=float)
+    if envelope_next_kwh.shape[1:] != energy_kwh.shape:  # axis 0 is the (e_min, e_max) pair: broadcast the rest
+        shape = np.broadcast_shapes(envelope_next_kwh.shape[1:], energy_kwh.shape)
+        aligned = envelope_next_kwh.reshape((2,) + (1,) * (len(shape) + 1 - envelope_next_kwh.ndim) + envelope_next_kwh.shape[1:])
+        envelope_next_kwh, energy_kwh = np.broadcast_to(aligned, (2,) + shape), np.broadcast_to(energy_kwh, shape)
+    to_min, to_max = _power_for_energy_change(envelope_next_kwh - energy_kwh, eta_charge, eta_discharge, dt_h)
+    shape = to_min.shape
+    if np.shape(p_charge_max_kw) != shape or np.shape(p_discharge_max_kw) != shape:  # limits may carry more axes
+        shape = np.broadcast_shapes(shape, np.shape(p_charge_max_kw), np.shape(p_discharge_max_kw))
+        to_min, to_max = np.broadcast_to(to_min, shape), np.broadcast_to(to_max, shape)
+    intervals = np.empty((4,) + shape)
+    low, high, envelope_low, envelope_high = intervals
+    np.maximum(to_min, np.negative(p_discharge_max_kw), out=low)
+    np.minimum(low, p_charge_max_kw, out=low)
+    np.minimum(to_max, p_charge_max_kw, out=high)
+    np.maximum(high, low, out=high)
+    envelope_low[...] = to_min  # with infinite limits the clips are identities
+    np.maximum(to_max, to_min, out=envelope_high)
+    return np.where(plugged, intervals, 0.0)
+
+
+def _power_for_energy_change(delta_kwh: np.ndarray, eta_charge: float, eta_discharge: float, dt_h: float) -> np.ndarray:
+    """Grid-side power that changes the battery energy by delta_kwh in one slot (scenario.py convention)."""
+    discharge_kw = delta_kwh * eta_discharge
+    if dt_h != 1.0:  # x / 1.0 == x: hourly slots skip the division
+        discharge_kw /= dt_h
+    return np.where(delta_kwh > 0, delta_kwh / (eta_charge * dt_h), discharge_kw)
+
+
 def energy_envelopes_kwh(fleet, time, eta_charge: float, eta_discharge: float) -> tuple[np.ndarray, np.ndarray]:
     """(e_min, e_max), each (N, K+1) kWh, NaN where boundary k is outside [arrival_slot, departure_slot].
 
     The fleet's arrays may carry leading axes (e.g. (B, N) for B stacked days): the result is (..., K+1).
     """
-    k = np.arange(time.n_slots + 1)
-    arrival = np.asarray(fleet.arrival_slot)[..., None]
-    departure = np.asarray(fleet.departure_slot)[..., None]
-    capacity = np.asarray(fleet.capacity_kwh, dtype=float)[..., None]
-    e_arrival = np.asarray(fleet.soc_arrival)[..., None] * capacity
-    e_target = np.asarray(fleet.soc_departure_target)[..., None] * capacity
-    charge_step_kwh = eta_charge * np.asarray(fleet.p_charge_max_kw)[..., None] * time.slot_hours
-    discharge_step_kwh = np.asarray(fleet.p_discharge_max_kw)[..., None] * time.slot_hours / eta_discharge
+    e_min, e_max = _energy_envelopes_by_boundary_kwh(fleet, time, eta_charge, eta_discharge)
+    return np.moveaxis(e_min, 0, -1).copy(), np.moveaxis(e_max, 0, -1).copy()
+
+
+def _energy_envelopes_by_boundary_kwh(fleet, time, eta_charge: float, eta_discharge: float) -> tuple[np.ndarray, np.ndarray]:
+    """energy_envelopes_kwh boundary-major, (K+1, ..., N): the broadcasts then run over long contiguous
+    rows (the (..., N, K+1) layout's rows are K+1 short)."""
+    # Slot counts as floats (exact for these small integers): the products below then need no casts.
+    arrival = np.asarray(fleet.arrival_slot, dtype=float)
+    k = np.arange(time.n_slots + 1, dtype=float).reshape((-1,) + (1,) * arrival.ndim)
     since_arrival = k - arrival
-    e_max = np.minimum(np.asarray(fleet.soc_max)[..., None] * capacity, e_arrival + charge_step_kwh * since_arrival)
-    e_min = np.maximum.reduce([
-        np.broadcast_to(np.asarray(fleet.soc_min)[..., None] * capacity, e_max.shape),
-        e_target - charge_step_kwh * (departure - k),
-        e_arrival - discharge_step_kwh * since_arrival,
-    ])
-    e_min = np.minimum(e_min, e_max)
-    outside = (k < arrival) | (k > departure)
-    return np.where(outside, np.nan, e_min), np.where(outside, np.nan, e_max)
+    until_departure = np.asarray(fleet.departure_slot, dtype=float) - k
+    capacity = np.asarray(fleet.capacity_kwh, dtype=float)
+    e_arrival = np.asarray(fleet.soc_arrival) * capacity
+    e_target = np.asarray(fleet.soc_departure_target) * capacity
+    charge_step_kwh = eta_charge * np.asarray(fleet.p_charge_max_kw) * time.slot_hours
+    discharge_step_kwh = np.asarray(fleet.p_discharge_max_kw) * time.slot_hours / eta_discharge
+    # e_max = min(soc_max Q, e_arr + charge_step (k - a)), in place
+    e_max = np.multiply(charge_step_kwh, since_arrival)
+    np.add(e_arrival, e_max, out=e_max)
+    np.minimum(np.asarray(fleet.soc_max) * capacity, e_max, out=e_max)
+    # e_min = max(soc_min Q, e_target - charge_step (d - k), e_arr - discharge_step (k - a)), capped at e_max
+    e_min = np.multiply(charge_step_kwh, until_departure)
+    np.subtract(e_target, e_min, out=e_min)
+    np.maximum(np.asarray(fleet.soc_min) * capacity, e_min, out=e_min)
+    drained = np.multiply(discharge_step_kwh, since_arrival)
+    np.subtract(e_arrival, drained, out=drained)
+    np.maximum(e_min, drained, out=e_min)
+    np.minimum(e_min, e_max, out=e_min)
+    outside = since_arrival < 0
+    outside |= until_departure < 0
+    np.copyto(e_min, np.nan, where=outside)
+    np.copyto(e_max, np.nan, where=outside)
+    return e_min, e_max
 
 
 @dataclass(frozen=True)
@@ -117,20 +173,47 @@ def grid_aware_lower_envelope_kwh(
     ramp e_min^k >= e_min^{k+1} - eta_ch p_ch dt, so the envelope stays invariant (module docstring).
     Where e_max caps the raise (the EVs cannot charge earlier) the residual overload stays.
     """
-    low = np.array(e_min_kwh, dtype=float, copy=True)
+    low = np.moveaxis(np.array(e_min_kwh, dtype=float), -1, 0).copy()
+    _raise_lower_by_boundary(low, np.moveaxis(np.asarray(e_max_kwh, dtype=float), -1, 0), p_charge_max_kw,
+                             np.moveaxis(np.asarray(headroom_kw, dtype=float), -1, 0), eta_charge, dt_h)
+    return np.moveaxis(low, 0, -1).copy()
+
+
+def _raise_lower_by_boundary(low: np.ndarray, e_max: np.ndarray, p_charge_max_kw, headroom_kw: np.ndarray,
+                             eta_charge: float, dt_h: float) -> None:
+    """grid_aware_lower_envelope_kwh in place on boundary-major arrays: low and e_max (K+1, ..., N),
+    headroom_kw (K, ...); each slot's (..., N) block is then contiguous. Outside a session e_min stays
+    NaN (every update is masked to `both`), so the masks are known up front."""
     step_kwh = eta_charge * np.asarray(p_charge_max_kw, dtype=float) * dt_h
-    n_slots = low.shape[-1] - 1
-    for k in range(n_slots - 1, -1, -1):
-        both = np.isfinite(low[..., k]) & np.isfinite(low[..., k + 1])
-        ramp = np.where(both, np.maximum(low[..., k], low[..., k + 1] - step_kwh), low[..., k])
-        low[..., k] = np.where(both, np.minimum(ramp, e_max_kwh[..., k]), low[..., k])
-        forced_kwh = np.where(both, np.maximum(low[..., k + 1] - low[..., k], 0.0), 0.0)
+    headroom_kw = np.maximum(headroom_kw, 0.0)
+    finite = np.isfinite(low)
+    both_by_slot = finite[:-1] & finite[1:]  # slot k lies inside the session: boundaries k and k + 1
+    scratch = np.empty(low.shape[1:])
+    for k in range(low.shape[0] - 2, -1, -1):
+        both, low_k, low_next, e_max_k = both_by_slot[k], low[k], low[k + 1], e_max[k]
+        np.subtract(low_next, step_kwh, out=scratch)
+        np.maximum(low_k, scratch, out=scratch)
+        np.minimum(scratch, e_max_k, out=low_k, where=both)  # the ramp, capped at e_max
+        # fmax: outside `both` one side is NaN and the forced step is 0.
+        forced_kwh = np.fmax(low_next - low_k, 0.0)
         forced_kw = forced_kwh.sum(axis=-1) / (eta_charge * dt_h)
-        excess_kw = forced_kw - np.maximum(headroom_kw[..., k], 0.0)
-        fraction = np.divide(excess_kw, forced_kw, out=np.zeros_like(forced_kw), where=(excess_kw > 0) & (forced_kw > 0))
-        raised = low[..., k] + fraction[..., None] * forced_kwh
-        low[..., k] = np.where(both, np.minimum(raised, e_max_kwh[..., k]), low[..., k])
-    return low
+        over = forced_kw > headroom_kw[k]  # the excess forced_kw - headroom is > 0 (exactly when this holds)
+        if over.any():  # otherwise the raise adds 0 to energies already capped at e_max
+            excess_kw = forced_kw - headroom_kw[k]
+            fraction = np.divide(excess_kw, forced_kw, out=np.zeros_like(forced_kw), where=over & (forced_kw > 0))
+            np.multiply(fraction[..., None], forced_kwh, out=scratch)
+            np.add(low_k, scratch, out=scratch)
+            np.minimum(scratch, e_max_k, out=low_k, where=both)
+
+
+def safety_envelopes_by_boundary_kwh(fleet, time, exogenous_load_kw, transformer_limit_kw: float,
+                                     eta_charge: float, eta_discharge: float) -> tuple[np.ndarray, np.ndarray]:
+    """safety_envelopes_kwh boundary-major: (e_min, e_max) each (K+1, ..., N), the layout the env
+    reads slot by slot."""
+    e_min, e_max = _energy_envelopes_by_boundary_kwh(fleet, time, eta_charge, eta_discharge)
+    headroom_kw = transformer_limit_kw - np.moveaxis(np.asarray(exogenous_load_kw, dtype=float), -1, 0)
+    _raise_lower_by_boundary(e_min, e_max, fleet.p_charge_max_kw, headroom_kw, eta_charge, time.slot_hours)
+    return e_min, e_max
 
 
 def safety_envelopes_kwh(fleet, time, exogenous_load_kw, transformer_limit_kw: float,
@@ -138,6 +221,6 @@ def safety_envelopes_kwh(fleet, time, exogenous_load_kw, transformer_limit_kw: f
     """The envelopes the online safety layer enforces (env.py, the graph's allocators): the energy
     envelopes with the lower bound raised by grid_aware_lower_envelope_kwh against the headroom
     transformer_limit_kw - exogenous_load_kw. Fleet arrays (..., N), exogenous_load_kw (..., K)."""
-    e_min, e_max = energy_envelopes_kwh(fleet, time, eta_charge, eta_discharge)
-    headroom_kw = transformer_limit_kw - np.asarray(exogenous_load_kw, dtype=float)
-    return grid_aware_lower_envelope_kwh(e_min, e_max, fleet.p_charge_max_kw, headroom_kw, eta_charge, time.slot_hours), e_max
+    e_min, e_max = safety_envelopes_by_boundary_kwh(fleet, time, exogenous_load_kw, transformer_limit_kw,
+                                                    eta_charge, eta_discharge)
+    return np.moveaxis(e_min, 0, -1).copy(), np.moveaxis(e_max, 0, -1).copy()

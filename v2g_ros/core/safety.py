@@ -65,36 +65,30 @@ def project_eva_power(
     """Nearest feasible EVA powers (B, G) for one slot; exogenous_load_kw (B,) is P_base - P_pv - P_wt."""
     proposed_kw = np.asarray(proposed_kw, dtype=float)
     finite = np.isfinite(proposed_kw)
-    zero_point = np.clip(0.0, eva_low_kw, eva_high_kw)
-    candidate = np.where(finite, proposed_kw, zero_point)
-    outside = ~finite | (candidate < eva_low_kw - tolerance_kw) | (candidate > eva_high_kw + tolerance_kw)
-    power = np.clip(candidate, eva_low_kw, eva_high_kw)
+    outside = (proposed_kw < eva_low_kw - tolerance_kw) | (proposed_kw > eva_high_kw + tolerance_kw)
+    if finite.all():
+        candidate = proposed_kw
+    else:
+        candidate = np.where(finite, proposed_kw, np.clip(0.0, eva_low_kw, eva_high_kw))
+        outside = ~finite | (candidate < eva_low_kw - tolerance_kw) | (candidate > eva_high_kw + tolerance_kw)
+    power = candidate.clip(eva_low_kw, eva_high_kw)
 
     load = exogenous_load_kw + power.sum(axis=-1)
-    excess_high = load - grid_max_kw  # > 0: reduce charging
-    excess_low = grid_min_kw - load  # > 0: reduce discharging
-    room_down = power - eva_low_kw
-    room_up = eva_high_kw - power
-    cut_down = excess_high > tolerance_kw
-    cut_up = excess_low > tolerance_kw
-    total_down = room_down.sum(axis=-1)
-    total_up = room_up.sum(axis=-1)
-    share_down = np.divide(room_down, total_down[:, None], out=np.zeros_like(power), where=total_down[:, None] > 0)
-    share_up = np.divide(room_up, total_up[:, None], out=np.zeros_like(power), where=total_up[:, None] > 0)
-    down = np.minimum(excess_high, total_down)[:, None] * share_down
-    up = np.minimum(excess_low, total_up)[:, None] * share_up
-    power = np.where(cut_down[:, None], power - down, power)
-    power = np.where(cut_up[:, None], power + up, power)
-    power = np.clip(power, eva_low_kw, eva_high_kw)
-
-    cut = (cut_down[:, None] & (room_down > tolerance_kw)) | (cut_up[:, None] & (room_up > tolerance_kw))
-    final_load = exogenous_load_kw + power.sum(axis=-1)
+    cut_down = load - grid_max_kw > tolerance_kw  # reduce charging
+    cut_up = grid_min_kw - load > tolerance_kw  # reduce discharging
+    if cut_down.any() or cut_up.any():
+        power, cut = _share_grid_cut(power, load, cut_down, cut_up, eva_low_kw, eva_high_kw, grid_min_kw, grid_max_kw,
+                                     tolerance_kw)
+        final_load = exogenous_load_kw + power.sum(axis=-1)
+    else:  # eq. (6) holds after the clip: nothing to cut (the cut step would leave power as it is)
+        cut = np.zeros(power.shape, dtype=bool)
+        final_load = load
     over = final_load > grid_max_kw + tolerance_kw
     under = final_load < grid_min_kw - tolerance_kw
     grid_infeasible = over | under
-    # Eq. (6) still broken: every EVA pushing the load past the bound shares the violation.
-    forced = (over[:, None] & (power > tolerance_kw)) | (under[:, None] & (power < -tolerance_kw))
-    cut = cut | forced
+    if grid_infeasible.any():
+        # Eq. (6) still broken: every EVA pushing the load past the bound shares the violation.
+        cut = cut | (over[:, None] & (power > tolerance_kw)) | (under[:, None] & (power < -tolerance_kw))
     violation = outside | cut
     return Projection(
         power_kw=power,
@@ -104,3 +98,23 @@ def project_eva_power(
         cut_by_grid_limit=cut,
         grid_infeasible=grid_infeasible,
     )
+
+
+def _share_grid_cut(power, load, cut_down, cut_up, eva_low_kw, eva_high_kw, grid_min_kw, grid_max_kw, tolerance_kw):
+    """Take the eq. (6) excess from the EVAs in proportion to their room in the needed direction;
+    returns the new powers (B, G) and which EVAs were cut."""
+    excess_high = load - grid_max_kw
+    excess_low = grid_min_kw - load
+    room_down = power - eva_low_kw
+    room_up = eva_high_kw - power
+    total_down = room_down.sum(axis=-1)
+    total_up = room_up.sum(axis=-1)
+    share_down = np.divide(room_down, total_down[:, None], out=np.zeros_like(power), where=total_down[:, None] > 0)
+    share_up = np.divide(room_up, total_up[:, None], out=np.zeros_like(power), where=total_up[:, None] > 0)
+    down = np.minimum(excess_high, total_down)[:, None] * share_down
+    up = np.minimum(excess_low, total_up)[:, None] * share_up
+    power = np.where(cut_down[:, None], power - down, power)
+    power = np.where(cut_up[:, None], power + up, power)
+    power = np.clip(power, eva_low_kw, eva_high_kw)
+    cut = (cut_down[:, None] & (room_down > tolerance_kw)) | (cut_up[:, None] & (room_up > tolerance_kw))
+    return power, cut

@@ -20,13 +20,16 @@ Reading (documented in docs/pos.md):
 - Clipping at the SOP (eq. 24) and redistributing the residual over the unclipped EVs by raising
   their common fraction is the same as choosing one zeta for the monotone piecewise-linear total
   S(zeta) = sum_n min(p0_n + zeta r_n, high_n). We solve S(zeta) = setpoint exactly: sort the
-  breakpoints zeta_n = (high_n - p0_n) / r_n, find the segment, solve the linear equation there.
+  breakpoints zeta_n = (high_n - p0_n) / r_n, find the segment, solve the linear equation there and
+  keep zeta inside that segment (rounding in the remaining rate must not move it out).
 - Eq. 23's division by Q_n is a units slip: the EVA power is the sum of grid-side powers.
 - An infeasible setpoint gets the nearest feasible total (all EVs at high_n, or all at low_n) and
   tracking_error_kw = setpoint_kw - delivered_kw.
 
-Both entry points run the same padded (B, G, n_max) computation with sequential (cumsum) sums, so
-allocate_eva_power on one EVA's EVs equals that EVA's slice of allocate_grouped bit for bit.
+All entry points run the same padded (B, G, n_max) computation with sequential (cumsum) sums, so
+allocate_eva_power on one EVA's EVs equals that EVA's slice of allocate_grouped bit for bit, and
+allocate_grouped_from_intervals (the env's entry: it passes the per-EV intervals of
+envelopes.ev_power_intervals_kw it already computed for the safety layer) equals allocate_grouped.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from v2g_ros.core.envelopes import ev_power_bounds_kw
+from v2g_ros.core.envelopes import ev_power_intervals_kw
 
 # Breakpoint given to padding slots: above every real breakpoint (all lie in [0, 1]), so padding
 # sorts last and leaves every prefix sum of the real EVs unchanged.
@@ -63,8 +66,8 @@ class GroupedAllocation:
     power_kw: np.ndarray
     delivered_kw: np.ndarray
     tracking_error_kw: np.ndarray
-    feasible_low_kw: np.ndarray
-    feasible_high_kw: np.ndarray
+    feasible_low_kw: np.ndarray | None  # None when allocate_grouped_from_intervals was asked to skip them
+    feasible_high_kw: np.ndarray | None
     zeta: np.ndarray
     charging: np.ndarray  # bool
 
@@ -103,18 +106,27 @@ def allocate_eva_power(
     )
 
 
-@functools.lru_cache(maxsize=32)
-def _padded_layout(group_bytes: bytes, n_groups: int) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
-    """The padded (G, n_max) layout of group_index (cached per group_index and G).
+@dataclass(frozen=True)
+class _PaddedLayout:
+    """Where each EV sits in the padded (G, n_max) layout of one group_index (EVs of a group keep
+    their original order; padding slots come last in each row)."""
 
-    Returns (position (N,): flat slot of EV n; source (G * n_max,): the EV in each slot, N for
-    padding; n_max; padding (G, n_max) bool). EVs of a group keep their original order.
-    """
+    n_max: int
+    position: np.ndarray | None  # (N,) flat slot of EV n; None for one group (the layout is the identity)
+    source: np.ndarray | None  # (G * n_max,) the EV in each slot, N for padding
+    breakpoint_start: np.ndarray  # (G, n_max): 0 for EVs, _PADDING_BREAKPOINT for padding
+
+
+@functools.lru_cache(maxsize=32)
+def _padded_layout(group_bytes: bytes, n_groups: int) -> _PaddedLayout:
+    """The padded layout of group_index (cached per group_index and G); raises on a bad group_index."""
     group_index = np.frombuffer(group_bytes, dtype=np.int64)
     if group_index.min() < 0 or group_index.max() >= n_groups:
         raise ValueError(f"group_index must lie in [0, {n_groups}) for setpoint_kw with {n_groups} columns;"
                          f" got values in [{group_index.min()}, {group_index.max()}]")
     n_ev = group_index.size
+    if n_groups == 1:
+        return _PaddedLayout(n_ev, None, None, _read_only(np.zeros((1, n_ev))))
     counts = np.bincount(group_index, minlength=n_groups)
     n_max = int(counts.max())
     order = np.argsort(group_index, kind="stable")
@@ -124,9 +136,20 @@ def _padded_layout(group_bytes: bytes, n_groups: int) -> tuple[np.ndarray, np.nd
     source = np.full(n_groups * n_max, n_ev, dtype=np.int64)
     source[position] = np.arange(n_ev)
     padding = (source == n_ev).reshape(n_groups, n_max)
-    for array in (position, source, padding):
-        array.flags.writeable = False
-    return position, source, n_max, padding
+    return _PaddedLayout(n_max, _read_only(position), _read_only(source),
+                         _read_only(np.where(padding, _PADDING_BREAKPOINT, 0.0)))
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
+
+
+@functools.lru_cache(maxsize=32)
+def _row_offset(n_rows: int, n_max: int) -> np.ndarray:
+    """(n_rows, 1) start of each padded row in the flattened array: gathers along the last axis go
+    through flat indices and np.take (np.take_along_axis and fancy indexing cost more per call)."""
+    return _read_only((np.arange(n_rows) * n_max)[:, None])
 
 
 def allocate_grouped(
@@ -146,97 +169,134 @@ def allocate_grouped(
 
     Per-EV arrays may also be (N,) and are then broadcast over B. EVs not plugged in get 0 kW.
     """
+    setpoint_kw, group_index = _checked_setpoint(setpoint_kw), np.asarray(group_index, dtype=np.int64)
+    if group_index.shape[0] == 0:
+        return _no_evs(setpoint_kw)
+    layout = _padded_layout(group_index.tobytes(), setpoint_kw.shape[1])  # raises on a bad group_index
+    # The same envelope without SOP limits (rows 2-3) gives the power of the full energy headroom (eq. 18).
+    energy_kwh, e_min_next_kwh, e_max_next_kwh = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (
+        energy_kwh, e_min_next_kwh, e_max_next_kwh)))
+    intervals = ev_power_intervals_kw(energy_kwh, np.stack((e_min_next_kwh, e_max_next_kwh)), p_charge_max_kw,
+                                      p_discharge_max_kw, np.asarray(plugged) != 0, eta_charge, eta_discharge, dt_h)
+    return _allocate_padded(setpoint_kw, layout, intervals)
+
+
+def allocate_grouped_from_intervals(setpoint_kw: np.ndarray, group_index: np.ndarray, intervals_kw: np.ndarray,
+                                    feasible_sums: bool = True) -> GroupedAllocation:
+    """allocate_grouped when the caller already holds the slot's per-EV intervals:
+    intervals_kw (4, B, N) = envelopes.ev_power_intervals_kw(...) of the same arguments (the env
+    computes them for the safety layer anyway) with envelope_next_kwh = (e_min_next, e_max_next)
+    stacked. The result is allocate_grouped's bit for bit; with feasible_sums=False its
+    feasible_low_kw and feasible_high_kw are None (two sums a caller with its own EVA intervals skips)."""
+    setpoint_kw, group_index = _checked_setpoint(setpoint_kw), np.asarray(group_index, dtype=np.int64)
+    if group_index.shape[0] == 0:
+        return _no_evs(setpoint_kw)
+    return _allocate_padded(setpoint_kw, _padded_layout(group_index.tobytes(), setpoint_kw.shape[1]), intervals_kw,
+                            feasible_sums)
+
+
+def _checked_setpoint(setpoint_kw) -> np.ndarray:
     setpoint_kw = np.asarray(setpoint_kw, dtype=float)
-    group_index = np.asarray(group_index, dtype=np.int64)
     if setpoint_kw.ndim != 2:
         raise ValueError(f"setpoint_kw must have shape (B, G); got shape {setpoint_kw.shape}")
+    return setpoint_kw
+
+
+def _no_evs(setpoint_kw: np.ndarray) -> GroupedAllocation:
+    """As for an EVA without EVs in _allocate_padded: nothing delivered, zeta 1 unless the setpoint is 0."""
     n_days, n_groups = setpoint_kw.shape
-    n_ev = group_index.shape[0]
-    if n_ev == 0:  # as for an EVA without EVs below: nothing delivered, zeta 1 unless the setpoint is 0
+    zeros = np.zeros((n_days, n_groups))
+    return GroupedAllocation(np.zeros((n_days, 0)), zeros, setpoint_kw.copy(), zeros, zeros.copy(),
+                             np.where(setpoint_kw == 0, 0.0, 1.0), setpoint_kw >= 0)
+
+
+def _allocate_padded(setpoint_kw: np.ndarray, layout: _PaddedLayout, intervals_kw: np.ndarray,
+                     feasible_sums: bool = True) -> GroupedAllocation:
+    """The split on the padded (B, G, n_max) layout from the per-EV intervals (4, B, N) (or (4, N))."""
+    n_days, n_groups = setpoint_kw.shape
+    n_ev, n_max = intervals_kw.shape[-1], layout.n_max
+    if not setpoint_kw.any() and not intervals_kw.any() and not np.signbit(intervals_kw).any():
+        # No EV can move (all bounds +0, e.g. none plugged in) and none is asked to: the split below
+        # would give exactly these zeros.
         zeros = np.zeros((n_days, n_groups))
-        return GroupedAllocation(np.zeros((n_days, 0)), zeros, setpoint_kw.copy(), zeros, zeros.copy(),
-                                 np.where(setpoint_kw == 0, 0.0, 1.0), setpoint_kw >= 0)
-
-    # Padded layout (B, G, n_max): EV j of group g sits at [:, g, j] in its original order; padding
-    # slots are unplugged (bounds [0, 0]). All inputs are padded at once, by one gather of a block.
-    single_group = n_groups == 1  # the layout is then the per-EV array itself: no padding
-    if single_group:
-        if group_index.min() != 0 or group_index.max() != 0:
-            _padded_layout(group_index.tobytes(), n_groups)  # raises, naming the bad values
-        n_max, width = n_ev, n_ev
-    else:
-        position, source, n_max, padding = _padded_layout(group_index.tobytes(), n_groups)
-        width = n_ev + 1  # column n_ev: the padding EV (unplugged)
-    block = np.empty((6, n_days, width))
-    for row, values in enumerate((energy_kwh, e_min_next_kwh, e_max_next_kwh, plugged,
-                                  p_charge_max_kw, p_discharge_max_kw)):
-        block[row, :, :n_ev] = values
-    if not single_group:
+        return GroupedAllocation(np.zeros((n_days, n_ev)), zeros, setpoint_kw - zeros, zeros.copy(), zeros.copy(),
+                                 zeros.copy(), setpoint_kw >= 0)
+    # Rows: p0 = clip(0, low, high) (the zero-power point), low, high, envelope_low, envelope_high.
+    # Padding slots (column N of the source block) are unplugged: all five are 0.
+    width = n_ev if layout.source is None else n_ev + 1
+    block = np.empty((5, n_days, width))
+    low, high = intervals_kw[0], intervals_kw[1]
+    np.minimum(np.maximum(low, 0.0), high, out=block[0, :, :n_ev])
+    block[1:, :, :n_ev] = intervals_kw.reshape(4, -1, n_ev)  # (4, N) broadcasts over the days
+    if layout.source is not None:
         block[:, :, n_ev] = 0.0
-        block = block[:, :, source]
-    energy, e_min_next, e_max_next, plugged_values, p_charge_max, p_discharge_max = (
-        block.reshape(6, n_days, n_groups, n_max))
-    plugged_padded = plugged_values != 0.0
-    low, high = ev_power_bounds_kw(energy, e_min_next, e_max_next, p_charge_max, p_discharge_max,
-                                   plugged_padded, eta_charge, eta_discharge, dt_h)
-    # The same envelope without SOP limits gives the power of the full energy headroom (eq. 18).
-    envelope_low, envelope_high = ev_power_bounds_kw(energy, e_min_next, e_max_next, np.inf, np.inf,
-                                                     plugged_padded, eta_charge, eta_discharge, dt_h)
-    p0 = np.minimum(np.maximum(low, 0.0), high)  # clip(0, low, high)
+        block = block.take(layout.source, axis=2)  # take: several times faster than fancy indexing
+    padded = block.reshape(5, n_days, n_groups, n_max)
+    p0 = padded[0]
 
-    def group_sum(values: np.ndarray) -> np.ndarray:
-        # Sequential sum: trailing zero padding leaves it bit-identical to the unpadded sum.
-        return np.cumsum(values, axis=-1)[..., -1]
-
-    sum_p0, feasible_low, feasible_high = group_sum(p0), group_sum(low), group_sum(high)
+    # Sequential (cumsum) sums: trailing zero padding leaves them bit-identical to the unpadded sums.
+    if feasible_sums:
+        sum_p0, feasible_low, feasible_high = padded[:3].cumsum(axis=-1)[..., -1]
+    else:
+        sum_p0, feasible_low, feasible_high = p0.cumsum(axis=-1)[..., -1], None, None
     charging = setpoint_kw >= sum_p0
-    moving_up = charging[..., None]
+    sign = np.where(charging, 1.0, -1.0)
+    moving_up, sign_per_ev = charging[..., None], sign[..., None]
 
-    # Work in the direction of motion: q = +p when charging, -p when discharging, so every EV
-    # moves up from q0 along q0 + zeta * rate until it stops at its far bound.
-    q0 = np.where(moving_up, p0, -p0)
-    far = np.where(moving_up, high, -low)
-    span = far - q0  # >= 0
-    rate = np.maximum(np.where(moving_up, envelope_high, -envelope_low) - q0, 0.0)
-    # rate >= span always (the envelope bound lies beyond the SOP-capped one); span == 0 where rate == 0.
-    # Padding slots get a breakpoint above every real one (all lie in [0, 1]): they sort last and
-    # leave every prefix sum of the real EVs unchanged.
-    breakpoint = np.zeros_like(span)
-    if not single_group:
-        breakpoint[:, padding] = _PADDING_BREAKPOINT
+    # Work in the direction of motion: q = +p when charging, -p when discharging, so every EV moves up
+    # from q0 along q0 + zeta * rate until it stops at its far bound (row 0; row 1: the envelope's).
+    q0 = sign_per_ev * p0
+    far_bounds = np.where(moving_up, padded[2::2], padded[1::2])
+    far_bounds *= sign_per_ev
+    far = far_bounds[0]
+    # work rows: span = far - q0 >= 0, rate >= span (the envelope bound lies beyond the SOP-capped one;
+    # span == 0 where rate == 0) and the breakpoint zeta_n = span / rate. Padding slots keep a
+    # breakpoint above every real one (all lie in [0, 1]): they sort last and leave every prefix sum
+    # of the real EVs unchanged.
+    work = np.empty((3, n_days, n_groups, n_max))
+    np.subtract(far_bounds, q0, out=work[:2])
+    span, rate, breakpoint = work
+    np.maximum(rate, 0.0, out=rate)
+    breakpoint[...] = layout.breakpoint_start
     np.divide(span, rate, out=breakpoint, where=rate > 0)
 
-    # Gathers along the last axis through flat indices (np.take_along_axis costs more per call).
-    row_offset = (np.arange(n_days * n_groups) * n_max).reshape(n_days, n_groups, 1)
-    flat_rows = n_days * n_groups > 1
-
-    def gather(values: np.ndarray, index: np.ndarray) -> np.ndarray:
-        return values.reshape(-1)[index + row_offset if flat_rows else index]
-
-    by_breakpoint = np.argsort(breakpoint, axis=-1, kind="stable")
-    t_sorted = gather(breakpoint, by_breakpoint)
-    span_cum = np.cumsum(gather(span, by_breakpoint), axis=-1)
-    rate_cum = np.cumsum(gather(rate, by_breakpoint), axis=-1)
+    row_offset = _row_offset(n_days * n_groups, n_max).reshape(n_days, n_groups, 1)
+    by_breakpoint = breakpoint.argsort(axis=-1, kind="stable") + row_offset
+    work_sorted = work.reshape(3, -1).take(by_breakpoint, axis=1)
+    t_sorted = work_sorted[2]
+    # Prefix sums in breakpoint order with a leading 0: cumulative[..., i] sums the first i EVs.
+    cumulative = np.empty((2, n_days, n_groups, n_max + 1))
+    cumulative[..., 0] = 0.0
+    work_sorted[:2].cumsum(axis=-1, out=cumulative[..., 1:])
+    span_cum, rate_cum = cumulative[..., 1:]
     rate_total = rate_cum[..., -1:]
     # Total motion once the first i+1 EVs (in breakpoint order) have stopped, at zeta = t_sorted[i].
     motion_at_breakpoint = span_cum + t_sorted * (rate_total - rate_cum)
 
-    target = np.where(charging, 1.0, -1.0) * (setpoint_kw - sum_p0)  # >= 0
+    target = sign * (setpoint_kw - sum_p0)  # >= 0
     reached = motion_at_breakpoint >= target[..., None]
     reachable = reached.any(axis=-1)
-    first = np.argmax(reached, axis=-1)[..., None]
-    previous = np.maximum(first - 1, 0)
-    stopped_span = np.where(first > 0, gather(span_cum, previous), 0.0)[..., 0]
-    moving_rate = np.where(first > 0, rate_total - gather(rate_cum, previous), rate_total)[..., 0]
+    # The first EVs (in breakpoint order) before the segment where the total reaches the target have stopped.
+    first = reached.argmax(axis=-1)
+    stopped_span, stopped_rate = cumulative.reshape(2, -1).take(
+        first + _row_offset(n_days * n_groups, n_max + 1).reshape(n_days, n_groups), axis=1)
+    moving_rate = rate_total[..., 0] - stopped_rate
     zeta = np.divide(target - stopped_span, moving_rate, out=np.zeros_like(target), where=moving_rate > 0)
+    # zeta lies in its segment [t_(first-1), t_first] of breakpoints (0 below the first). The clamp holds
+    # it there where moving_rate cancels (a remaining rate ulps small beside a large total comes out 0,
+    # which gave zeta 0 and left the stopped EVs at p0).
+    flat_first = first + row_offset[..., 0]
+    segment_low = np.where(first > 0, t_sorted.reshape(-1).take(np.maximum(flat_first - 1, 0)), 0.0)
+    zeta = np.minimum(np.maximum(zeta, segment_low), t_sorted.reshape(-1).take(flat_first))
     zeta = np.where(reachable, np.minimum(np.maximum(zeta, 0.0), 1.0), 1.0)
 
     q = np.minimum(q0 + zeta[..., None] * rate, far)
-    q = np.where(reachable[..., None], q, far)  # infeasible: every EV at its far bound
-    power_padded = np.where(moving_up, q, -q)
-    delivered = group_sum(power_padded)
+    if not reachable.all():
+        q = np.where(reachable[..., None], q, far)  # infeasible: every EV at its far bound
+    power_padded = sign_per_ev * q
+    delivered = power_padded.cumsum(axis=-1)[..., -1]
 
-    power = power_padded[:, 0, :] if single_group else power_padded.reshape(n_days, -1)[:, position]
+    power = power_padded[:, 0, :] if layout.position is None else power_padded.reshape(n_days, -1).take(layout.position, axis=1)
     return GroupedAllocation(
         power_kw=power,
         delivered_kw=delivered,
@@ -246,3 +306,4 @@ def allocate_grouped(
         zeta=zeta,
         charging=charging,
     )
+

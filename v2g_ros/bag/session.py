@@ -1,0 +1,183 @@
+"""`v2g bringup` beyond one plain day: several days in sequence, recording, training over topics.
+
+- ``--days N``: N days one after the other, each a fresh graph (every node process restarts: the
+  nodes hold one day's sessions), on one ROS domain, logs in ``LOG_DIR/day_NNN/``. Day d uses
+  seed + d, or with ``--train`` the seed `v2g train` gives day d (below).
+- ``--record BAG``: the recorder node starts before the first day's graph (bringup waits until it
+  runs), records every v2g_interfaces topic of every day, the trainer's included, and is stopped
+  with SIGINT after the last day, which closes the bag.
+- ``--train``: a trainer node (v2g_ros.bag.trainer_node) starts first; the eva_agent nodes run with
+  parameter trainer:=true (v2g_ros.graph.agent_node) and ``min_policy_version`` = d on day d, so
+  day d acts with the policy the trainer published after learning from days 0..d-1. The scenario
+  of day d is the one V2GVecEnv.reset(cfg.day_seed(d)) samples for this graph's row b of B
+  parallel days (``--n-graphs`` B, ``--graph-index`` b): the days `v2g train` trains on. bringup
+  waits for the agents to hand over their last transitions before it stops a day, and at the end
+  for the trainer to publish the final version. With ``--external-trainer`` it starts none: B
+  bringups (``--graph-id``, ``--n-graphs`` B, ``--graph-index`` b each) share one trainer node
+  started by hand with all B graph ids.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from v2g_ros.commands import bringup
+
+RECORDER_READY = "recording into"  # the recorder's log line once its node runs (v2g_ros.bag.recorder)
+HELPER_START_TIMEOUT_S = 120.0
+AGENT_HANDOVER_TIMEOUT_S = 30.0  # after the DSO's day end: the agents' last transitions and acks
+TRAINER_FINISH_TIMEOUT_S = 300.0  # after the last day: the last update (CPU-bound on a busy machine)
+
+
+def training_day_seed(train_config, day: int, n_graphs: int, graph_index: int) -> int:
+    """The scenario seed of row graph_index on training day ``day``, as core env.V2GVecEnv.reset draws it."""
+    rng = np.random.default_rng(train_config.day_seed(day))
+    return int(rng.integers(0, 2**63 - 1, size=n_graphs)[graph_index])
+
+
+def _helper(name: str, module: str, options: list[str], log_dir: Path) -> bringup.NodeProcess:
+    return bringup.NodeProcess(name, [sys.executable, "-m", module, *options], log_dir / f"{name}.log")
+
+
+def _wait_for_line(process: bringup.NodeProcess, needle: str, timeout_s: float) -> str | None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if process.process.poll() is not None:
+            return f"{process.name} exited with {process.process.returncode} (log: {process.log_path})"
+        if process.log_path.is_file() and needle in process.log_path.read_text(errors="replace"):
+            return None
+        time.sleep(0.2)
+    return f"{process.name} did not start within {timeout_s} s (log: {process.log_path})"
+
+
+def _wait_for_exit(processes: list[bringup.NodeProcess], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and any(p.process.poll() is None for p in processes):
+        time.sleep(0.2)
+
+
+def _add_ros_parameters(process: bringup.NodeProcess, values: dict) -> None:
+    """Append -p overrides to a graph node's command line (it ends in its --ros-args section)."""
+    for name, value in values.items():
+        text = ("true" if value else "false") if isinstance(value, bool) else str(value)
+        process.argv += ["-p", f"{name}:={text}"]
+
+
+def _failed(processes: list[bringup.NodeProcess]) -> list[bringup.NodeProcess]:
+    return [p for p in processes if p.process is not None and p.process.returncode not in (0, None)
+            and p.process.returncode not in (-signal.SIGINT, -signal.SIGTERM)]
+
+
+def option_problem(args: argparse.Namespace) -> str | None:
+    if args.days < 1:
+        return f"--days {args.days}: must be at least 1"
+    if args.n_graphs < 1 or not 0 <= args.graph_index < args.n_graphs:
+        return f"--graph-index {args.graph_index} with --n-graphs {args.n_graphs}: need 0 <= graph index < n graphs"
+    if not args.train and (args.external_trainer or args.trainer_bag or args.train_config):
+        return "--external-trainer, --trainer-bag and --train-config belong to --train"
+    return None
+
+
+def run_session(args: argparse.Namespace) -> int:
+    from v2g_ros.core.config import load_config
+    from v2g_ros.core.env import GLOBAL_FIXED_DIM, GLOBAL_PER_AGENT
+
+    problem = option_problem(args)
+    if problem:
+        print(f"v2g bringup: {problem}", file=sys.stderr)
+        return 2
+    log_dir = Path(args.log_dir) if args.log_dir else Path(tempfile.mkdtemp(prefix="v2g_bringup_"))
+    log_dir.mkdir(parents=True, exist_ok=True)
+    config = load_config(args.config or None)
+    env = bringup.graph_environment(args.domain_id)
+    helpers: list[bringup.NodeProcess] = []
+    train_config = None
+    error = None
+    print(f"v2g bringup: {args.days} day(s){', training over topics' if args.train else ''}"
+          f"{f', recording into {args.record}' if args.record else ''}, ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, "
+          f"logs in {log_dir}", flush=True)
+    started = time.monotonic()
+    results = []
+    try:
+        if args.record:
+            if Path(args.record).exists():
+                raise FileExistsError(f"--record {args.record}: exists; the recorder never overwrites a bag")
+            recorder = _helper("recorder", "v2g_ros.nodes.recorder", ["-o", str(Path(args.record).resolve())], log_dir)
+            helpers.append(recorder)
+            bringup.start([recorder], env)
+            error = _wait_for_line(recorder, RECORDER_READY, HELPER_START_TIMEOUT_S)
+        if args.train:
+            from v2g_ros.rl.config import load_train_config
+
+            train_config = load_train_config(args.train_config or None)
+        if args.train and not args.external_trainer and error is None:
+            state_dim = GLOBAL_FIXED_DIM + GLOBAL_PER_AGENT * config.n_eva
+            options = ["--graph-ids", args.graph_id, "--state-dim", str(state_dim), "--n-agents", str(config.n_eva),
+                       "--n-slots", str(config.time.n_slots), "--episodes", str(args.days)]
+            options += ["--train-config", str(Path(args.train_config).resolve())] if args.train_config else []
+            options += ["--bag", str(Path(args.trainer_bag).resolve())] if args.trainer_bag else []
+            trainer = _helper("trainer", "v2g_ros.nodes.trainer", options, log_dir)
+            helpers.append(trainer)
+            bringup.start([trainer], env)
+        first_seed = args.seed if args.seed >= 0 else config.seed
+        for day in range(args.days if error is None else 0):
+            seed = (training_day_seed(train_config, day, args.n_graphs, args.graph_index) if args.train
+                    else first_seed + day)
+            day_dir = log_dir / f"day_{day:03d}" if args.days > 1 else log_dir
+            day_args = argparse.Namespace(**{**vars(args), "seed": seed})
+            n_eva = bringup.prepare(day_args, day_dir)
+            processes = bringup.graph_processes(day_args, n_eva, day_dir)
+            agents = [p for p in processes if p.name.startswith("eva_agent_")]
+            _add_ros_parameters(next(p for p in processes if p.name == "dso_grid"), {"day": day})
+            if args.train:
+                for agent in agents:
+                    _add_ros_parameters(agent, {
+                        "trainer": True, "graph_id": args.graph_id, "train_seed": train_config.seed,
+                        "n_graphs": args.n_graphs, "graph_index": args.graph_index, "min_policy_version": day,
+                        "reward_scale": float(config.reward.scale)})
+            try:
+                bringup.start(processes, env)
+                error = bringup.wait_for_day(processes, args.day_timeout_s)
+                if error is None and args.train:
+                    _wait_for_exit(agents, AGENT_HANDOVER_TIMEOUT_S)
+            finally:
+                bringup.stop(processes, args.shutdown_timeout_s)
+            failed = _failed(processes)
+            result_path = day_dir / "dso_result.json"
+            if error is None and not result_path.is_file():
+                error = f"day {day}: dso_grid finished without writing its result"
+            if error is None:
+                indices = json.loads(result_path.read_text())
+                results.append(indices)
+                print(f"day {day} (seed {seed}):", flush=True)
+                print(json.dumps(indices, indent=1) if args.json else bringup.format_indices(indices), flush=True)
+            for p in failed:
+                print(f"node {p.name} failed with exit code {p.process.returncode}; log: {p.log_path}",
+                      file=sys.stderr)
+            if error or failed:
+                error = error or f"day {day}: {len(failed)} node(s) failed"
+                break
+        if args.train and error is None:
+            _wait_for_exit([p for p in helpers if p.name == "trainer"], TRAINER_FINISH_TIMEOUT_S)
+    except KeyboardInterrupt:
+        error = "interrupted (Ctrl-C)"
+    except FileExistsError as problem:
+        error = str(problem)
+    finally:
+        bringup.stop(helpers, args.shutdown_timeout_s)  # SIGINT first: the recorder closes its bag
+    failed = _failed(helpers)
+    for p in failed:
+        print(f"{p.name} failed with exit code {p.process.returncode}; log: {p.log_path}", file=sys.stderr)
+    if error is None:
+        print(f"{len(results)} day(s) completed in {time.monotonic() - started:.1f} s")
+    else:
+        print(f"v2g bringup: {error}", file=sys.stderr)
+    return 1 if (error or failed) else 0
