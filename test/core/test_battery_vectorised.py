@@ -214,3 +214,63 @@ def test_sop_limits_equal_the_reference_bit_for_bit():
         mine = sop_limits_kw(soc, capacity, PARAMS, horizon_h, soc_min, soc_max)
         reference = reference_sop_limits_kw(soc, capacity, PARAMS, horizon_h, soc_min, soc_max)
         assert all(np.array_equal(a, b) for a, b in zip(mine, reference))
+
+
+def reference_mean_c_rates(soc_trajectory, dt_h, reference):
+    c_rate = np.diff(soc_trajectory, axis=1) / dt_h
+    c_rate[np.isnan(c_rate)] = 0.0
+    return reference_mean_c_rate(c_rate, reference), reference_mean_c_rate(-c_rate, reference)
+
+
+@pytest.mark.parametrize("n_points", [0, 1, 2, 3, 8, 9, 17, 21, 40, 130])
+def test_mean_c_rates_equal_the_diff_formula_bit_for_bit(n_points):
+    from v2g_ros.core.battery import _mean_c_rates
+
+    rng = np.random.default_rng(n_points)
+    soc = random_days(rng, 50, n_points) if n_points else np.empty((50, 0))
+    for dt_h in (1.0, 0.25, 1.0 / 3.0):
+        mine = _mean_c_rates(soc, dt_h, 0.5)
+        expected = reference_mean_c_rates(soc, dt_h, 0.5) if n_points else (np.full(50, 0.5), np.full(50, 0.5))
+        assert all(np.array_equal(a, b) for a, b in zip(mine, expected))
+    # a non-contiguous trajectory (a column slice) gives the same
+    if n_points > 2:
+        assert all(np.array_equal(a, b) for a, b in zip(_mean_c_rates(soc[:, 1:], 1.0, 0.5),
+                                                        reference_mean_c_rates(soc[:, 1:], 1.0, 0.5)))
+
+
+def test_ocv_lookup_equals_np_interp_and_the_segment_slope_everywhere():
+    from v2g_ros.core.battery import _ocv_and_resistance, ocv_slope_v
+
+    rng = np.random.default_rng(8)
+    table = np.asarray(PARAMS.ocv_soc)
+    soc = np.concatenate([rng.uniform(-0.2, 1.2, 20000), table, np.nextafter(table, 2.0), np.nextafter(table, -1.0),
+                          [np.nan, np.inf, -np.inf, -0.0]])
+    flat_top = BatteryParams.from_dict({"ocv_soc": [0.0, 0.5, 1.0], "ocv_voltage_v": [3.0, 3.3, 3.3]})
+    for params in (PARAMS, flat_top):
+        for horizon_h in (1.0, 0.25):
+            uoc_v, resistance_ohm = _ocv_and_resistance(soc, params, horizon_h)
+            assert np.array_equal(uoc_v, np.interp(soc, params.ocv_soc, params.ocv_voltage_v), equal_nan=True)
+            expected = params.cell_r0_ohm + horizon_h / params.cell_capacity_ah * ocv_slope_v(soc, params)
+            assert np.array_equal(resistance_ohm, expected)
+    scalar_uoc, _ = _ocv_and_resistance(np.asarray(0.5), PARAMS, 1.0)
+    assert scalar_uoc == np.interp(0.5, PARAMS.ocv_soc, PARAMS.ocv_voltage_v)
+
+
+def test_sop_outside_the_table_and_nan_equal_the_reference():
+    soc = np.array([-0.3, -0.0, 1.0, 1.4, np.nan, np.inf, -np.inf, 0.5])
+    with np.errstate(invalid="ignore"):
+        mine = sop_limits_kw(soc, 24.0, PARAMS, 1.0, 0.2, 0.9)
+        reference = reference_sop_limits_kw(soc, 24.0, PARAMS, 1.0, 0.2, 0.9)
+    assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(mine, reference))
+
+
+def test_trajectory_check_skips_nan_and_infinite_values_but_rejects_finite_ones_outside_0_1():
+    state = initial_aging_state(2, PARAMS)
+    ok = np.array([[np.nan, 0.5, np.inf], [0.2, np.nan, 0.9]])
+    with np.errstate(invalid="ignore"):
+        age_over_trajectory(ok, state, PARAMS)  # as before: only finite values are checked
+    for bad_value in (-0.1, 1.0 + 1e-12):
+        bad = ok.copy()
+        bad[1, 1] = bad_value
+        with pytest.raises(ValueError, match=r"must lie in \[0, 1\]"):
+            age_over_trajectory(bad, state, PARAMS)

@@ -27,7 +27,8 @@ ageing factor eps, a damage fraction built from the cycle life M = H (DOD/100)^-
 I_ch^-gamma2. We count the cycles with rainflow (ASTM E1049, the 4-point form so that cycle history
 carries across days exactly) instead of the paper's DOD-sequence recursion (which adds nothing for a
 constant DOD sequence), and accumulate Miner damage 1/M per full cycle: w += M1 / M per cycle.
-All EVs are counted at once (rainflow_rows: a loop over time with numpy over the EVs), with results
+All EVs are counted at once (rainflow_rows: the reversals of every row first, in one loop over time
+with numpy over the EVs, then the stacks, the j-th reversal of every row at once), with results
 bit-identical to the rainflow package's reversals followed by count_full_cycles per EV.
 The SOC window of the Saxena formula is the w-weighted mean of the counted cycles' mean SOC and
 swing, starting from the paper's initial window [0.2, 0.8] at w = 50 (SOH 97.4596).
@@ -168,6 +169,41 @@ def ocv_slope_v(soc: np.ndarray, params: BatteryParams) -> np.ndarray:
     return slopes[segment]
 
 
+@functools.lru_cache(maxsize=8)
+def _ocv_by_insertion_index(ocv_soc: tuple[float, ...], ocv_voltage_v: tuple[float, ...]) -> tuple[np.ndarray, ...]:
+    """The OCV table indexed by i = np.searchsorted(table SOC, soc, side="right") (0 to n), built once.
+
+    (table SOC, segment start SOC, segment start voltage, interpolation slope, segment slope): with
+    them U_oc = slope_i (soc - soc_i) + U_i is bit for bit np.interp (whose formula it is; 0 slope
+    below and above the table, where np.interp returns the end values), and the segment slope is
+    ocv_slope_v's (the first / last segment outside the table). One search serves both.
+    """
+    table_soc, table_voltage, slopes = _ocv_table(ocv_soc, ocv_voltage_v)
+    start_soc = np.concatenate([table_soc[:1], table_soc[:-1], table_soc[-1:]])
+    start_voltage = np.concatenate([table_voltage[:1], table_voltage[:-1], table_voltage[-1:]])
+    interpolation_slope = np.concatenate([[0.0], slopes, [0.0]])
+    segment_slope = np.concatenate([slopes[:1], slopes, slopes[-1:]])
+    arrays = (table_soc, start_soc, start_voltage, interpolation_slope, segment_slope)
+    for array in arrays:
+        array.flags.writeable = False
+    return arrays
+
+
+def _ocv_and_resistance(soc: np.ndarray, params: BatteryParams, horizon_h: float) -> tuple[np.ndarray, np.ndarray]:
+    """U_oc(SOC) (= open_circuit_voltage_v) and the SOP resistance R0 + horizon_h / Q dU_oc/dSOC
+    (with ocv_slope_v's slope), from one table search; the resistance per table segment is computed
+    on the table (the same operations per value as on the SOC array) and then looked up."""
+    table_soc, start_soc, start_voltage, interpolation_slope, segment_slope = _ocv_by_insertion_index(
+        params.ocv_soc, params.ocv_voltage_v)
+    at = np.searchsorted(table_soc, soc, side="right")
+    # Clipping to the table changes no SOC inside it; outside, the slope is 0 and an infinite SOC
+    # would otherwise give 0 * inf = NaN where np.interp gives the end voltage.
+    inside = np.minimum(np.maximum(soc, table_soc[0]), table_soc[-1])
+    uoc_v = interpolation_slope.take(at) * (inside - start_soc.take(at)) + start_voltage.take(at)
+    resistance_ohm = (params.cell_r0_ohm + horizon_h / params.cell_capacity_ah * segment_slope).take(at)
+    return uoc_v, resistance_ohm
+
+
 def parallel_strings(capacity_kwh: np.ndarray, params: BatteryParams) -> np.ndarray:
     """Non-integer number of parallel strings that makes the 39s pack hold capacity_kwh."""
     cell_kwh = params.cell_nominal_voltage_v * params.cell_capacity_ah / 1000.0
@@ -186,8 +222,7 @@ def _sop_limits_a(soc: np.ndarray, params: BatteryParams, horizon_h: float, soc_
     q_ah = params.cell_capacity_ah
     soc_limit = (np.maximum(q_ah * (soc - soc_min) / horizon_h, 0.0),
                  np.maximum(q_ah * (soc_max - soc) / horizon_h, 0.0))
-    uoc_v = open_circuit_voltage_v(soc, params)
-    resistance_ohm = params.cell_r0_ohm + horizon_h / q_ah * ocv_slope_v(soc, params)
+    uoc_v, resistance_ohm = _ocv_and_resistance(soc, params, horizon_h)
     # The paper's |.| would allow charging when U_oc is already above U_max: clip at 0 instead.
     voltage_limit = (np.maximum((uoc_v - params.cell_voltage_min_v) / resistance_ohm, 0.0),
                      np.maximum((params.cell_voltage_max_v - uoc_v) / resistance_ohm, 0.0))
@@ -322,76 +357,132 @@ def count_full_cycles(reversal_points: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return np.asarray(ranges), np.asarray(means), np.asarray(stack)
 
 
+def _reversals_by_slot(series: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every row's rainflow reversals (rainflow 3.2's reversals on the row's non-NaN values), slot-major.
+
+    Returns (reversals (C, N), counts (N,)): row n's reversals are reversals[:counts[n], n]. One pass
+    over the C columns with numpy over the rows (columns of N values stay in cache): a run of equal
+    values counts once; a value is a reversal when the slopes before and after it have opposite
+    signs; the first value, and the last one of three or more, count too.
+    """
+    n_rows, n_cols = series.shape
+    reversals = np.empty((n_cols, n_rows))
+    flat = reversals.reshape(-1)
+    present = ~np.isnan(series)
+    n_present = np.count_nonzero(present, axis=1)
+    # rainflow's x: the last value that differed from its predecessor, starting at the row's first
+    # value (a reversal by rule); d_last: x minus the value before it (NaN: none yet)
+    current = series[np.arange(n_rows), np.argmax(present, axis=1)] if n_cols else np.full(n_rows, np.nan)
+    reversals[:1] = current
+    counts = (n_present > 0).astype(np.int64)
+    slope = np.full(n_rows, np.nan)
+    for column in np.ascontiguousarray(series.T):
+        moved = (column == column) & (column != current)  # a value (not NaN) that is not a repeat
+        step = column - current
+        rows = np.flatnonzero(moved & (slope * step < 0))  # x turned out a reversal
+        if rows.size:
+            flat[counts[rows] * n_rows + rows] = current[rows]
+            counts[rows] += 1
+        np.copyto(current, column, where=moved)
+        np.copyto(slope, step, where=moved)
+    rows = np.flatnonzero(n_present >= 3)
+    if rows.size:  # rainflow's last value
+        flat[counts[rows] * n_rows + rows] = series[rows, n_cols - 1 - np.argmax(present[rows, ::-1], axis=1)]
+        counts[rows] += 1
+    return reversals, counts
+
+
 def rainflow_rows(series: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, ResidueRows]:
     """Full cycles and residue of every row of series (N, C), NaN entries skipped, all rows at once.
 
     Row n gives exactly what rainflow.reversals (rainflow 3.2) then count_full_cycles give on the
-    row's finite values. One pass over the C columns with numpy over the rows: rainflow's reversal
-    scan (a run of equal values counts once; a value is a reversal when the slopes before and after
-    it have opposite signs; the first value, and the last one of three or more, count too) feeds
-    each reversal as d to the row's stack, whose top three are a, b, c; b and c close a full cycle
-    when |b - c| <= |a - b| and |b - c| <= |c - d|, and the check repeats on the shortened stack.
-    Returns (cycle_row, ranges, means), each row's cycles in closing order, and the residue.
+    row's non-NaN values. The reversals of all rows come first (_reversals_by_slot); then each
+    row's stack takes them one by one, the j-th reversal of every row that has one at once. With
+    a, b, c the top three of a stack and d the new reversal, b and c close a full cycle when
+    |b - c| <= |a - b| and |b - c| <= |c - d|, and the check repeats on the shortened stack.
+    Returns (cycle_row, ranges, means) with each row's cycles in closing order (rows interleaved),
+    and the residue.
     """
-    n_rows, n_cols = series.shape
-    width = max(n_cols, 1)  # a row holds at most C reversals
-    stack = np.empty(n_rows * width)  # row n's stack is stack[n * width : n * width + depth[n]]
-    depth = np.zeros(n_rows, dtype=np.int64)
-    row_start = np.arange(n_rows) * width
-    below_top = np.array([-3, -2, -1])  # a, b, c: the top three of a stack
+    n_rows = series.shape[0]
+    reversals, counts = _reversals_by_slot(series)
+    order = np.argsort(-counts, kind="stable")  # longest first: the rows still taking reversals are a prefix
+    counts_sorted = counts[order]
+    longest = int(counts_sorted[0]) if n_rows else 0
+    # Stacks, slot-major in that row order: element i at slot 3 + i above three NaN slots, so a
+    # stack of fewer than three reads NaN for a, b or c and closes nothing.
+    stack = np.empty((3 + longest, n_rows))
+    stack[:3] = np.nan
+    np.take(reversals[:longest], order, axis=1, out=stack[3:])
+    flat = stack.reshape(-1)
+    depth = np.minimum(counts_sorted, 3)
+    taking = n_rows - np.cumsum(np.bincount(counts_sorted, minlength=longest + 1))  # rows with more than j reversals
     cycle_rows, ranges, means = [], [], []
+    if longest > 3:
+        # The top of each stack held as b, c, |a - b|, |b - c|: shifted on a push, re-read on a close.
+        n = taking[3]
+        b, c = stack[4, :n].copy(), stack[5, :n].copy()
+        ab, bc = np.abs(stack[3, :n] - b), np.abs(b - c)
+        column = np.arange(n)
+    for j in range(3, longest):
+        n = taking[j]
+        d = stack[3 + j, :n]  # the pushes below rewrite only its own values in place
+        cd = np.abs(c[:n] - d)
+        rows = np.flatnonzero((bc[:n] <= ab[:n]) & (bc[:n] <= cd))
+        while rows.size:
+            cycle_rows.append(rows)
+            ranges.append(bc[rows])
+            means.append(0.5 * (b[rows] + c[rows]))
+            depth[rows] -= 2
+            top = depth[rows] * n_rows + rows
+            new_a, new_b, new_c = flat[top], flat[top + n_rows], flat[top + 2 * n_rows]
+            ab[rows] = np.abs(new_a - new_b)
+            bc[rows] = inner = np.abs(new_b - new_c)
+            b[rows], c[rows] = new_b, new_c
+            cd[rows] = outer = np.abs(new_c - d[rows])
+            rows = rows[(inner <= ab[rows]) & (inner <= outer)]
+        flat[(depth[:n] + 3) * n_rows + column[:n]] = d
+        depth[:n] += 1
+        ab[:n] = bc[:n]
+        bc[:n] = cd
+        b[:n] = c[:n]
+        c[:n] = d
 
-    def push(rows: np.ndarray, points: np.ndarray) -> None:
-        deep = depth[rows] >= 3
-        waiting, d = rows[deep], points[deep]
-        while waiting.size:
-            a, b, c = stack[(row_start[waiting] + depth[waiting])[:, None] + below_top].T
-            inner = np.abs(b - c)
-            closes = (inner <= np.abs(a - b)) & (inner <= np.abs(c - d))
-            waiting, d = waiting[closes], d[closes]
-            cycle_rows.append(waiting)
-            ranges.append(inner[closes])
-            means.append(0.5 * (b[closes] + c[closes]))
-            depth[waiting] -= 2
-            deep = depth[waiting] >= 3
-            waiting, d = waiting[deep], d[deep]
-        stack[row_start[rows] + depth[rows]] = points
-        depth[rows] += 1
-
-    current = np.full(n_rows, np.nan)  # rainflow's x: the last value that differed from its predecessor
-    slope = np.full(n_rows, np.nan)  # its d_last = x minus the value before it (NaN: none yet)
-    for column in np.ascontiguousarray(series.T):
-        moved = (column == column) & (column != current)  # a finite value that is not a repeat
-        first = np.isnan(current)
-        step = column - current
-        emit = moved & (first | (slope * step < 0))  # the first value, or x turned out a reversal
-        if emit.any():
-            rows = np.flatnonzero(emit)
-            push(rows, np.where(first, column, current)[rows])
-        np.copyto(current, column, where=moved)
-        np.copyto(slope, step, where=moved)
-    finite = ~np.isnan(series)
-    rows = np.flatnonzero(np.count_nonzero(finite, axis=1) >= 3)
-    if rows.size:
-        push(rows, series[rows, n_cols - 1 - np.argmax(finite[rows, ::-1], axis=1)])  # rainflow's last value
-
+    rank = np.empty(n_rows, dtype=np.int64)
+    rank[order] = np.arange(n_rows)
     residue_width = int(depth.max(initial=0))
-    stack = stack.reshape(n_rows, width)[:, :residue_width]
-    open_values = np.where(np.arange(residue_width)[None, :] < depth[:, None], stack, np.nan)
+    open_values = np.where(np.arange(residue_width)[:, None] < depth, stack[3:3 + residue_width], np.nan)
 
     def joined(parts, dtype):
         return np.concatenate(parts) if parts else np.empty(0, dtype=dtype)
 
-    return (joined(cycle_rows, np.int64), joined(ranges, float), joined(means, float),
-            ResidueRows(open_values, depth))
+    return (order[joined(cycle_rows, np.int64)], joined(ranges, float), joined(means, float),
+            ResidueRows(open_values.T[rank], depth[rank]))
 
 
-def _mean_c_rate(rates: np.ndarray, reference: float) -> np.ndarray:
-    """Row-wise mean of the positive entries of rates; the reference C-rate where there is none."""
-    moving = rates > 0
-    positive = np.where(moving, rates, 0.0)
-    count = np.count_nonzero(moving, axis=-1)
-    return np.where(count > 0, positive.sum(axis=-1) / np.maximum(count, 1), reference)
+def _mean_c_rates(soc_trajectory: np.ndarray, dt_h: float, reference: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per row, the mean charging and the mean discharging C-rate (|dSOC/dt| over the steps that
+    move that way); the reference C-rate where there is none. NaN steps (unplugged) move neither way.
+
+    The steps are taken on the flattened trajectory (one fast 1-D pass; the step across two rows is
+    dropped) and summed along each row, so every row sum adds the same numbers in the same order as
+    a sum over np.diff(soc_trajectory, axis=1) would.
+    """
+    n_rows, n_points = soc_trajectory.shape
+    if n_rows * n_points == 0:
+        return np.full(n_rows, reference), np.full(n_rows, reference)
+    flat = np.ascontiguousarray(soc_trajectory).reshape(-1)
+    rate = np.empty(flat.size)
+    np.subtract(flat[1:], flat[:-1], out=rate[:-1])
+    rate[-1] = np.nan
+    rate /= dt_h
+    in_row = np.ones(n_points)
+    in_row[-1] = 0.0  # the last step of a row runs into the next row
+    means = []
+    for moving_rate in (np.fmax(rate, 0.0), np.fmax(-rate, 0.0)):  # fmax: NaN steps count as 0
+        count = (moving_rate > 0).astype(float).reshape(n_rows, n_points) @ in_row  # exact integer counts
+        total = moving_rate.reshape(n_rows, n_points)[:, :-1].sum(axis=-1)
+        means.append(np.where(count > 0, total / np.maximum(count, 1.0), reference))
+    return means[0], means[1]
 
 
 def age_over_trajectory(soc_trajectory, state: AgingState, params: BatteryParams, dt_h: float = 1.0) -> tuple[np.ndarray, AgingState]:
@@ -410,14 +501,15 @@ def age_over_trajectory(soc_trajectory, state: AgingState, params: BatteryParams
     if soc_trajectory.ndim != 2 or soc_trajectory.shape[0] != state.n_ev:
         raise ValueError(f"age_over_trajectory: soc_trajectory shape {soc_trajectory.shape} must be "
                          f"(N, T) with N = {state.n_ev} EVs of the ageing state")
-    finite = soc_trajectory[np.isfinite(soc_trajectory)]
-    if finite.size and (finite.min() < 0.0 or finite.max() > 1.0):
-        raise ValueError(f"age_over_trajectory: SOC values must lie in [0, 1], got [{finite.min()}, {finite.max()}]")
+    # fmin/fmax skip NaN in one pass; only when they leave [0, 1] are the finite values looked at
+    # (infinite entries are not checked, as before).
+    if soc_trajectory.size and not (np.fmin.reduce(soc_trajectory, axis=None) >= 0.0
+                                    and np.fmax.reduce(soc_trajectory, axis=None) <= 1.0):
+        finite = soc_trajectory[np.isfinite(soc_trajectory)]
+        if finite.size and (finite.min() < 0.0 or finite.max() > 1.0):
+            raise ValueError(f"age_over_trajectory: SOC values must lie in [0, 1], got [{finite.min()}, {finite.max()}]")
 
-    c_rate = np.diff(soc_trajectory, axis=1) / dt_h  # NaN next to unplugged slots, ignored below
-    c_rate[np.isnan(c_rate)] = 0.0
-    charge_rate = _mean_c_rate(c_rate, params.reference_c_rate)
-    discharge_rate = _mean_c_rate(-c_rate, params.reference_c_rate)
+    charge_rate, discharge_rate = _mean_c_rates(soc_trajectory, dt_h, params.reference_c_rate)
     current_factor = ((discharge_rate / params.reference_c_rate) ** params.discharge_rate_exponent_gamma1
                       * (charge_rate / params.reference_c_rate) ** params.charge_rate_exponent_gamma2)
     efc_per_depth = params.cycle_constant_m1 * current_factor / params.cycle_life_h
@@ -427,10 +519,14 @@ def age_over_trajectory(soc_trajectory, state: AgingState, params: BatteryParams
     series = np.concatenate([previous_residue.values, soc_trajectory], axis=1)
     closed_ev, closed_range, closed_mean, residue = rainflow_rows(series)
     # The residue read as half cycles, EV by EV in order (as bincount sums them).
-    open_pair = np.arange(residue.values.shape[1] - 1)[None, :] + 1 < residue.lengths[:, None]
-    open_ev = np.nonzero(open_pair)[0]
-    open_range = np.abs(np.diff(residue.values, axis=1))[open_pair]
-    open_mean = (0.5 * (residue.values[:, 1:] + residue.values[:, :-1]))[open_pair]
+    # Pairs of neighbours on the flattened residue (1-D passes); a row's last pair runs into the next row.
+    width = residue.values.shape[1]
+    open_pair = (np.arange(width)[None, :] + 1 < residue.lengths[:, None]).reshape(-1)[:-1]
+    flat_residue = residue.values.reshape(-1)
+    open_ev = np.flatnonzero(open_pair) // width
+    later, earlier = flat_residue[1:][open_pair], flat_residue[:-1][open_pair]
+    open_range = np.abs(later - earlier)
+    open_mean = 0.5 * (later + earlier)
 
     def efc_sums(ev, depth, mean, weight):
         efc = weight * efc_per_depth[ev] * depth**params.dod_exponent_kappa
