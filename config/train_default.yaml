@@ -15,6 +15,12 @@ hidden_sizes: [64, 64]
 # Initial exploration std exp(-0.5) = 0.61 of the half action range: the CleanRL/OmniSafe init is
 # log std 0 (std 1 = the whole range, which clips half the samples); -0.5 keeps most samples inside [-1, 1].
 log_std_init: -0.5
+# Floor of the learnable log std: exp(-3) = 0.05 of the half action range (about 25 kW per EVA at
+# night). Without it the trust-region steps drove the std from 0.61 to 0.02 in 500 episodes and to
+# 0.005 by 3500 (the shipped 2026-12-12 run), after which the mean could move only ~0.002 per update
+# and training stalled (docs/training.md, "Diagnosis"). Evaluation uses the mean action, so the floor
+# only keeps the training samples informative; null disables it. MACPO's policies only (BL5 below).
+min_log_std: -3.0
 obs_clip: 10.0          # normalised inputs clipped to +-10 std (SB3 VecNormalize default)
 
 gamma: 0.99             # paper Sec. IV-B
@@ -25,15 +31,22 @@ bootstrap_final_value: false
 
 # CPO (paper Sec. IV-B: cost limit 0.1; CG and line search 10 iterations, "step size 0.1").
 cost_limit: 0.1         # d, on the per-step average cost J_C (fraction of steps with a violation)
-max_kl: 0.1             # delta: the paper's "step size 0.1" read as the KL radius (docs/training.md)
+# delta, the KL radius. The paper gives no delta ("step size 0.1" is ambiguous); 0.01 is the TRPO /
+# HATRPO / OmniSafe CPO default (Schulman et al. 2015: 0.01). 0.1 (our first reading) moved each agent
+# by KL ~0.07 per 100-sample update: held-out DSO cost 491 after 3500 episodes, 366 with 0.01 after
+# 700 (docs/training.md, "Tuning runs").
+max_kl: 0.01
 cg_iterations: 10       # paper
 cg_damping: 0.1         # Fisher damping of the TRPO/HATRPO reference codes (Schulman et al. 2015 use 0.1)
 line_search_steps: 10   # paper
 line_search_backtrack: 0.8  # step fraction per backtrack (OmniSafe CPO default 0.8; 0.8^9 = 0.13)
 
-# Critics (paper: Adam, lr 5e-4, "several epochs"): 5 full-batch epochs as HATRPO's critic_epoch default.
+# Critics (paper: Adam, lr 5e-4, "several epochs"). 20 full-batch epochs on each 100-sample episode:
+# with HATRPO's default of 5 the reward critic explained only 30-60 % of the within-slot variance of
+# the returns (the part the advantages need), with 20 it explains 60-90 %, and the held-out DSO cost
+# after 700 episodes fell from 366 to 338 (docs/training.md, "Tuning runs").
 critic_lr: 5.0e-4
-critic_epochs: 5
+critic_epochs: 20
 
 # BL5 PPO (Schulman et al. 2017 / CleanRL continuous defaults: lr 3e-4, clip 0.2, 10 epochs,
 # grad-norm 0.5; 4 minibatches of the 100-sample episode batch).
@@ -46,6 +59,10 @@ ppo_max_grad_norm: 0.5
 # target_kl 0.01): without it the 40 minibatch steps per episode moved the policy by KL ~0.2 per
 # update and training oscillated (first BL5 run, docs/training.md).
 ppo_target_kl: 0.01
+# BL5's std floor: none (null), so `v2g train --algo ppo --seed 0 --episodes 2000` still reproduces the
+# shipped BL5. Measured on 100 held-out days (docs/training.md): BL5 without a floor scores DSO cost
+# 337.3 after 2000 episodes and 359.7 after 3500 (it degrades); with MACPO's floor (-3) 339.6 after 3500.
+ppo_min_log_std: null
 
 checkpoint_every: 500   # episodes between resumable checkpoints (training_state.pt)
 day_seed_offset: 1000000

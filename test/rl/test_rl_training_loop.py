@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from rl_toy_env import ToyVecEnv
@@ -60,6 +61,19 @@ def test_resume_continues_exactly(tmp_path, algo):
     assert len(resumed_log) == len(straight_log) == 7
     strip = lambda line: line.rsplit(",", 2)[0]  # drop the timing columns (rollout_s, update_s)
     assert [strip(x) for x in resumed_log] == [strip(x) for x in straight_log]
+
+
+def test_resume_keeps_an_older_log_without_the_newer_columns(tmp_path):
+    half = run(tmp_path, "half", algo="ppo", episodes=3)
+    log_path = half.out_dir / "train_log.csv"
+    old = pd.read_csv(log_path).drop(columns=["std_agent0"])  # a log written before std was logged
+    old.to_csv(log_path, index=False)
+    train(small_config(algo="ppo"), half.out_dir, env_factory=toy_factory, progress=False, make_figures=False,
+          resume=half.out_dir / "training_state.pt")
+    log = pd.read_csv(log_path)
+    assert list(log["episode"]) == list(range(6))
+    assert log["std_agent0"].iloc[:3].isna().all() and log["std_agent0"].iloc[3:].notna().all()
+    pd.testing.assert_frame_equal(log.iloc[:3][old.columns], old)
 
 
 def test_resume_refuses_a_changed_config(tmp_path):

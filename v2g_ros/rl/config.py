@@ -30,6 +30,7 @@ class TrainConfig:
     scenario_config: str | None = None  # None: the default scenario
     hidden_sizes: tuple[int, ...] = (64, 64)
     log_std_init: float = -0.5
+    min_log_std: float | None = None  # floor of the MACPO policies' learnable log std (None: unbounded)
     obs_clip: float = 10.0
     gamma: float = 0.99  # paper Sec. IV-B
     gae_lambda: float = 0.95  # paper Sec. IV-B
@@ -48,6 +49,7 @@ class TrainConfig:
     ppo_minibatches: int = 4
     ppo_max_grad_norm: float = 0.5
     ppo_target_kl: float = 0.01
+    ppo_min_log_std: float | None = None  # floor of BL5's log std (None: unbounded)
     checkpoint_every: int = 500
     day_seed_offset: int = 1_000_000
 
@@ -95,6 +97,14 @@ def train_config_from_dict(data: dict[str, Any], source: str = "<dict>") -> Trai
             _fail(source, key, values[key], "must lie in (0, 1]")
         elif key in values:
             values[key] = float(values[key])
+    for key in ("min_log_std", "ppo_min_log_std"):
+        if values.get(key) is not None:
+            floor = values[key]
+            if not isinstance(floor, (int, float)) or isinstance(floor, bool):
+                _fail(source, key, floor, "must be a number or null")
+            values[key] = float(floor)
+            if values[key] > float(values.get("log_std_init", TrainConfig.log_std_init)):
+                _fail(source, key, floor, "must not exceed log_std_init")
     for key in ("cost_limit", "cg_damping", "log_std_init"):
         if key in values:
             if not isinstance(values[key], (int, float)) or isinstance(values[key], bool):

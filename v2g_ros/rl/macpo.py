@@ -61,7 +61,7 @@ class MACPO(nn.Module):
         self.n_agents, self.obs_dim, self.state_dim, self.config = n_agents, obs_dim, state_dim, config
         hidden = config.hidden_sizes
         self.policies = nn.ModuleList(
-            [GaussianPolicy(obs_dim, 1, hidden, config.log_std_init) for _ in range(n_agents)]
+            [GaussianPolicy(obs_dim, 1, hidden, config.log_std_init, config.min_log_std) for _ in range(n_agents)]
         )
         self.value = ValueNet(state_dim, n_agents, hidden)
         self.cost_values = nn.ModuleList([ValueNet(state_dim, 1, hidden) for _ in range(n_agents)])
@@ -133,6 +133,8 @@ class MACPO(nn.Module):
             stats["steps_rescaled"] += float(update.rescaled)
             stats[f"kl_agent{agent}"] = update.kl
             stats[f"constraint_agent{agent}"] = update.constraint_value
+        for agent, policy in enumerate(self.policies):
+            stats[f"std_agent{agent}"] = float(policy.log_std.detach().exp().mean())  # exploration left
         stats["update_order"] = "-".join(str(int(a)) for a in order)
         stats.update(self._update_critics(states[:-1].reshape(n_samples, -1),
                                           torch.as_tensor(returns.reshape(n_samples, self.n_agents)),
@@ -168,6 +170,7 @@ class MACPO(nn.Module):
             for backtracks in range(cfg.line_search_steps):
                 fraction = cfg.line_search_backtrack**backtracks
                 set_flat_parameters(policy, theta_0 + fraction * step.direction.to(theta_0.dtype))
+                policy.project_log_std_()  # the trial point is the projected one (KL and surrogates measured there)
                 with torch.no_grad():
                     new_reward, new_cost = surrogates()
                     new_kl = float(gaussian_kl(old_mean, old_std, policy.distribution(obs)))

@@ -2,7 +2,9 @@
 
 - GaussianPolicy (one per agent): fully connected ReLU layers -> tanh mean in [-1, 1] (the paper's
   "sigmoid layer with bounded continuous actions within [-1, 1]": tanh(x) = 2 sigmoid(2x) - 1),
-  Gaussian exploration with a learnable, state-independent log standard deviation. Samples are
+  Gaussian exploration with a learnable, state-independent log standard deviation, optionally
+  bounded below (min_log_std: the trust-region steps otherwise shrink the std towards 0 long before
+  the mean has converged, docs/training.md "Exploration floor"). Samples are
   clipped to [-1, 1] when applied to the environment; the log-probability is that of the unclipped
   sample (the usual TRPO/PPO treatment of box actions).
 - CentralValue: V(s) on the environment's global state with one output per agent (the team reward
@@ -30,14 +32,24 @@ def mlp(in_dim: int, hidden_sizes: Sequence[int], out_dim: int) -> nn.Sequential
 
 
 class GaussianPolicy(nn.Module):
-    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], log_std_init: float):
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], log_std_init: float,
+                 min_log_std: float | None = None):
         super().__init__()
+        if min_log_std is not None and log_std_init < min_log_std:
+            raise ValueError(f"log_std_init = {log_std_init} is below min_log_std = {min_log_std}")
+        self.min_log_std = min_log_std
         self.mean_net = mlp(obs_dim, hidden_sizes, act_dim)
         # small last layer: the initial policy is close to a = 0 with the configured spread
         with torch.no_grad():
             self.mean_net[-1].weight.mul_(0.01)
             self.mean_net[-1].bias.zero_()
         self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
+
+    @torch.no_grad()
+    def project_log_std_(self) -> None:
+        """Clamp log sigma onto [min_log_std, inf) in place (the projection after a parameter step)."""
+        if self.min_log_std is not None:
+            self.log_std.clamp_(min=self.min_log_std)
 
     def mean_action(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.mean_net(obs))

@@ -57,6 +57,13 @@ def plot_diagnostics(log_path: str | Path, out_path: str | Path, title: str, cos
     ax_kl.set_ylabel("KL(old || new) per update (nats)")
     ax_kl.set_title(f"KL after line search ({SMOOTHING_EPISODES}-ep. mean)")
     ax_kl.legend(fontsize=8)
+    std_columns = sorted(c for c in log.columns if c.startswith("std_agent"))
+    if std_columns:  # logs from before the exploration floor have no std columns
+        ax_std = ax_kl.twinx()
+        for column in std_columns:
+            ax_std.plot(episode, log[column], ls="--", lw=1.0, alpha=0.8)
+        ax_std.set_yscale("log")
+        ax_std.set_ylabel("exploration std sigma (dashed, log)")
     case_columns = [c for c in log.columns if c.startswith("n_case_") and log[c].sum() > 0]
     if case_columns:
         for column in case_columns:

@@ -50,7 +50,7 @@ class PPO(nn.Module):
     def __init__(self, n_agents: int, obs_dim: int, state_dim: int, config: TrainConfig):
         super().__init__()
         self.n_agents, self.obs_dim, self.state_dim, self.config = n_agents, obs_dim, state_dim, config
-        self.policy = GaussianPolicy(obs_dim, 1, config.hidden_sizes, config.log_std_init)
+        self.policy = GaussianPolicy(obs_dim, 1, config.hidden_sizes, config.log_std_init, config.ppo_min_log_std)
         self.value = ValueNet(state_dim, 1, config.hidden_sizes)
         self.policy_optimizer = torch.optim.Adam(self.policy.parameters(), lr=config.ppo_lr)
         self.value_optimizer = torch.optim.Adam(self.value.parameters(), lr=config.critic_lr)
@@ -106,6 +106,7 @@ class PPO(nn.Module):
                 policy_loss.backward()
                 nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.ppo_max_grad_norm)
                 self.policy_optimizer.step()
+                self.policy.project_log_std_()
                 clip_fractions.append(float(((ratio.detach() - 1.0).abs() > cfg.ppo_clip).float().mean()))
         for _ in range(cfg.ppo_epochs):  # the critic always gets all its epochs
             permutation = torch.as_tensor(rng.permutation(n_samples))
@@ -116,6 +117,7 @@ class PPO(nn.Module):
                 value_loss.backward()
                 self.value_optimizer.step()
         return {"kl_agent0": batch_kl(), "ppo_epochs_run": float(epochs_run),
+                "std_agent0": float(self.policy.log_std.detach().exp().mean()),
                 "clip_fraction": float(np.mean(clip_fractions)), "value_loss": float(value_loss.detach()),
                 "policy_loss": float(policy_loss.detach())}
 

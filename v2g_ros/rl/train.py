@@ -172,13 +172,20 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
         # the log of the resumed run: in out_dir, or beside the training state when exporting elsewhere
         source_log = log_path if log_path.is_file() else Path(resume).parent / LOG_NAME
         rows = _read_log(source_log, state.episode)
-    fieldnames: list[str] | None = list(rows[0].keys()) if rows else None
     handle = open(log_path, "w", newline="")
     writer = None
-    if fieldnames:
-        writer = csv.DictWriter(handle, fieldnames=fieldnames, restval="")
-        writer.writeheader()
-        writer.writerows(rows)
+
+    def open_writer(new_keys: list[str]) -> csv.DictWriter:
+        """Header = the resumed log's columns plus any this version logs in addition (older logs
+        lack them; their rows leave them empty), then the resumed rows."""
+        old_keys = list(rows[0].keys()) if rows else []
+        log_writer = csv.DictWriter(handle, fieldnames=old_keys + [k for k in new_keys if k not in old_keys], restval="")
+        log_writer.writeheader()
+        log_writer.writerows(rows)
+        return log_writer
+
+    if rows and state.episode >= cfg.episodes:  # export only: no new row will open the writer
+        writer = open_writer([])
     bar = None
     if progress:
         from tqdm import tqdm
@@ -193,8 +200,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
             row = {"episode": state.episode, "day_seed": cfg.day_seed(state.episode), **metrics, **stats,
                    "rollout_s": update_started - episode_started, "update_s": time.perf_counter() - update_started}
             if writer is None:
-                writer = csv.DictWriter(handle, fieldnames=list(row.keys()), restval="")
-                writer.writeheader()
+                writer = open_writer(list(row.keys()))
             writer.writerow(row)
             handle.flush()  # the log is readable while training runs
             rows.append(row)
@@ -235,7 +241,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
 
 def _restore(state: TrainingState, path: Path, cfg: TrainConfig) -> None:
     data = load_training_state(path)
-    saved = {k: v for k, v in data["config"].items() if k != "episodes"}
+    # keys newer than the saved state take their defaults, which reproduce the older code's behaviour
+    saved = {k: v for k, v in {**TrainConfig().to_dict(), **data["config"]}.items() if k != "episodes"}
     current = {k: v for k, v in cfg.to_dict().items() if k != "episodes"}
     if saved != current:
         changed = sorted(k for k in current if saved.get(k) != current[k])
