@@ -1,11 +1,14 @@
 """Benchmark of the offline strategies: time per day for BL1-BL4 and OPT, and the one-year evaluation.
 
-    .venv/bin/python bench/bench_baselines.py            # 509 and 5,000 EVs, year extrapolated from 3 days
-    .venv/bin/python bench/bench_baselines.py --year     # also time the full 365-day evaluation
+    .venv/bin/python bench/bench_baselines.py            # 509 and 5,000 EVs, year extrapolated from 16 days
+    .venv/bin/python bench/bench_baselines.py --year     # time the full 365-day evaluation instead
 
 Per strategy and fleet size: the first day (cvxpy compiles the DPP problem once per fleet size) and
 the mean of the next days (parameters re-set, re-solved). At 5,000 EVs the transformer rating is
 scaled by 1.5 x 5000 / 509 so the day stays feasible; the profiles are the default day's.
+The one-year loop of the offline strategies runs as `v2g evaluate` does, its days planned by the
+default number of worker processes (evaluation.default_workers); without --year it times two blocks
+of days (evaluation.SOLVER_BLOCK_DAYS each, one per worker on 2 cores) and extrapolates to 365.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from v2g_ros.core import battery  # noqa: E402
 from v2g_ros.core.baselines import BASELINE_SCHEDULES, StrategyError  # noqa: E402
 from v2g_ros.core.config import load_config  # noqa: E402
-from v2g_ros.core.evaluation import baseline_strategy, evaluate_year  # noqa: E402
+from v2g_ros.core.evaluation import SOLVER_BLOCK_DAYS, baseline_strategy, default_workers, evaluate_year  # noqa: E402
 from v2g_ros.core.scenario import sample_scenario  # noqa: E402
 
 COMMAND = ".venv/bin/python bench/bench_baselines.py"
@@ -70,12 +73,13 @@ def _emit(row: dict) -> dict:
 
 
 def time_year(config, params, n_days: int) -> list[dict]:
+    """The year loop as `v2g evaluate` runs it (worker start-up and their DPP compiles included)."""
     strategies = {name: baseline_strategy(name, params) for name in BASELINE_SCHEDULES}
-    evaluate_year(config, strategies, 1, 2000, params, sample_scenario)  # compile once
+    workers = default_workers()
     started = time.perf_counter()
-    evaluate_year(config, strategies, n_days, 0, params, sample_scenario)
+    evaluate_year(config, strategies, n_days, 0, params, sample_scenario, workers=workers)
     elapsed = time.perf_counter() - started
-    label = "one-year evaluation, all offline strategies, 509 EVs"
+    label = f"one-year evaluation, all offline strategies, 509 EVs, {workers} worker(s)"
     if n_days == 365:
         return [_emit(_row(label, "365 days, measured", elapsed, "s"))]
     return [_emit(_row(label, f"per day (mean of {n_days} days)", elapsed / n_days, "s")),
@@ -91,7 +95,7 @@ def run(full_year: bool = False, days: int = 3) -> list[dict]:
     config = load_config()
     params = battery.BatteryParams.from_dict(dict(config.battery))
     rows = time_strategies(config, params, days)
-    rows += time_year(config, params, 365 if full_year else days)
+    rows += time_year(config, params, 365 if full_year else 2 * SOLVER_BLOCK_DAYS)
     rows += time_strategies(scaled_config(config, 5000), params, 1)
     return rows
 

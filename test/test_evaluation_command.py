@@ -34,3 +34,8 @@ def test_non_positive_days_are_rejected(capsys):
 def test_missing_config_file_is_reported(tmp_path, capsys):
     assert evaluate.run(_args(config=str(tmp_path / "missing.yaml"))) == 2
     assert "missing.yaml" in capsys.readouterr().out
+
+
+def test_non_positive_workers_are_rejected(capsys):
+    assert evaluate.run(_args(workers=0)) == 2
+    assert "--workers = 0" in capsys.readouterr().out

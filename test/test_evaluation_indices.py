@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent / "baselines"))
-from baselines_test_scenarios import make_scenario, random_scenario  # noqa: E402
+from baselines_test_scenarios import FailingOnSeed, make_scenario, random_scenario, sample_random_day  # noqa: E402
 
 from v2g_ros.core import battery, objective  # noqa: E402
+from v2g_ros.core.baselines import StrategyError  # noqa: E402
 from v2g_ros.core.evaluation import (  # noqa: E402
+    SOLVER_BLOCK_DAYS,
     StrategyDay,
     baseline_strategy,
     evaluate_day,
@@ -100,6 +102,31 @@ def test_year_loop_carries_the_cycle_history():
         soh = indices.soh_after_pct
     np.testing.assert_allclose(year.soh_final_pct["BL1"], soh)
     assert year.days["BL1"].seed == 20
+
+
+def test_year_loop_gives_the_same_numbers_with_a_process_pool():
+    # Two blocks of days (the pool's unit of work), planned here and by two worker processes.
+    n_days = SOLVER_BLOCK_DAYS + 2
+    strategies = {"BL2": baseline_strategy("BL2", PARAMS), "OPT": baseline_strategy("OPT", PARAMS)}
+    serial = evaluate_year(None, strategies, n_days, 40, PARAMS, sample_random_day, workers=1)
+    pooled = evaluate_year(None, strategies, n_days, 40, PARAMS, sample_random_day, workers=2)
+    for name in strategies:
+        np.testing.assert_array_equal(pooled.soh_mean_pct[name], serial.soh_mean_pct[name])
+        np.testing.assert_array_equal(pooled.soh_final_pct[name], serial.soh_final_pct[name])
+        np.testing.assert_array_equal(pooled.days[name].power_kw, serial.days[name].power_kw)
+        assert pooled.days[name].dso_cost == serial.days[name].dso_cost
+
+
+def test_a_strategy_failing_in_a_worker_surfaces_as_strategy_error():
+    strategies = {"failing": FailingOnSeed(seed=40 + SOLVER_BLOCK_DAYS + 1)}
+    with pytest.raises(StrategyError, match=r"'failing', day seed 49: solver returned status 'infeasible'") as caught:
+        evaluate_year(None, strategies, SOLVER_BLOCK_DAYS + 2, 40, PARAMS, sample_random_day, workers=2)
+    assert (caught.value.strategy, caught.value.seed) == ("failing", 49)
+
+
+def test_bad_worker_count_is_rejected():
+    with pytest.raises(ValueError, match="workers = 0"):
+        evaluate_year(None, {}, 1, 0, PARAMS, sample_random_day, workers=0)
 
 
 @pytest.mark.parametrize("action", [-1.0, 0.0, 0.7])

@@ -62,3 +62,23 @@ def random_scenario(seed: int, n_ev: int = 12, n_slots: int = 10) -> Scenario:
         arrival, departure, rng.uniform(0.3, 0.6, n_ev), rng.uniform(0.8, 0.85, n_ev), 24.0, 6.0,
         base, pv_kw=pv, tariff=tariff, transformer_kva=(base.max() + 6.0 * n_ev) / 0.8, seed=seed,
     )
+
+
+def sample_random_day(config, seed: int) -> Scenario:
+    """random_scenario as a sample_scenario(config, seed) stand-in; module-level so worker processes can load it."""
+    return random_scenario(seed)
+
+
+class FailingOnSeed:
+    """A strategy (picklable) that charges nothing, except on `seed`, where it fails like a solver would."""
+
+    def __init__(self, seed: int):
+        self.seed = seed
+
+    def __call__(self, scenario: Scenario):
+        from v2g_ros.core.baselines import StrategyError
+        from v2g_ros.core.evaluation import StrategyDay
+
+        if scenario.seed == self.seed:
+            raise StrategyError("failing", scenario.seed, "solver returned status 'infeasible'")
+        return StrategyDay(np.zeros((scenario.fleet.n_ev, scenario.time.n_slots)))

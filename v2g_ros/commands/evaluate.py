@@ -3,7 +3,8 @@
 Runs BL1-BL4 and the perfect-foresight optimum (OPT), plus MHVCS (MACPO) and BL5 (PPO) when their
 policy checkpoints exist, over the same sampled days (one-year SOH over --days days; the one-day
 indices on the first day, seed --seed), prints the tables beside the paper's numbers and writes CSV,
-Markdown and PNG files into --out.
+Markdown and PNG files into --out. The days are planned by --workers processes (default one per
+usable core); the SOH chain is applied in day order afterwards, so the tables do not depend on it.
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--days", type=int, default=365, help="days of the one-year SOH loop (default 365)")
     parser.add_argument("--seed", type=int, default=None, help="seed of day 1; day d uses seed + d (default: config seed)")
     parser.add_argument("--out", default="results", help="output directory for CSV, Markdown and PNG (default results/)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="processes planning the days in parallel (default: one per usable CPU core, "
+                             "2 on the lab machine; 1 = no process pool). The results do not depend on it")
     parser.add_argument("--mhvcs-checkpoint", default=None, help="MACPO policy file (default: checkpoints/macpo*.pt)")
     parser.add_argument("--bl5-checkpoint", default=None, help="PPO policy file (default: checkpoints/ppo*.pt)")
     parser.add_argument("--figure-strategy", default=None,
@@ -46,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from v2g_ros.core import battery, report
     from v2g_ros.core.baselines import StrategyError
     from v2g_ros.core.config import ConfigError, load_config
-    from v2g_ros.core.evaluation import baseline_strategy, evaluate_year, learned_strategy
+    from v2g_ros.core.evaluation import baseline_strategy, default_workers, evaluate_year, learned_strategy
     from v2g_ros.core.scenario import sample_scenario
 
     console = Console()
@@ -66,6 +70,10 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.days < 1:
         console.print(f"[red]error:[/red] --days = {args.days}: must be at least 1")
+        return 2
+    workers = default_workers() if args.workers is None else args.workers
+    if workers < 1:
+        console.print(f"[red]error:[/red] --workers = {workers}: must be at least 1")
         return 2
 
     strategies = {}
@@ -92,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
             status.update(f"day {day + 1}/{args.days} ({time.perf_counter() - started:.0f} s)")
 
         try:
-            result = evaluate_year(config, strategies, args.days, seed, battery_params, sample_scenario, progress)
+            result = evaluate_year(config, strategies, args.days, seed, battery_params, sample_scenario, progress,
+                                   workers)
         except StrategyError as error:
             console.print(f"[red]error:[/red] {error}")
             return 1
@@ -139,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
         for index, row in zip(frame.index, frame.values):
             table.add_row(str(index), *[_format(v, str(index)) for v in row])
         console.print(table)
-    console.print(f"{len(strategies)} strategies x {args.days} day(s), seed {seed}: {elapsed:.1f} s")
+    console.print(f"{len(strategies)} strategies x {args.days} day(s), seed {seed}, {workers} worker(s): {elapsed:.1f} s")
     for note in notes:
         console.print(f"[yellow]note:[/yellow] {note}")
     console.print(f"wrote {len(written)} files to {out_dir}/")

@@ -19,23 +19,36 @@ arrival SOC. Each day's SOC trajectory handed to battery.age_over_trajectory is 
 (NaN outside it); AgingState carries the rainflow residue, whose last point is yesterday's departure
 SOC, so the driving discharge enters the cycle count as the step to today's arrival SOC.
 Capacity fade is not fed back into the schedules (the scenario's capacity stays the configured one).
+
+So a strategy's plan for day d depends on that day's scenario only, never on the aging state: the
+year loop plans the days in blocks of SOLVER_BLOCK_DAYS, optionally over a process pool (`workers`),
+and applies the physics and the SOH chain afterwards in day order in the calling process. Each block
+starts the solvers afresh (baselines.reset_solver_history), so the results are the same for any
+number of workers.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
 from v2g_ros.core import battery, objective
-from v2g_ros.core.baselines import BASELINE_SCHEDULES, StrategyError, UnreachableTarget
+from v2g_ros.core.baselines import BASELINE_SCHEDULES, StrategyError, UnreachableTarget, reset_solver_history
 from v2g_ros.core.baselines.requirements import grid_side_power_limits_kw
 from v2g_ros.core.baselines.uncontrolled import reachable_departure_energy_kwh
 from v2g_ros.core.scenario import Scenario
 
 ENERGY_TOLERANCE_KWH = 1e-3
 POWER_TOLERANCE_KW = 1e-3
+# Days planned in one go, starting from fresh solvers: the unit of work of the process pool. 8 days
+# (~25 s of solving at 509 EVs) keep the 2-core pool balanced over 365 days (46 blocks) while the
+# fresh solver setup (~0.5 s per block) stays small.
+SOLVER_BLOCK_DAYS = 8
 
 VIOLATION_KINDS = ("soc_below_min", "soc_above_max", "departure_short", "power_over_limit",
                    "power_unplugged", "transformer", "tie_line")
@@ -217,15 +230,23 @@ def constraint_violations(
     }
 
 
-def baseline_strategy(name: str, battery_params: battery.BatteryParams) -> Strategy:
-    """A registry entry for BL1-BL4 or OPT."""
-    schedule = BASELINE_SCHEDULES[name]
+@dataclass(frozen=True)
+class BaselineStrategy:
+    """BL1-BL4 or OPT as a strategy; a picklable object so a process pool can send it to its workers."""
 
-    def run(scenario: Scenario) -> StrategyDay:
-        solution = schedule(scenario, battery_params)
+    name: str
+    battery_params: battery.BatteryParams
+
+    def __call__(self, scenario: Scenario) -> StrategyDay:
+        solution = BASELINE_SCHEDULES[self.name](scenario, self.battery_params)
         return StrategyDay(solution.power_kw, solution.unreachable, float("nan"), solution.solve_time_s)
 
-    return run
+
+def baseline_strategy(name: str, battery_params: battery.BatteryParams) -> Strategy:
+    """A registry entry for BL1-BL4 or OPT."""
+    if name not in BASELINE_SCHEDULES:
+        raise KeyError(f"unknown baseline {name!r}; known: {sorted(BASELINE_SCHEDULES)}")
+    return BaselineStrategy(name, battery_params)
 
 
 def learned_strategy(policy_path, config) -> Strategy:
@@ -235,20 +256,29 @@ def learned_strategy(policy_path, config) -> Strategy:
     return policy_strategy(load_policy(policy_path), config)
 
 
-def policy_strategy(policy_fn: Callable[[np.ndarray], np.ndarray], config) -> Strategy:
+@dataclass(frozen=True)
+class PolicyStrategy:
     """An online strategy: policy_fn(obs (n_agents, 28)) -> actions, run through env.run_policy_day.
 
     The environment's safety layer and allocator produce the per-EV power; evaluate_day re-runs it
-    through the same physics as the baselines, so every column is measured the same way.
+    through the same physics as the baselines, so every column is measured the same way. Picklable
+    (for the process pool) when policy_fn is, as checkpoint policies are.
     """
-    from v2g_ros.core import env
 
-    def run(scenario: Scenario) -> StrategyDay:
-        result = env.run_policy_day(scenario, policy_fn, config)
+    policy_fn: Callable[[np.ndarray], np.ndarray]
+    config: object
+
+    def __call__(self, scenario: Scenario) -> StrategyDay:
+        from v2g_ros.core import env
+
+        result = env.run_policy_day(scenario, self.policy_fn, self.config)
         tracking = result.indices.get("tracking_error_kw", float("nan"))
         return StrategyDay(np.asarray(result.ev_power_kw, dtype=float), [], float(tracking))
 
-    return run
+
+def policy_strategy(policy_fn: Callable[[np.ndarray], np.ndarray], config) -> Strategy:
+    """An online strategy from any policy function (see PolicyStrategy)."""
+    return PolicyStrategy(policy_fn, config)
 
 
 @dataclass
@@ -263,6 +293,56 @@ class YearResult:
     seed: int
 
 
+def default_workers() -> int:
+    """Worker processes for the year loop: one per CPU core this process may use (2 on the lab machine)."""
+    return max(len(os.sched_getaffinity(0)), 1)
+
+
+@dataclass(frozen=True)
+class DayPlanner:
+    """Plans blocks of days: samples each day once and runs every strategy on it (no aging state needed)."""
+
+    config: object
+    strategies: dict[str, Strategy]
+    seed: int
+    sample_scenario: Callable[..., Scenario]
+
+    def __call__(self, day_indices: range) -> list[tuple[Scenario, dict[str, StrategyDay]]]:
+        reset_solver_history()
+        planned = []
+        for day_index in day_indices:
+            scenario = self.sample_scenario(self.config, seed=self.seed + day_index)
+            planned.append((scenario, {name: strategy(scenario) for name, strategy in self.strategies.items()}))
+        return planned
+
+
+_WORKER_PLANNER: DayPlanner | None = None
+
+
+def _install_planner(planner: DayPlanner) -> None:
+    global _WORKER_PLANNER
+    _WORKER_PLANNER = planner
+
+
+def _plan_block_in_worker(day_indices: range) -> list[tuple[Scenario, dict[str, StrategyDay]]]:
+    return _WORKER_PLANNER(day_indices)
+
+
+def planned_days(planner: DayPlanner, n_days: int, workers: int) -> Iterator[tuple[Scenario, dict[str, StrategyDay]]]:
+    """Every day's scenario and plans in day order, planned in blocks by `workers` processes (1: here)."""
+    blocks = [range(start, min(start + SOLVER_BLOCK_DAYS, n_days)) for start in range(0, n_days, SOLVER_BLOCK_DAYS)]
+    workers = min(workers, len(blocks))
+    if workers <= 1:
+        for block in blocks:
+            yield from planner(block)
+        return
+    # spawn, not fork: the parent may hold threads (a progress display) and torch's thread pool.
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_install_planner, initargs=(planner,)) as pool:
+        for block in pool.map(_plan_block_in_worker, blocks):
+            yield from block
+
+
 def evaluate_year(
     config,
     strategies: dict[str, Strategy],
@@ -271,22 +351,29 @@ def evaluate_year(
     battery_params: battery.BatteryParams,
     sample_scenario: Callable[..., Scenario],
     progress: Callable[[int], None] | None = None,
+    workers: int = 1,
 ) -> YearResult:
-    """Run every strategy over the same n_days sampled days, carrying each strategy's aging state."""
+    """Run every strategy over the same n_days sampled days, carrying each strategy's aging state.
+
+    workers > 1 plans blocks of days in that many processes (strategies, config and sample_scenario
+    must then be picklable: module-level functions, BaselineStrategy, PolicyStrategy of a checkpoint
+    policy); the aging chain is applied here in day order either way.
+    """
     if n_days < 1:
         raise ValueError(f"n_days = {n_days}: must be at least 1")
+    if workers < 1:
+        raise ValueError(f"workers = {workers}: must be at least 1")
     states: dict[str, battery.AgingState] = {}
     soh: dict[str, np.ndarray] = {}
     first_days: dict[str, DayIndices] = {}
     soh_mean = {name: np.empty(n_days + 1) for name in strategies}
     unreachable_days = {name: 0 for name in strategies}
-    for day_index in range(n_days):
-        scenario = sample_scenario(config, seed=seed + day_index)
-        for name, strategy in strategies.items():
+    planner = DayPlanner(config, strategies, seed, sample_scenario)
+    for day_index, (scenario, plans) in enumerate(planned_days(planner, n_days, workers)):
+        for name, day in plans.items():
             if name not in states:
                 states[name], soh[name] = initial_aging(scenario.fleet.n_ev, battery_params)
                 soh_mean[name][0] = soh[name].mean()
-            day = strategy(scenario)
             indices, states[name] = evaluate_day(
                 scenario, name, day, states[name], soh[name], battery_params
             )

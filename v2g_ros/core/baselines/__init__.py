@@ -16,6 +16,7 @@ from v2g_ros.core.baselines.optimisation import (
     STRATEGY_SPECS,
     BaselineSolution,
     degradation_cost_per_discharged_kwh,
+    reset_solver_history,
     solve_strategy,
     surrogate_objective,
 )
@@ -45,6 +46,7 @@ __all__ = [
     "StrategyError",
     "UnreachableTarget",
     "degradation_cost_per_discharged_kwh",
+    "reset_solver_history",
     "solve_strategy",
     "surrogate_objective",
 ]

@@ -25,7 +25,12 @@ day is re-solved with the tie-break raised tenfold, up to 1e-2 of the objective 
 the fraction used is reported), then StrategyError.
 
 Each problem is compiled once per (strategy, fleet size) with cvxpy Parameters (DPP) and re-solved per
-day with new values (v2g_ros.core.baselines.requirements builds them).
+day with new values (v2g_ros.core.baselines.requirements builds them). Re-solves reuse the solver's
+workspace (cvxpy warm_start: Clarabel updates its data in place, HiGHS starts from the last solution);
+that leaves a trace of the previous days in the result at the solvers' tolerance (~1e-4 kW per EV on
+the default day). reset_solver_history() makes the next solve of every problem start from scratch:
+the evaluation calls it at the start of each block of days, so a day's schedule depends only on the
+days before it in its block, whichever process solves the block.
 """
 
 from __future__ import annotations
@@ -189,6 +194,7 @@ class FleetProblem:
         self.problem = cp.Problem(cp.Minimize(quadratic + linear_cost), constraints)
         if not self.problem.is_dcp(dpp=True):
             raise AssertionError(f"{spec.name}: the formulation is not DPP")
+        self.next_solve_fresh = True  # the first solve builds the solver's workspace anyway
 
     def solve(self, scenario: Scenario, charge_cap_kw: np.ndarray, discharge_cap_kw: np.ndarray,
               delta_low_kwh: np.ndarray, delta_high_kwh: np.ndarray, degradation_price: float = 0.0) -> tuple[np.ndarray, float, str, float, float]:
@@ -218,7 +224,8 @@ class FleetProblem:
             try:
                 # HiGHS's interior point (with crossover to a vertex) is ~10x faster than its dual simplex here.
                 options = {"highs_options": {"solver": "ipm"}} if self.spec.solver == cp.HIGHS else {}
-                self.problem.solve(solver=self.spec.solver, **options)
+                self.problem.solve(solver=self.spec.solver, warm_start=not self.next_solve_fresh, **options)
+                self.next_solve_fresh = False
             except cp.error.SolverError as error:
                 raise StrategyError(self.spec.name, scenario.seed, f"solver {self.spec.solver} failed: {error}") from error
             elapsed += time.perf_counter() - started
@@ -268,6 +275,12 @@ class FleetProblem:
 
 
 _PROBLEM_CACHE: dict[tuple, FleetProblem] = {}
+
+
+def reset_solver_history() -> None:
+    """Make the next solve of every compiled problem build a new solver workspace (no trace of earlier days)."""
+    for problem in _PROBLEM_CACHE.values():
+        problem.next_solve_fresh = True
 
 
 def fleet_problem(spec: StrategySpec, scenario: Scenario, battery_params: battery.BatteryParams) -> FleetProblem:

@@ -32,6 +32,11 @@ class StrategyError(RuntimeError):
         super().__init__(f"strategy {strategy!r}, day seed {seed}: {message}")
         self.strategy = strategy
         self.seed = seed
+        self.message = message
+
+    def __reduce__(self):
+        # Raised in an evaluation worker process, it is pickled back to the parent with its fields.
+        return (StrategyError, (self.strategy, self.seed, self.message))
 
 
 @dataclass(frozen=True)
