@@ -13,6 +13,7 @@ the day; it counts shared libraries once per process, so PSS (smaps_rollup) is r
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -29,7 +30,8 @@ from v2g_ros.commands import bringup  # noqa: E402
 CASES = {  # name: (EVs per EVA, batched, extra node parameters)
     "509": ((128, 127, 127, 127), False, {}),
     "509local": ((128, 127, 127, 127), False, {"consensus": "local"}),  # per-EV nodes, no PoS rounds
-    "2000": ((500, 500, 500, 500), False, {}),
+    # 500 EV nodes per host process take ~1-2 min to create on a loaded machine: slot 0 waits longer.
+    "2000": ((500, 500, 500, 500), False, {"startup_timeout_s": 600.0}),
     "10000b": ((2500, 2500, 2500, 2500), True, {}),
 }
 COMMAND = ".venv/bin/python bench/bench_graph.py --cases {case}"
@@ -44,6 +46,15 @@ def _memory_kb(pid: int, file: str, key: str) -> int:
     except (FileNotFoundError, ProcessLookupError):
         pass
     return 0
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (/proc/<pid>/stat); 0 once gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (FileNotFoundError, ProcessLookupError):
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _config(directory: Path, eva_sizes: tuple[int, ...]) -> Path:
@@ -73,7 +84,10 @@ def run_case(name: str) -> dict:
     env = bringup.graph_environment(domain_id)
     probe = GraphProbe(domain_id)
     peak_rss_kb, peak_pss_kb, error = 0, 0, None
+    cpu_s: dict[str, float] = {}
+    rss_mb: dict[str, float] = {}
     started = time.monotonic()
+    load_average = os.getloadavg()[0]
     try:
         bringup.start(processes, env)
         dso = processes[0].process
@@ -83,6 +97,9 @@ def run_case(name: str) -> dict:
             peak_rss_kb = max(peak_rss_kb, sum(_memory_kb(pid, "status", "VmRSS:") for pid in pids))
             # PSS shares each shared page (libraries) among its users: the graph's real footprint.
             peak_pss_kb = max(peak_pss_kb, sum(_memory_kb(pid, "smaps_rollup", "Pss:") for pid in pids))
+            for p in processes:  # the last figures before a process exits: where CPU and memory went
+                cpu_s[p.name] = max(cpu_s.get(p.name, 0.0), _cpu_s(p.process.pid))
+                rss_mb[p.name] = max(rss_mb.get(p.name, 0.0), _memory_kb(p.process.pid, "status", "VmRSS:") / 1024.0)
             failed = [p.name for p in processes if p.process.poll() not in (None, 0)]
             if failed:
                 error = f"nodes failed: {failed}"
@@ -100,12 +117,14 @@ def run_case(name: str) -> dict:
         "startup_s": (opened[0] - started) if opened else float("nan"),
         "step_median_ms": float(np.median(steps_ms)), "step_p95_ms": float(np.percentile(steps_ms, 95)),
         "rss_total_mb": peak_rss_kb / 1024.0, "pss_total_mb": peak_pss_kb / 1024.0, "day_s": day_s, "logs": str(work / "logs"),
+        "cpu_s": cpu_s, "rss_mb": rss_mb, "load_average": max(load_average, os.getloadavg()[0]),
     }
 
 
 def rows_for(result: dict) -> list[dict]:
     mode = "batched" if result["batched"] else "per-EV" + (" local split" if result["case"].endswith("local") else " PoS rounds")
-    label = f"graph {result['n_ev']} EVs {mode}"
+    # Two cores shared with other users: the load says how far the figures are from an idle machine.
+    label = f"graph {result['n_ev']} EVs {mode} (load average {result['load_average']:.0f} on {os.cpu_count()} cores)"
     command = COMMAND.format(case=result["case"])
     return [
         {"benchmark": label, "figure": "startup time", "value": result["startup_s"], "unit": "s", "command": command},
@@ -125,6 +144,10 @@ def run(cases: tuple[str, ...] = ("509", "509local", "2000", "10000b")) -> list[
         result = run_case(name)
         if result["error"]:
             print(f"{name}: {result['error']} (logs in {result['logs']})", file=sys.stderr)
+        cpu = ", ".join(f"{node} {seconds:.1f}" for node, seconds in sorted(result["cpu_s"].items()))
+        print(f"{name}: CPU seconds per process over the day: {cpu}", file=sys.stderr)
+        rss = ", ".join(f"{node} {mb:.0f}" for node, mb in sorted(result["rss_mb"].items()))
+        print(f"{name}: peak RSS MB per process: {rss}", file=sys.stderr)
         rows += rows_for(result)
     return rows
 

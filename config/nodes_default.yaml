@@ -11,6 +11,7 @@
     startup_timeout_s: 120.0  # slot 0 waits for every process to start (torch import, 100s of nodes)
     result_path: ""         # dso_grid: indices JSON; pos_allocator: the EVA's day as .npz
     day: 0
+    slot_period_s: 0.0      # pacing: a slot opens no sooner than this after the previous one (0 = at once)
     # pos_allocator
     batched: false          # EvStateArray / EvSetpointArray instead of per-EV topics (also ev_battery)
     ev_timeout_s: 5.0       # an EV silent this long in a slot is marked unavailable

@@ -128,3 +128,13 @@ def test_tariff_periods_map_to_slot_start_hours():
 def test_bad_profile_spec_is_rejected_with_key_and_rule(values, message):
     with pytest.raises(ValueError, match=message):
         ProfileSpec.from_dict(values, source="scenario.yaml profiles")
+
+
+def test_bdew_build_leaves_the_process_warning_filters_as_they_were():
+    import warnings
+
+    from v2g_ros.core.profiles import _bdew_year_kw
+
+    before = list(warnings.filters)
+    _bdew_year_kw.__wrapped__(2010, (), "h0")  # uncached: demandlib's ElecSlp really runs
+    assert warnings.filters == before

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
+import signal
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -53,9 +54,33 @@ def write_params(directory: Path, name: str, values: dict) -> Path:
     return path
 
 
+LOG_TAIL_LINES = 20
+STACK_DUMP_WAIT_S = 1.0
+
+
+def stall_report(processes) -> str:
+    """What every node was doing: SIGUSR1 makes each running node dump its threads' Python stacks
+    into its log (faulthandler), SIGUSR2 its nodes' lockstep state (graph/run.py); then each log's
+    tail and each process's state."""
+    running = [p for p in processes if p.process is not None and p.process.poll() is None]
+    for sig in (signal.SIGUSR1, signal.SIGUSR2):
+        for p in running:
+            p.process.send_signal(sig)
+        time.sleep(STACK_DUMP_WAIT_S)
+    parts = []
+    for p in processes:
+        code = None if p.process is None else p.process.poll()
+        state = "running" if code is None else f"exited {code}"
+        lines = p.log_path.read_text(errors="replace").splitlines() if p.log_path.is_file() else []
+        parts.append(f"---- {p.name} ({state}), last {LOG_TAIL_LINES} of {len(lines)} log lines:")
+        parts += lines[-LOG_TAIL_LINES:]
+    return "\n".join(parts)
+
+
 @contextmanager
 def running_graph(args: argparse.Namespace):
-    """Start the graph's processes; always stop them on the way out."""
+    """Start the graph's processes; always stop them on the way out. When the DSO has not finished
+    its day by then (a stall, a failure), print stall_report first (pytest shows it on failure)."""
     log_dir = Path(args.log_dir)
     n_eva = bringup.prepare(args, log_dir)
     processes = bringup.graph_processes(args, n_eva, log_dir)
@@ -64,6 +89,8 @@ def running_graph(args: argparse.Namespace):
         bringup.start(processes, env)
         yield processes
     finally:
+        if by_name(processes, "dso_grid").process.poll() != 0:
+            print(stall_report(processes))
         bringup.stop(processes, args.shutdown_timeout_s)
 
 

@@ -29,12 +29,6 @@ def ev_state(**changes) -> SimpleNamespace:
 
 
 # ---- validation as pure functions ------------------------------------------------------------
-# Known intermittent fault (issue 7, open): in long full-suite runs a graph has now and then
-# stalled before opening slot 0 (no node logged anything; suspected stale Fast DDS shared-memory
-# state after the SIGKILL tests). Up to two reruns keep CI from failing on it while it is investigated;
-# a real regression fails both runs.
-GRAPH_RERUN = pytest.mark.flaky(reruns=2, reruns_delay=2)
-
 def test_a_well_formed_ev_state_passes():
     assert validate_ev_state(ev_state(), eva_id=1, fleet=LIMITS) is None
 
@@ -115,7 +109,10 @@ def _graph_modules():
 
 
 SEED = 3
-FAST_TIMEOUTS = dict(ev_timeout_s=2.0, agent_timeout_s=2.0, pos_round_timeout_s=1.0, slot_timeout_s=15.0)
+# slot_period_s paces the day (a slot opens at least 0.5 s after the previous one): a kill sent when
+# the probe sees slot k then lands in slot k or k + 1, not wherever a fast day has got to.
+FAST_TIMEOUTS = dict(ev_timeout_s=2.0, agent_timeout_s=2.0, pos_round_timeout_s=1.0, slot_timeout_s=15.0,
+                     slot_period_s=0.5)
 
 
 def _assert_parity(config_path, log_dir, policy="uncontrolled"):
@@ -130,10 +127,14 @@ def _assert_parity(config_path, log_dir, policy="uncontrolled"):
     return dso, evas
 
 
-@GRAPH_RERUN
+# Not the start-up stall (fixed: docs/graph.md): the probe's injections are transient-local
+# messages published before the graph starts, and whether each node has matched the probe's
+# late-created publishers before it passes slot 0 (the duplicate copy) or writes its counters (the
+# day takes a few seconds) is discovery timing under load: about one run in seven missed one.
+@pytest.mark.flaky(reruns=2, reruns_delay=2)
 def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path):
     msgs = _graph_modules()
-    from graph_harness import GraphProbe, bringup_args, running_graph, small_config
+    from graph_harness import GraphProbe, bringup_args, running_graph, small_config, write_params
 
     from v2g_ros.commands import bringup
     from v2g_ros.graph.ev_logic import EvBatteries
@@ -142,7 +143,9 @@ def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path)
 
     config_path = small_config(tmp_path)
     log_dir = tmp_path / "logs"
-    args = bringup_args(config_path, log_dir, SEED)
+    # Paced, so late matches of the probe's publishers still land within the day.
+    args = bringup_args(config_path, log_dir, SEED, params_files=[write_params(tmp_path, "paced.yaml",
+                                                                               {"slot_period_s": 0.5})])
     # EVA 0's EVs are ids 0..5; their true slot-0 states, for well-formed copies to corrupt.
     day = build_day(config_path, SEED)
     true_states = ev_state_messages(EvBatteries(day, day.ev_index_of_eva(0)).report(),
@@ -180,7 +183,7 @@ def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path)
         probe.publish(msgs.EvaSetpoint, "/eva_1/setpoint", eva_setpoint(1, eva_id=0))
         probe.publish(msgs.EvaSetpoint, "/eva_2/setpoint", eva_setpoint(2, power_kw=1e6))
         with running_graph(args) as processes:
-            probe.wait_for_slot(0)
+            probe.wait_for_slot(0, processes=processes)
             error = bringup.wait_for_day(processes, args.day_timeout_s)
     finally:
         probe.close()
@@ -202,7 +205,6 @@ def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path)
     assert dso["counters"]["rejected_wrong_eva"] >= 1
 
 
-@GRAPH_RERUN
 def test_killed_ev_host_marks_its_evs_unavailable_and_the_day_completes(tmp_path):
     _graph_modules()
     from graph_harness import (GraphProbe, bringup_args, by_name, day_results, running_graph, small_config,
@@ -218,7 +220,7 @@ def test_killed_ev_host_marks_its_evs_unavailable_and_the_day_completes(tmp_path
     probe = GraphProbe(args.domain_id)
     try:
         with running_graph(args) as processes:
-            probe.wait_for_slot(kill_slot)
+            probe.wait_for_slot(kill_slot, processes=processes)
             by_name(processes, "ev_host_1").process.send_signal(signal.SIGKILL)
             assert wait_for_dso(processes, args.day_timeout_s) == 0
     finally:
@@ -232,6 +234,8 @@ def test_killed_ev_host_marks_its_evs_unavailable_and_the_day_completes(tmp_path
     assert counters_1["ev_timeouts"] == len(eva_1_ids)  # each marked once, within ev_timeout_s
     assert dso["timed_out_slots"] == []  # the allocator's EV timeout kept the slots inside the DSO's
     assert dso["eva_unavailable_evs"][1] >= 1  # reported up to the DSO
+    # A lost EV claims no ageing and no SOH gain: every EVA's degradation cost stays >= 0.
+    assert min(dso["eva_degradation_cost"]) >= 0.0 and dso["F3"] >= 0.0
     eva_power = np.array(dso["eva_power_kw"])
     np.testing.assert_array_equal(eva_power[1, kill_slot + 1:], 0.0)
     # The other EVAs' EVs stayed inside their SOC bounds whenever plugged in and met their targets.
@@ -246,7 +250,6 @@ def test_killed_ev_host_marks_its_evs_unavailable_and_the_day_completes(tmp_path
         assert np.all(departure_soc >= fleet.soc_departure_target[ids] - 1e-9)
 
 
-@GRAPH_RERUN
 def test_killed_agent_is_covered_by_a_held_setpoint_and_resumes_after_restart(tmp_path):
     _graph_modules()
     from graph_harness import (GraphProbe, bringup_args, by_name, day_results, restart, running_graph,
@@ -262,10 +265,10 @@ def test_killed_agent_is_covered_by_a_held_setpoint_and_resumes_after_restart(tm
     try:
         with running_graph(args) as processes:
             agent = by_name(processes, "eva_agent_2")
-            probe.wait_for_slot(kill_slot)
+            probe.wait_for_slot(kill_slot, processes=processes)
             agent.process.send_signal(signal.SIGKILL)
             agent.process.wait(timeout=10)
-            probe.wait_for_slot(restart_slot)
+            probe.wait_for_slot(restart_slot, processes=[p for p in processes if p is not agent])
             restart(agent, bringup.graph_environment(args.domain_id))
             assert wait_for_dso(processes, args.day_timeout_s) == 0
     finally:
@@ -273,17 +276,19 @@ def test_killed_agent_is_covered_by_a_held_setpoint_and_resumes_after_restart(tm
 
     dso, evas = day_results(log_dir)
     held = evas[2]["held"]
-    assert held[kill_slot + 1:restart_slot].all()  # every slot without an agent ran on the hold
-    assert not held[-4:].any()  # the restarted agent's setpoints were used again
-    assert dict(zip(evas[2]["counter_names"], evas[2]["counter_values"]))["agent_silent_slots"] >= 3
+    # The kill and the restart land when the probe has seen slots 4 and 8, which the graph may have
+    # passed by a slot or two: the outage is one unbroken run of held slots from after the kill,
+    # as long as the agent was away, and the restarted agent's setpoints are used again.
+    held_slots = np.flatnonzero(held)
+    assert held_slots.size >= 2 and np.all(np.diff(held_slots) == 1) and held_slots[0] >= kill_slot
+    assert not held[-4:].any()
+    assert dict(zip(evas[2]["counter_names"], evas[2]["counter_values"]))["agent_silent_slots"] == held_slots.size
     # The held setpoint is the previous projected power, kept inside this slot's feasible interval:
     # the DSO's projection took it unchanged (no violation charged to EVA 2 on held slots).
-    held_slots = np.flatnonzero(held)
     np.testing.assert_allclose(evas[2]["budget_kw"][held_slots], evas[2]["setpoint_kw"][held_slots], atol=1e-6)
-    assert not held[:kill_slot].any() and dso["timed_out_slots"] == []
+    assert dso["timed_out_slots"] == []
 
 
-@GRAPH_RERUN
 def test_byzantine_ev_cannot_get_an_invalid_allocation_committed(tmp_path):
     _graph_modules()
     from graph_harness import bringup_args, running_graph, small_config, write_params

@@ -14,7 +14,7 @@ from v2g_ros.core.pos import consensus
 from v2g_ros.graph import physics
 from v2g_ros.graph.agent_node import GraphPolicy
 from v2g_ros.graph.ev_logic import EvBatteries
-from v2g_ros.graph.pos_participant import Call, PosParticipant, VoteOut, slot_context
+from v2g_ros.graph.pos_participant import Call, PosParticipant, SlotContextCache, VoteOut, slot_context
 
 SEED = 3
 
@@ -118,7 +118,7 @@ def test_policy_parameter_is_checked_and_fallbacks_are_explicit(day):
     assert zero.version == 0
 
 
-def _round_setup(day, eva_id=0, k=5, setpoint_kw=8.0, byzantine=()):
+def _round_setup(day, eva_id=0, k=5, setpoint_kw=8.0, byzantine=(), shared=False):
     index = day.ev_index_of_eva(eva_id)
     evs = EvBatteries(day, index)
     for _ in range(k):
@@ -129,7 +129,8 @@ def _round_setup(day, eva_id=0, k=5, setpoint_kw=8.0, byzantine=()):
                "p_discharge_max_kw", "applied_power_kw", "soh_pct", "equivalent_full_cycles", "plugged_in",
                "available", "departure_slot", "stake_kwh")}
     context = slot_context(day, eva_id, k, setpoint_kw, ledger)
-    participants = {int(e): PosParticipant(day, eva_id, int(e), int(e) in byzantine) for e in report.ev_id}
+    cache = SlotContextCache(day, eva_id) if shared else None  # one per process, as in an EV host
+    participants = {int(e): PosParticipant(day, eva_id, int(e), int(e) in byzantine, cache) for e in report.ev_id}
     for p in participants.values():
         p.on_ledger(k, ledger)
     return context, participants
@@ -175,3 +176,31 @@ def test_byzantine_proposer_is_rejected_by_honest_validators(day):
     proposal, votes = _play_round(context, participants)
     assert not np.allclose(proposal.power_kw, context.rule_allocation.power_kw)
     assert votes and not any(v.approve for v in votes)
+
+
+def test_a_block_naming_the_wrong_proposer_is_voted_down_with_the_proposer_code(day):
+    context, participants = _round_setup(day)
+    proposer = context.proposer_ev_id(0)
+    impostor = next(e for e in participants if e != proposer)
+    call = Call(context.timeslot, 0, proposer, context.setpoint_kw)
+    for p in participants.values():
+        p.on_call(call)
+    block = consensus.make_proposal(context.eva_id, context.timeslot, 0, impostor, context.setpoint_kw,
+                                    context.ev_ids, context.rule_allocation.power_kw)
+    votes = [out for e, p in participants.items() if e != impostor
+             for out in p.on_proposal(block.timeslot, 0, impostor, block.setpoint_kw, block.ev_ids, block.power_kw,
+                                      block.digest)]
+    # Code 6 travels as itself (PosVote.reason carries every core VoteReason, not RULE).
+    assert votes and all(not v.approve and v.reason == consensus.VoteReason.PROPOSER == 6 for v in votes)
+
+
+@pytest.mark.parametrize("byzantine", [(), "proposer"], ids=["honest", "byzantine-proposer"])
+def test_participants_sharing_a_process_cache_vote_as_they_would_alone(day, byzantine):
+    context, _ = _round_setup(day)
+    bad = {context.proposer_ev_id(0)} if byzantine else set()
+    results = []
+    for shared in (False, True):
+        context, participants = _round_setup(day, byzantine=bad, shared=shared)
+        proposal, votes = _play_round(context, participants)
+        results.append((proposal.digest, [(v.round, v.digest, v.approve, v.reason) for v in votes]))
+    assert results[0] == results[1] and results[0][1]

@@ -17,12 +17,6 @@ from v2g_ros.core.scenario import sample_scenario  # noqa: E402
 from v2g_ros.graph.agent_node import FALLBACK_ACTIONS  # noqa: E402
 from graph_harness import small_config  # noqa: E402
 
-# Known intermittent fault (issue 7, open): in long full-suite runs a graph has now and then
-# stalled before opening slot 0 (no node logged anything; suspected stale Fast DDS shared-memory
-# state after the SIGKILL tests). Up to two reruns keep CI from failing on it while it is investigated;
-# a real regression fails both runs.
-GRAPH_RERUN = pytest.mark.flaky(reruns=2, reruns_delay=2)
-
 SEED = 3
 
 
@@ -33,7 +27,6 @@ def in_process_day(config_path, policy: str):
     return scenario, run_policy_day(scenario, lambda obs: np.full(obs.shape[0], action), config)
 
 
-@GRAPH_RERUN
 @pytest.mark.parametrize("policy, batched", [("uncontrolled", False), ("zero", True)],
                          ids=["per-ev-pos-rounds-uncontrolled", "batched-zero"])
 def test_graph_day_equals_in_process_day(tmp_path, policy, batched):

@@ -238,7 +238,7 @@ class Bag:
             reader = make_reader(stream, validate_crcs=True)
             try:
                 for schema, channel, message in reader.iter_messages(
-                    topics=topics, start_time=start_ns, end_time=end_ns, log_time_order=True
+                    topics=topics, starting_at=start_ns, ending_before=end_ns, log_time_order=True
                 ):
                     yield channel.topic, schema.name if schema else "", message
             except (McapError, ValueError) as error:

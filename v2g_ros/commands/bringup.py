@@ -2,8 +2,8 @@
 
 Starts dso_grid, one eva_agent and one pos_allocator per EVA and one ev_battery host process per
 EVA (hosting that EVA's per-EV nodes, or one batched node with --batched), each with its own log
-file in --log-dir, on a fresh ROS_DOMAIN_ID (unless --domain-id) with
-ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST. Waits for the DSO to finish the day, prints the day's
+file in --log-dir, on a fresh ROS_DOMAIN_ID (unless --domain-id), talking UDP within this machine
+(v2g_ros/graph/transport.py). Waits for the DSO to finish the day, prints the day's
 indices, then stops every process: SIGINT, then SIGTERM and SIGKILL after --shutdown-timeout-s
 (also on Ctrl-C). Exits 1 if any node exited with an error or the day did not complete.
 """
@@ -23,6 +23,8 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+from v2g_ros.graph import transport
 
 DAY_FILE = "day.npz"  # the day built once here, read by every node (no config or field-library imports there)
 _HELD_DOMAIN_LOCKS = []  # lock files of claimed domains, open (locked) for the life of the process
@@ -54,6 +56,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shutdown-timeout-s", type=float, default=10.0,
                         help="wait this long after SIGINT (then SIGTERM, then SIGKILL)")
     parser.add_argument("--json", action="store_true", help="print the indices as JSON")
+    # Several days, recording and training over topics (v2g_ros.bag.session, docs/bags.md; engineer BAGS).
+    parser.add_argument("--days", type=int, default=1, help="run this many days in sequence (day d: seed + d)")
+    parser.add_argument("--record", default="", metavar="BAG_DIR",
+                        help="record every v2g_interfaces topic into this new bag (recorder started first)")
+    parser.add_argument("--train", action="store_true",
+                        help="train over topics: a trainer node learns from the agents, one update per day")
+    parser.add_argument("--train-config", default="", help="with --train: training YAML (default config/train_default.yaml)")
+    parser.add_argument("--trainer-bag", default="", help="with --train: bag the transitions, policies and metrics here")
+    parser.add_argument("--graph-id", default="graph_0", help="with --train: this graph's id in the transitions")
+    parser.add_argument("--n-graphs", type=int, default=1, help="with --train: parallel graphs B sharing the trainer")
+    parser.add_argument("--graph-index", type=int, default=0, help="with --train: this graph's row b of the B days")
+    parser.add_argument("--external-trainer", action="store_true",
+                        help="with --train: do not start a trainer; one runs already (several graphs share it)")
 
 
 def graph_processes(args: argparse.Namespace, n_eva: int, log_dir: Path) -> list[NodeProcess]:
@@ -102,7 +117,8 @@ def claim_domain_id() -> int:
 def graph_environment(domain_id: int | None) -> dict[str, str]:
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else claim_domain_id())
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    # UDP, discovery on 127.0.0.1, no shared memory: stale /dev/shm state stalled graphs (graph/transport.py).
+    transport.apply_graph_transport(env)
     env["PYTHONUNBUFFERED"] = "1"
     return env
 
@@ -173,6 +189,10 @@ def prepare(args: argparse.Namespace, log_dir: Path) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "days", 1) != 1 or getattr(args, "record", "") or getattr(args, "train", False):
+        from v2g_ros.bag.session import run_session
+
+        return run_session(args)
     log_dir = Path(args.log_dir) if args.log_dir else Path(tempfile.mkdtemp(prefix="v2g_bringup_"))
     n_eva = prepare(args, log_dir)
     processes = graph_processes(args, n_eva, log_dir)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import functools
 import math
 import re
+import warnings
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -263,7 +264,9 @@ def _bdew_year_kw(year: int, holidays: tuple[str, ...], household_profile: str) 
     from demandlib import bdew
 
     holiday_dates = [pd.Timestamp(day).date() for day in holidays if pd.Timestamp(day).year == year]
-    profile = bdew.ElecSlp(year, holidays=holiday_dates).get_profiles(household_profile)[household_profile]
+    # ElecSlp calls warnings.simplefilter("error") process-wide; keep that inside this call.
+    with warnings.catch_warnings():
+        profile = bdew.ElecSlp(year, holidays=holiday_dates).get_profiles(household_profile)[household_profile]
     return profile
 
 

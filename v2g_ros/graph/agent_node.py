@@ -39,8 +39,8 @@ FALLBACK_ACTIONS = {"zero": 0.0, "uncontrolled": 1.0}
 # the trainer must not lose; the policy is latched so an agent that starts late gets the current one.
 TRANSITIONS_TOPIC, POLICY_TOPIC = "/trainer/transitions", "/trainer/policy"
 TRANSITIONS_QOS_DEPTH = 10_000
-ACK_WAIT_S = 10.0
-MATCH_POLL_S = 0.1  # before slot 0: how often to check that the rollout's inputs are matched  # at the day end: how long to wait for the trainer to acknowledge the transitions
+ACK_WAIT_S = 10.0  # at the day end: how long to wait for the trainer to acknowledge the transitions
+MATCH_POLL_S = 0.1  # before slot 0: how often to check that the rollout's inputs are matched
 
 # Declared by the node itself (command-line -p values reach it through the global ROS arguments).
 TRAINING_PARAMETERS = (

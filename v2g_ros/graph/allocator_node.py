@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message
 from v2g_interfaces.msg import (EvaSetpoint, EvaState, EvSetpoint, EvSetpointArray, EvState, EvStateArray,
                                 GridState, NodeDiagnostics, PosCommit, PosProposal, PosVote)
 
@@ -27,8 +27,11 @@ from v2g_ros.core.pos.consensus import NO_DIGEST, Commit, SlotConsensus, Vote, V
 from v2g_ros.graph import physics, topics
 from v2g_ros.graph.pos_participant import slot_context
 from v2g_ros.graph.lockstep import Diagnostics, SlotCollector
-from v2g_ros.graph.messages import ev_state_array, ledger_arrays, now_ns
+from v2g_ros.graph.messages import diagnostics_message, ev_state_array, ledger_arrays, now_ns
 from v2g_ros.graph.validation import EvLimits, Rejection, validate_ev_state, validate_eva_setpoint
+
+
+VOTE_REASON_CODES = frozenset(int(reason) for reason in VoteReason)
 
 
 class PosAllocatorNode(Node):
@@ -37,7 +40,7 @@ class PosAllocatorNode(Node):
                  pos_round_timeout_s: float = 5.0, startup_timeout_s: float = 120.0, **node_options):
         super().__init__("pos_allocator", namespace=topics.eva_namespace(eva_id), **node_options)
         self.day, self.eva_id, self.batched = day, eva_id, batched
-        self.ev_timeout_s, self.agent_timeout_s = ev_timeout_s, agent_timeout_s
+        self.ev_timeout_s, self.agent_timeout_s, self.startup_timeout_s = ev_timeout_s, agent_timeout_s, startup_timeout_s
         self.result_path = result_path
         if consensus_mode not in ("topics", "local"):
             raise ValueError(f"pos_allocator parameter consensus = {consensus_mode!r}: must be 'topics' or 'local'")
@@ -50,6 +53,8 @@ class PosAllocatorNode(Node):
                                                            float(fleet.p_charge_max_kw[n]),
                                                            float(fleet.p_discharge_max_kw[n]))
                              for n in index}
+        # An EV that never reported is carried at its start-of-day SOH: no ageing is claimed for it.
+        self.initial_soh_pct = {int(fleet.ev_id[n]): float(day.initial_soh_pct[n]) for n in index}
         self.hardware_low_kw = -float(fleet.p_discharge_max_kw[index].sum())
         self.hardware_high_kw = float(fleet.p_charge_max_kw[index].sum())
         self.diagnostics = Diagnostics(["ev_timeouts", "agent_silent_slots", "slots_allocated", "pos_rounds",
@@ -101,12 +106,13 @@ class PosAllocatorNode(Node):
             for e in self.ev_ids:
                 self.create_subscription(EvState, topics.ev_state(eva_id, e), self.on_ev_state, topics.LOCKSTEP_READER_QOS)
         if self.consensus_mode == "topics":
-            self.context_pubs = {e: self.create_publisher(EvStateArray, topics.ev_pos_context(eva_id, e), lock)
-                                 for e in self.ev_ids}
-            self.proposal_pub = self.create_publisher(PosProposal, topics.pos_proposal(eva_id), rounds)
+            self.context_pub = self.create_publisher(EvStateArray, topics.pos_context(eva_id), lock)
+            self.round_pub = self.create_publisher(PosProposal, topics.pos_round(eva_id), rounds)
             self.commit_pub = self.create_publisher(PosCommit, topics.pos_commit(eva_id), rounds)
-            self.create_subscription(PosProposal, topics.pos_proposal(eva_id), self.on_proposal, rounds)
-            self.create_subscription(PosVote, topics.pos_vote(eva_id), self.on_vote, rounds)
+            # Raw: the accepted proposal is relayed to the EVs as the very bytes the proposer sent.
+            self.create_subscription(PosProposal, topics.pos_proposal(eva_id), self.on_proposal, topics.COLLECT_QOS,
+                                     raw=True)
+            self.create_subscription(PosVote, topics.pos_vote(eva_id), self.on_vote, topics.COLLECT_QOS)
             self.round_timer = self.create_timer(pos_round_timeout_s, self.on_round_timeout)
             self.round_timer.cancel()
         # Slot 0 waits for the other processes to start (imports, discovery): the startup timeout.
@@ -193,8 +199,9 @@ class PosAllocatorNode(Node):
     def _unknown_state(self, ev_id: int) -> EvState:
         msg = EvState()
         msg.ev_id, msg.eva_id, msg.timeslot, msg.sender = ev_id, self.eva_id, self.timeslot, self.name
+        msg.stamp_ns = now_ns()
         msg.capacity_kwh = self.fleet_limits[ev_id].capacity_kwh
-        msg.soh_pct = 100.0
+        msg.soh_pct = self.initial_soh_pct[ev_id]
         return msg
 
     def publish_eva_state(self, k: int, delivered_kw: float) -> None:
@@ -236,6 +243,8 @@ class PosAllocatorNode(Node):
         if len(msg.eva_power_budget_kw) == 0:
             if self.opened_for < msg.timeslot and self.proposal_kw is None:
                 self.opened_for = msg.timeslot
+                # Slot 0 waits for the agent's process start; every later slot for its reply only.
+                self._set_period(self.agent_timer, self.startup_timeout_s if msg.timeslot == 0 else self.agent_timeout_s)
                 self.agent_timer.reset()
             return
         if self.budget_done_for >= msg.timeslot or len(msg.eva_power_budget_kw) <= self.eva_id:
@@ -281,6 +290,9 @@ class PosAllocatorNode(Node):
             self.apply_commit(Commit(self.eva_id, k, 0, -1, NO_DIGEST, context.ev_ids, rule.power_kw, 0.0, 0.0,
                                      False, "local"))
             return
+        # The slot's public data, once for all its rounds: one broadcast the EV nodes of a host
+        # process decode once (ev_nodes.SharedSlotData), instead of one copy per participant.
+        self.context_pub.publish(ev_state_array(k, self.name, self.eva_id, self.ledger_states))
         self.open_round()
 
     # ---- PoS rounds over topics --------------------------------------------------------------
@@ -290,32 +302,34 @@ class PosAllocatorNode(Node):
         self.early_votes = []
         self.diagnostics.count("pos_rounds")
         k, context = consensus.context.timeslot, consensus.context
-        # Serialised once, sent to each participant: a 128-entry array costs ~2 ms per serialisation.
-        ledger_bytes = serialize_message(ev_state_array(k, self.name, self.eva_id, self.ledger_states))
-        for e in {int(plan.proposer_ev_id), *(int(c) for c in plan.committee_ev_ids)}:
-            if e in self.context_pubs:
-                self.context_pubs[e].publish(ledger_bytes)
         call = PosProposal()
         call.timeslot, call.stamp_ns, call.sender, call.eva_id = k, now_ns(), self.name, self.eva_id
         call.consensus_round, call.proposer_ev_id, call.setpoint_kw = plan.round, int(plan.proposer_ev_id), context.setpoint_kw
-        self.proposal_pub.publish(call)
+        self.round_pub.publish(call)
         self.round_timer.reset()
 
-    def on_proposal(self, msg: PosProposal) -> None:
+    def on_proposal(self, raw: bytes) -> None:
         consensus = self.consensus
-        if msg.sender == self.name or consensus is None or consensus.commit is not None:
+        if consensus is None or consensus.commit is not None:
             return
+        msg = deserialize_message(raw, PosProposal)
         if msg.eva_id != self.eva_id or msg.timeslot != consensus.context.timeslot:
-            self.diagnostics.count(Rejection.STALE if msg.timeslot < self.timeslot else Rejection.WRONG_EVA)
+            self.reject(Rejection.WRONG_EVA if msg.eva_id != self.eva_id else
+                        Rejection.STALE if msg.timeslot < self.timeslot else Rejection.FUTURE, msg)
+            return
+        if msg.sender != topics.ev_sender_names(self.eva_id, msg.proposer_ev_id)[0]:
+            self.reject(Rejection.UNKNOWN_SENDER, msg)  # a proposal comes from the EV it names
             return
         proposal = make_proposal(self.eva_id, msg.timeslot, msg.consensus_round, msg.proposer_ev_id, msg.setpoint_kw,
                                  np.asarray(msg.ev_ids, dtype=np.int64), np.asarray(msg.power_kw, dtype=float))
         if proposal.digest != msg.digest:
-            self.diagnostics.count(Rejection.BAD_DIGEST)
+            self.reject(Rejection.BAD_DIGEST, msg)
             return
         if not consensus.submit_proposal(proposal):
             self.diagnostics.count("pos_votes_ignored")
             return
+        # The block: the round's proposal, unchanged, to every EV node; the committee validates it.
+        self.round_pub.publish(raw)
         early, self.early_votes = self.early_votes, []
         for vote in early:
             self.count_vote(vote)
@@ -324,8 +338,11 @@ class PosAllocatorNode(Node):
         consensus = self.consensus
         if consensus is None or consensus.commit is not None:
             return
+        if msg.reason not in VOTE_REASON_CODES:  # codes are core VoteReason values (0-8)
+            self.reject(Rejection.OUT_OF_RANGE, msg)
+            return
         vote = Vote(msg.eva_id, msg.timeslot, msg.consensus_round, msg.voter_ev_id, int(msg.proposal_digest),
-                    bool(msg.approve), VoteReason(msg.reason) if msg.reason <= VoteReason.DIGEST else VoteReason.RULE)
+                    bool(msg.approve), VoteReason(msg.reason))
         if consensus.proposal is None and (msg.timeslot, msg.consensus_round) == (self.timeslot, consensus.round):
             self.early_votes.append(vote)
             return
@@ -413,14 +430,27 @@ class PosAllocatorNode(Node):
                     sp.timeslot, sp.stamp_ns, sp.sender, sp.ev_id, sp.eva_id = k, stamp, self.name, e, self.eva_id
                     self.ev_setpoint_pubs[e].publish(sp)
 
+    def describe(self) -> str:
+        """The lockstep state in one line (run.py prints it on SIGUSR2, for stall reports)."""
+        from v2g_ros.graph.run import timer_state
+
+        consensus = self.consensus
+        rounds = "none" if consensus is None else (
+            f"round {consensus.round}, proposal {'in' if consensus.proposal is not None else 'missing'}, "
+            f"{0 if consensus.tally is None else len(consensus.tally.votes)} votes, {len(self.early_votes)} early")
+        timers = [f"{name} {timer_state(getattr(self, name))}" for name in ("ev_timer", "agent_timer", "round_timer")
+                  if hasattr(self, name)]
+        return (f"slot {self.timeslot}; collecting slot {self.collector.timeslot} closed {self.collector.closed} "
+                f"missing {[e for e in self.collector.missing() if e not in self.lost]}; lost {sorted(self.lost)}; "
+                f"ledger {'none' if self.ledger is None else 'in'}; opened for {self.opened_for}, "
+                f"agent setpoint {self.proposal_kw}, budget done for {self.budget_done_for}; consensus {rounds}; "
+                f"{', '.join(timers)}")
+
     def publish_diagnostics(self, timeslot: int) -> None:
-        msg = NodeDiagnostics()
-        msg.timeslot, msg.stamp_ns, msg.sender = int(timeslot), now_ns(), self.name
-        warn = self.diagnostics.rejected_total or self.lost
-        msg.level = NodeDiagnostics.LEVEL_WARN if warn else NodeDiagnostics.LEVEL_OK
-        msg.message = f"{len(self.lost)} EVs unavailable, {self.diagnostics.rejected_total} messages rejected"
-        msg.counter_names, msg.counter_values = self.diagnostics.as_lists()
-        self.diag_pub.publish(msg)
+        rejected = self.diagnostics.rejected_total
+        self.diag_pub.publish(diagnostics_message(
+            timeslot, self.name, bool(rejected or self.lost),
+            f"{len(self.lost)} EVs unavailable, {rejected} messages rejected", self.diagnostics))
 
     def write_result(self) -> None:
         if not self.result_path:

@@ -16,6 +16,7 @@ B. publish GridState(k, PHASE_OPEN) with the last 24 grid loads; wait (slot_time
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,7 @@ from v2g_interfaces.msg import DsoIndices, EvaSetpoint, EvaState, EvStateArray, 
 from v2g_ros.core import objective
 from v2g_ros.graph import physics, topics
 from v2g_ros.graph.lockstep import Diagnostics, SlotCollector
-from v2g_ros.graph.messages import ledger_arrays, now_ns
+from v2g_ros.graph.messages import diagnostics_message, ledger_arrays, now_ns
 from v2g_ros.graph.validation import Rejection, validate_eva_setpoint, validate_eva_state
 
 HISTORY_SLOTS = 24
@@ -33,9 +34,13 @@ HISTORY_SLOTS = 24
 
 class DsoGridNode(Node):
     def __init__(self, day: physics.DayModel, slot_timeout_s: float, startup_timeout_s: float,
-                 result_path: str = "", day_index: int = 0, **node_options):
+                 result_path: str = "", day_index: int = 0, slot_period_s: float = 0.0, **node_options):
         super().__init__("dso_grid", **node_options)
         self.day, self.day_index = day, day_index
+        # Pacing only (0: as fast as the graph answers): a slot opens no sooner than this after the
+        # previous opening, as a DSO on the clock would; what happens in a slot never depends on it.
+        self.slot_period_s = slot_period_s
+        self.last_opened_at: float | None = None
         self.slot_timeout_s, self.result_path = slot_timeout_s, result_path
         self.name = self.get_fully_qualified_name()
         fleet = day.scenario.fleet
@@ -45,7 +50,7 @@ class DsoGridNode(Node):
         self.diagnostics = Diagnostics(["slot_timeouts", "missing_eva_reports", "missing_setpoints",
                                         "violations"])
         self.timeslot = 0
-        self.phase = "collect"  # collect (A) or propose (B)
+        self.phase = "collect"  # collect (A), pace (waiting out slot_period_s), propose (B)
         self.ledgers = SlotCollector(range(n_eva))
         self.closings = SlotCollector(range(n_eva))
         self.proposals = SlotCollector(range(n_eva))
@@ -72,6 +77,8 @@ class DsoGridNode(Node):
             self.create_subscription(EvaSetpoint, topics.eva_setpoint(g), lambda m, g=g: self.on_setpoint(m, g), reader)
         # The first slot waits for every process to start (torch import, discovery): a longer timeout.
         self.timer = self.create_timer(startup_timeout_s, self.on_timeout)
+        self.pace_timer = self.create_timer(max(slot_period_s, 1e-3), self.on_pace)
+        self.pace_timer.cancel()
 
     # ---- phase A -----------------------------------------------------------------------------
     def reject(self, rejection: Rejection, msg) -> None:
@@ -122,9 +129,26 @@ class DsoGridNode(Node):
         if k >= self.day.n_slots:
             self.end_day()
             return
+        wait_s = 0.0 if self.last_opened_at is None else self.last_opened_at + self.slot_period_s - time.monotonic()
+        if wait_s > 0.0:
+            self.phase = "pace"
+            self.timer.cancel()
+            self.pace_timer.timer_period_ns = int(wait_s * 1e9)
+            self.pace_timer.reset()
+            return
+        self.open_slot(k)
+
+    def on_pace(self) -> None:
+        self.pace_timer.cancel()
+        if self.phase == "pace":
+            self.open_slot(self.timeslot)
+
+    def open_slot(self, k: int) -> None:
         self.phase = "propose"
+        self.last_opened_at = time.monotonic()
         self.proposals.open(k)
         self.publish_grid(k, GridState.PHASE_OPEN, [])
+        self.publish_diagnostics(k)
         self.restart_timer()
 
     # ---- phase B -----------------------------------------------------------------------------
@@ -182,6 +206,14 @@ class DsoGridNode(Node):
         else:
             self.project(timed_out=True)
 
+    def describe(self) -> str:
+        """The lockstep state in one line (run.py prints it on SIGUSR2, for stall reports)."""
+        from v2g_ros.graph.run import timer_state
+
+        return (f"slot {self.timeslot} phase {self.phase}; ledgers missing {self.ledgers.missing()}, "
+                f"closings missing {self.closings.missing()}, setpoints missing {self.proposals.missing()}; "
+                f"timer {timer_state(self.timer)}; finished {self.finished}")
+
     # ---- publishing --------------------------------------------------------------------------
     def history_kw(self, k: int) -> np.ndarray:
         """P^{k-23..k}, oldest first, as the agents observe it (core env.py, observation item 1): the 23
@@ -207,6 +239,12 @@ class DsoGridNode(Node):
         msg.eva_power_budget_kw = budget
         self.grid_pub.publish(msg)
 
+    def publish_diagnostics(self, timeslot: int) -> None:
+        rejected = self.diagnostics.rejected_total
+        self.diag_pub.publish(diagnostics_message(
+            timeslot, self.name, bool(rejected or self.timed_out_slots),
+            f"{len(self.timed_out_slots)} slot phases timed out, {rejected} messages rejected", self.diagnostics))
+
     def end_day(self) -> None:
         day = self.day
         fleet = day.scenario.fleet
@@ -214,8 +252,9 @@ class DsoGridNode(Node):
         for g, ledger in self.latest_ledger.items():
             index = day.ev_index_of_eva(g)
             position = {int(e): n for n, e in enumerate(fleet.ev_id[index])}
-            for ev_id, soh in zip(ledger["ev_id"], ledger["soh_pct"]):
-                if int(ev_id) in position and soh > 0:
+            # Only EVs still reporting count: an unavailable EV's last SOH is not its end-of-day SOH.
+            for ev_id, soh, available in zip(ledger["ev_id"], ledger["soh_pct"], ledger["available"]):
+                if available and int(ev_id) in position and soh > 0:
                     soh_after[index[position[int(ev_id)]]] = soh
         terms = objective.objective_terms(day.scenario.profiles, self.eva_power_kw, day.initial_soh_pct,
                                           soh_after, fleet.capacity_kwh, fleet.eva_index, day.scenario.costs,

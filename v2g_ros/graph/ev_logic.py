@@ -63,6 +63,8 @@ class EvBatteries:
         self.e_max_kwh = day.e_max_kwh[self.index]
         n_slots = day.n_slots
         self.timeslot = 0
+        self._limits_slot = -1  # the slot whose SOP limits _limits holds (the energy changes only between slots)
+        self._limits: tuple[np.ndarray, np.ndarray] | None = None
         self.energy_kwh = day.arrival_energy_kwh[self.index].copy()
         self.applied_power_kw = np.zeros(self.index.size)
         # Energy at every boundary 0..K, NaN while not plugged (the SOH counts plugged time only).
@@ -91,10 +93,14 @@ class EvBatteries:
         self.energy_trajectory_kwh[:, k] = np.where(at_boundary, self.energy_kwh, np.nan)
 
     def power_limits_kw(self) -> tuple[np.ndarray, np.ndarray]:
-        """(charge, discharge) SOP limits for the current slot, grid side, >= 0; 0 when unplugged."""
-        charge, discharge = physics.slot_power_limits_kw(self.day, self.index, self.energy_kwh)
-        plugged = self.plugged()
-        return np.where(plugged, charge, 0.0), np.where(plugged, discharge, 0.0)
+        """(charge, discharge) SOP limits for the current slot, grid side, >= 0; 0 when unplugged.
+        Computed once per slot: the state reported for the slot and the clip of its setpoint share them."""
+        if self._limits_slot != self.timeslot:
+            charge, discharge = physics.slot_power_limits_kw(self.day, self.index, self.energy_kwh)
+            plugged = self.plugged()
+            self._limits = np.where(plugged, charge, 0.0), np.where(plugged, discharge, 0.0)
+            self._limits_slot = self.timeslot
+        return self._limits
 
     def report(self) -> EvReport:
         k = self.timeslot

@@ -10,18 +10,21 @@ is v2g_ros.graph.ev_logic.EvBatteries (core models); invalid setpoints are rejec
 from __future__ import annotations
 
 import json
+from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from v2g_interfaces.msg import (EvSetpoint, EvSetpointArray, EvState, EvStateArray, GridState, NodeDiagnostics,
                                 PosProposal, PosVote)
 
 from v2g_ros.graph import topics
 from v2g_ros.graph.ev_logic import EvBatteries
 from v2g_ros.graph.lockstep import Diagnostics
-from v2g_ros.graph.messages import ev_state_array, ev_state_messages, ledger_arrays, now_ns
-from v2g_ros.graph.pos_participant import Call, PosParticipant, VoteOut
+from v2g_ros.graph.messages import diagnostics_message, ev_state_array, ev_state_messages, ledger_arrays, now_ns
+from v2g_ros.graph.pos_participant import Call, PosParticipant, SlotContextCache, VoteOut
 from v2g_ros.graph.physics import DayModel
 from v2g_ros.graph.validation import EvLimits, Rejection, validate_ev_setpoint
 
@@ -44,11 +47,58 @@ def _sender_rejection(sender: str, eva_id: int) -> Rejection | None:
     return None if sender == topics.allocator_name(eva_id) else Rejection.UNKNOWN_SENDER
 
 
+@dataclass(frozen=True)
+class RoundMessage:
+    """A decoded PosProposal from the round topic: a call (no ev_ids) or a block."""
+
+    timeslot: int
+    eva_id: int
+    sender: str
+    round: int
+    proposer_ev_id: int
+    setpoint_kw: float
+    ev_ids: np.ndarray
+    power_kw: np.ndarray
+    digest: int
+
+
+class SharedSlotData:
+    """What the EV nodes of one process share in the PoS rounds: the decoded broadcasts (slot
+    context, round calls and blocks) and the SlotContextCache built on them.
+
+    Every EV node subscribes to its EVA's broadcasts itself (raw bytes); rclpy would deserialize
+    each once per subscription (the 128-entry context ~5 ms, 0.6 s per slot for an EVA of 127
+    nodes), so the process decodes each broadcast once and hands every node the same read-only
+    result. Identical bytes are the identical message: it is what each node would decode itself."""
+
+    def __init__(self, day: DayModel, eva_id: int):
+        self.contexts = SlotContextCache(day, eva_id)
+        self._last: dict[type, tuple[bytes, object]] = {}
+
+    def _decode_once(self, raw: bytes, msg_type: type, convert):
+        last = self._last.get(msg_type)
+        if last is None or last[0] != raw:
+            last = (raw, convert(deserialize_message(raw, msg_type)))
+            self._last[msg_type] = last
+        return last[1]
+
+    def decode_context(self, raw: bytes) -> tuple[int, int, str, dict]:
+        """(timeslot, eva_id, sender, ledger arrays) of a serialized EvStateArray."""
+        return self._decode_once(raw, EvStateArray, lambda msg: (int(msg.timeslot), int(msg.eva_id), msg.sender,
+                                                                 ledger_arrays(msg.states)))
+
+    def decode_round(self, raw: bytes) -> RoundMessage:
+        return self._decode_once(raw, PosProposal, lambda msg: RoundMessage(
+            int(msg.timeslot), int(msg.eva_id), msg.sender, int(msg.consensus_round), int(msg.proposer_ev_id),
+            float(msg.setpoint_kw), np.asarray(msg.ev_ids, dtype=np.int64), np.asarray(msg.power_kw, dtype=float),
+            int(msg.digest)))
+
+
 class EvBatteryNode(Node):
     """One EV: its own name, namespace and topics; holds that EV's SOC/SOP/SOH."""
 
     def __init__(self, day: DayModel, fleet_index: int, diagnostics: Diagnostics, byzantine: bool = False,
-                 **node_options):
+                 shared: SharedSlotData | None = None, **node_options):
         fleet = day.scenario.fleet
         self.ev_id = int(fleet.ev_id[fleet_index])
         self.eva_id = int(fleet.eva_index[fleet_index])
@@ -60,33 +110,42 @@ class EvBatteryNode(Node):
         self.state_pub = self.create_publisher(EvState, topics.ev_state(self.eva_id, self.ev_id), topics.LOCKSTEP_QOS)
         self.create_subscription(EvSetpoint, topics.ev_setpoint(self.eva_id, self.ev_id), self.on_setpoint,
                                  topics.LOCKSTEP_READER_QOS)
-        # PoS rounds (pos_participant.py): the ledger comes only when this EV takes part in a round.
-        self.participant = PosParticipant(day, self.eva_id, self.ev_id, byzantine)
+        # PoS rounds (pos_participant.py): the slot's public data, then the round calls and proposals.
+        self.shared = shared if shared is not None else SharedSlotData(day, self.eva_id)
+        self.participant = PosParticipant(day, self.eva_id, self.ev_id, byzantine, self.shared.contexts)
         self.name = self.get_fully_qualified_name()
         self.proposal_pub = self.create_publisher(PosProposal, topics.pos_proposal(self.eva_id), topics.ROUND_QOS)
         self.vote_pub = self.create_publisher(PosVote, topics.pos_vote(self.eva_id), topics.ROUND_QOS)
-        self.create_subscription(EvStateArray, topics.ev_pos_context(self.eva_id, self.ev_id), self.on_context,
-                                 topics.LOCKSTEP_READER_QOS)
-        self.create_subscription(PosProposal, topics.pos_proposal(self.eva_id), self.on_round_message,
-                                 topics.ROUND_QOS)
+        self.create_subscription(EvStateArray, topics.pos_context(self.eva_id), self.on_context,
+                                 topics.LOCKSTEP_READER_QOS, raw=True)
+        self.create_subscription(PosProposal, topics.pos_round(self.eva_id), self.on_round_message,
+                                 topics.ROUND_QOS, raw=True)
         self.publish_state()
 
-    def on_context(self, msg: EvStateArray) -> None:
+    def on_context(self, raw: bytes) -> None:
+        timeslot, eva_id, sender, ledger = self.shared.decode_context(raw)
+        rejection = (Rejection.WRONG_EVA if eva_id != self.eva_id else
+                     Rejection.UNKNOWN_SENDER if sender != topics.allocator_name(self.eva_id) else None)
+        if rejection is not None:
+            self.diagnostics.count(rejection)
+            return
+        self.send(self.participant.on_ledger(timeslot, ledger))
+
+    def on_round_message(self, raw: bytes) -> None:
+        msg = self.shared.decode_round(raw)
         if msg.eva_id != self.eva_id:
             self.diagnostics.count(Rejection.WRONG_EVA)
             return
-        self.send(self.participant.on_ledger(msg.timeslot, ledger_arrays(msg.states)))
-
-    def on_round_message(self, msg: PosProposal) -> None:
-        if msg.eva_id != self.eva_id or msg.sender == self.name:
-            return
-        if len(msg.ev_ids) == 0:  # the allocator's call for the round
-            self.send(self.participant.on_call(Call(msg.timeslot, msg.consensus_round, msg.proposer_ev_id,
-                                                    msg.setpoint_kw)))
+        if msg.ev_ids.size == 0:  # the allocator's call for the round
+            if msg.sender != topics.allocator_name(self.eva_id):
+                self.diagnostics.count(Rejection.UNKNOWN_SENDER)
+                return
+            self.send(self.participant.on_call(Call(msg.timeslot, msg.round, msg.proposer_ev_id, msg.setpoint_kw)))
+        elif msg.sender == topics.ev_sender_names(self.eva_id, msg.proposer_ev_id)[0]:  # a block: the proposer's
+            self.send(self.participant.on_proposal(msg.timeslot, msg.round, msg.proposer_ev_id, msg.setpoint_kw,
+                                                   msg.ev_ids, msg.power_kw, msg.digest))
         else:
-            self.send(self.participant.on_proposal(msg.timeslot, msg.consensus_round, msg.proposer_ev_id,
-                                                   msg.setpoint_kw, np.asarray(msg.ev_ids), np.asarray(msg.power_kw),
-                                                   msg.digest))
+            self.diagnostics.count(Rejection.UNKNOWN_SENDER)
 
     def send(self, outputs: list) -> None:
         for out in outputs:
@@ -103,7 +162,7 @@ class EvBatteryNode(Node):
                 msg.ev_ids = [int(e) for e in out.ev_ids]
                 msg.power_kw = [float(p) for p in out.power_kw]
                 msg.digest = int(out.digest)
-                self.proposal_pub.publish(msg)  # the committee excludes the proposer: no own vote
+                self.proposal_pub.publish(msg)  # to the allocator, which relays it as the round's block
 
     @property
     def finished(self) -> bool:
@@ -177,12 +236,18 @@ class EvHostNode(Node):
         self.diagnostics = diagnostics
         self.result_path = result_path
         self.day_ended = False
+        self.ev_nodes: list = []  # the EV nodes of this process (EvBatteryNode or EvFleetNode), for describe()
         self.diag_pub = self.create_publisher(NodeDiagnostics, topics.DIAGNOSTICS, topics.ROUND_QOS)
         self.create_subscription(GridState, topics.GRID_STATE, self.on_grid, topics.LOCKSTEP_READER_QOS)
 
     @property
     def finished(self) -> bool:
         return self.day_ended
+
+    def describe(self) -> str:
+        """How many of this process's EVs are at which slot (run.py prints it on SIGUSR2)."""
+        slots = Counter(int(ev.battery.timeslot) for ev in self.ev_nodes)
+        return f"EVs per slot {dict(sorted(slots.items()))}; day ended {self.day_ended}"
 
     def on_grid(self, msg: GridState) -> None:
         if msg.phase == GridState.PHASE_DAY_END and not self.day_ended:
@@ -200,11 +265,6 @@ class EvHostNode(Node):
         super().destroy_node()
 
     def publish_diagnostics(self, timeslot: int) -> None:
-        msg = NodeDiagnostics()
-        msg.timeslot = int(timeslot)
-        msg.stamp_ns = now_ns()
-        msg.sender = self.get_fully_qualified_name()
-        msg.level = NodeDiagnostics.LEVEL_WARN if self.diagnostics.rejected_total else NodeDiagnostics.LEVEL_OK
-        msg.message = f"{self.diagnostics.rejected_total} messages rejected"
-        msg.counter_names, msg.counter_values = self.diagnostics.as_lists()
-        self.diag_pub.publish(msg)
+        rejected = self.diagnostics.rejected_total
+        self.diag_pub.publish(diagnostics_message(timeslot, self.get_fully_qualified_name(), bool(rejected),
+                                                  f"{rejected} messages rejected", self.diagnostics))

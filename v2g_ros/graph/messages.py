@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from v2g_interfaces.msg import EvState, EvStateArray
+from v2g_interfaces.msg import EvState, EvStateArray, NodeDiagnostics
 
 from v2g_ros.graph.ev_logic import EvReport
 
@@ -60,4 +60,14 @@ def ev_state_array(timeslot: int, sender: str, eva_id: int, states: list[EvState
     msg.sender = sender
     msg.eva_id = int(eva_id)
     msg.states = states
+    return msg
+
+
+def diagnostics_message(timeslot: int, sender: str, warn: bool, text: str, counters) -> NodeDiagnostics:
+    """A node's per-slot NodeDiagnostics: WARN when `warn`, the counters as name/value lists."""
+    msg = NodeDiagnostics()
+    msg.timeslot, msg.stamp_ns, msg.sender = int(timeslot), now_ns(), sender
+    msg.level = NodeDiagnostics.LEVEL_WARN if warn else NodeDiagnostics.LEVEL_OK
+    msg.message = text
+    msg.counter_names, msg.counter_values = counters.as_lists()
     return msg

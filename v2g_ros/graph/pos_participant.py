@@ -22,15 +22,6 @@ import numpy as np
 from v2g_ros.core.pos import behaviour, consensus
 from v2g_ros.graph import physics
 
-# PosVote.msg knows REASON_OK..REASON_DIGEST (0-5); the core's later codes (wrong proposer, wrong
-# slot or EV set, dissent) travel as REASON_RULE, the closest the message has.
-LAST_MESSAGE_REASON = consensus.VoteReason.DIGEST
-
-
-def vote_reason_code(code: consensus.VoteReason) -> int:
-    return int(code) if code <= LAST_MESSAGE_REASON else int(consensus.VoteReason.RULE)
-
-
 def slot_context(day: physics.DayModel, eva_id: int, timeslot: int, setpoint_kw: float,
                  ledger: dict[str, np.ndarray]) -> consensus.SlotContext:
     """The SlotContext every participant and the allocator build from the same ledger."""
@@ -60,31 +51,71 @@ class VoteOut:
     reason: int
 
 
-class PosParticipant:
-    """One EV's round logic; feed it messages, publish what it returns."""
+class SlotContextCache:
+    """The SlotContext of the slot being agreed (its timeslot, setpoint and ledger) and the committee
+    of each of its rounds, for the EV nodes of one process to share.
 
-    def __init__(self, day: physics.DayModel, eva_id: int, ev_id: int, byzantine: bool = False):
+    Also the honest verdict on each block (core validate_proposal of the proposal against the
+    context). All three are pure functions of the slot's public data and the block, the same for
+    every honest participant (that is what makes a round verifiable), so one process computes them
+    once for all of its EV nodes instead of once per node (rule allocation, stake-weighted committee
+    draw and the validation of a 127-EV block: ~1.5 ms per node and round). Sharing changes no
+    vote: each node still casts its own, by its own behaviour (a Byzantine EV votes against the
+    verdict), on the block it received. The ledger is compared by identity (the process's EV nodes
+    share one decoded ledger per broadcast, ev_nodes.SharedSlotData), a block by its content."""
+
+    def __init__(self, day: physics.DayModel, eva_id: int):
+        self.day, self.eva_id = day, eva_id
+        self._ledger: dict[str, np.ndarray] | None = None
+        self._key: tuple[int, float] | None = None
+        self._context: consensus.SlotContext | None = None
+        self._committees: dict[int, frozenset[int]] = {}
+        self._verdicts: dict[tuple, consensus.Verdict] = {}
+
+    def context(self, call: Call, ledger: dict[str, np.ndarray]) -> consensus.SlotContext:
+        key = (call.timeslot, call.setpoint_kw)
+        if ledger is not self._ledger or key != self._key:
+            self._ledger, self._key, self._committees, self._verdicts = ledger, key, {}, {}
+            self._context = slot_context(self.day, self.eva_id, call.timeslot, call.setpoint_kw, ledger)
+        return self._context
+
+    def verdict(self, context: consensus.SlotContext, proposal: consensus.Proposal) -> consensus.Verdict:
+        """The honest verdict on `proposal` (context: the one context() returned last)."""
+        key = (proposal.eva_id, proposal.timeslot, proposal.round, proposal.proposer_ev_id, proposal.setpoint_kw,
+               proposal.digest, proposal.ev_ids.tobytes(), proposal.power_kw.tobytes())
+        if key not in self._verdicts:
+            self._verdicts[key] = consensus.validate_proposal(proposal, context)
+        return self._verdicts[key]
+
+    def committee(self, context: consensus.SlotContext, round_index: int) -> frozenset[int]:
+        """EV ids of the round's validators (context: the one context() returned last)."""
+        if round_index not in self._committees:
+            committee_ids, _ = context.committee(round_index)
+            self._committees[round_index] = frozenset(int(e) for e in committee_ids)
+        return self._committees[round_index]
+
+
+class PosParticipant:
+    """One EV's round logic; feed it messages, publish what it returns. `shared`: the process's
+    SlotContextCache (default: one of its own)."""
+
+    def __init__(self, day: physics.DayModel, eva_id: int, ev_id: int, byzantine: bool = False,
+                 shared: SlotContextCache | None = None):
         self.day, self.eva_id, self.ev_id = day, eva_id, ev_id
         self.behaviour = (behaviour.ByzantineEv(rng=np.random.default_rng([int(day.scenario.seed or 0), ev_id]))
                           if byzantine else behaviour.HonestEv())
+        self.shared = shared if shared is not None else SlotContextCache(day, eva_id)
         self.timeslot = -1
         self.ledger: dict[str, np.ndarray] | None = None
         self.calls: dict[int, Call] = {}
         self.proposals: dict[int, consensus.Proposal] = {}
         self.acted: set[tuple[int, str]] = set()
-        self._contexts: dict[tuple[int, float], consensus.SlotContext] = {}  # one per slot and setpoint
-
-    def _context(self, call: Call) -> consensus.SlotContext:
-        key = (call.timeslot, call.setpoint_kw)
-        if key not in self._contexts:
-            self._contexts = {key: slot_context(self.day, self.eva_id, call.timeslot, call.setpoint_kw, self.ledger)}
-        return self._contexts[key]
 
     def on_ledger(self, timeslot: int, ledger: dict[str, np.ndarray]) -> list:
         if timeslot > self.timeslot:
             self.timeslot, self.calls, self.proposals, self.acted = timeslot, {}, {}, set()
         if timeslot == self.timeslot:
-            self.ledger, self._contexts = ledger, {}
+            self.ledger = ledger
         return self._act()
 
     def on_call(self, call: Call) -> list:
@@ -110,14 +141,13 @@ class PosParticipant:
             return []
         out = []
         for round_index, call in sorted(self.calls.items()):
-            context = self._context(call)
+            context = self.shared.context(call, self.ledger)
             if call.proposer_ev_id == self.ev_id and (round_index, "propose") not in self.acted:
                 self.acted.add((round_index, "propose"))
                 out.append(self._propose(context, round_index))
             proposal = self.proposals.get(round_index)
             if proposal is not None and (round_index, "vote") not in self.acted:
-                committee_ids, _ = context.committee(round_index)
-                if self.ev_id in set(int(e) for e in committee_ids):
+                if self.ev_id in self.shared.committee(context, round_index):
                     self.acted.add((round_index, "vote"))
                     out.append(self._vote(context, proposal))
         return out
@@ -129,7 +159,8 @@ class PosParticipant:
                                        context.setpoint_kw, context.ev_ids, power)
 
     def _vote(self, context: consensus.SlotContext, proposal: consensus.Proposal) -> VoteOut:
-        verdict = consensus.validate_proposal(proposal, context)
+        verdict = self.shared.verdict(context, proposal)
         approve = bool(self.behaviour.vote(verdict.approve))
+        # The message carries every core code, PROPOSER, SLOT and DISSENT included (PosVote.msg).
         code = verdict.code if approve == verdict.approve else consensus.VoteReason.DISSENT
-        return VoteOut(proposal.round, int(proposal.digest), approve, vote_reason_code(code))
+        return VoteOut(proposal.round, int(proposal.digest), approve, int(code))

@@ -1,62 +1,176 @@
-"""A probe node for tests and benchmarks: joins a running graph's domain from the current process,
-records when the DSO opens each slot and publishes injected messages (transient-local, so nodes
-that start later still get them)."""
+"""A probe for tests and benchmarks: a node on a running graph's domain that records when the DSO
+opens each slot and publishes injected messages (transient-local, so nodes that start later still
+get them).
+
+The node runs in a child process started with the graph's own environment
+(bringup.graph_environment): the same transport and discovery settings as the graph's nodes
+(graph/transport.py). A probe inside the test process would carry that process's settings instead
+(LOCALHOST discovery, which sends its announcements to 4 participant ids only); graph nodes then met
+it up to one announcement period (3 s) late and missed injected messages of slot 0. The parent
+talks to the child over its stdin/stdout, one line per command or event:
+  parent -> child: `publish <module>.<Type> <topic> <serialized message, hex>`, `quit`
+  child -> parent: `ready`, `published`, `open <timeslot> <monotonic s>`, `day_end <monotonic s>`
+CLOCK_MONOTONIC is one clock for every process of the machine, so the times compare with the
+parent's time.monotonic().
+
+    python -m v2g_ros.graph.probe     (the child; started by GraphProbe)
+"""
 
 from __future__ import annotations
 
+import importlib
+import os
+import select
+import subprocess
+import sys
 import time
-import warnings
+
+READY_TIMEOUT_S = 60.0
 
 
 class GraphProbe:
+    """The parent's handle on the probe node of domain `domain_id`."""
+
     def __init__(self, domain_id: int):
-        import rclpy
-        from rclpy.experimental import EventsExecutor
-        from v2g_interfaces.msg import GridState
+        from v2g_ros.commands import bringup
 
-        from v2g_ros.graph import topics
-        from v2g_ros.nodes._common import lean_node_options
-
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        with warnings.catch_warnings():  # lark (rosidl's parser, imported by rclpy) uses sre_parse
-            warnings.simplefilter("ignore", DeprecationWarning)
-            self.node = rclpy.create_node("graph_probe", context=self.context, **lean_node_options())
-        self.executor = EventsExecutor(context=self.context)
-        self.executor.add_node(self.node)
         self.open_slot = -1
         self.opened_at: dict[int, float] = {}  # slot -> monotonic time its opening was received
         self.day_ended_at: float | None = None
-        self.publishers = []
+        self.process = subprocess.Popen([sys.executable, "-m", "v2g_ros.graph.probe"], stdin=subprocess.PIPE,
+                                        stdout=subprocess.PIPE, env=bringup.graph_environment(domain_id), text=True,
+                                        bufsize=1)
+        self._await("ready", READY_TIMEOUT_S)
 
-        def on_grid(msg):
-            if msg.phase == GridState.PHASE_OPEN and len(msg.eva_power_budget_kw) == 0:
-                self.open_slot = max(self.open_slot, msg.timeslot)
-                self.opened_at.setdefault(msg.timeslot, time.monotonic())
-            elif msg.phase == GridState.PHASE_DAY_END and self.day_ended_at is None:
-                self.day_ended_at = time.monotonic()
+    def _handle(self, line: str) -> str:
+        word, *rest = line.split() or [""]  # other output (a library's log line) is skipped
+        if word == "open":
+            timeslot, stamp = int(rest[0]), float(rest[1])
+            self.open_slot = max(self.open_slot, timeslot)
+            self.opened_at.setdefault(timeslot, stamp)
+        elif word == "day_end" and self.day_ended_at is None:
+            self.day_ended_at = float(rest[0])
+        return word
 
-        self.node.create_subscription(GridState, topics.GRID_STATE, on_grid, topics.LOCKSTEP_READER_QOS)
+    def _read_lines(self, timeout_s: float) -> list[str]:
+        """The child's lines that arrive within timeout_s (at least one wait of timeout_s)."""
+        words = []
+        ready, _, _ = select.select([self.process.stdout], [], [], timeout_s)
+        while ready:
+            line = self.process.stdout.readline()
+            if not line:
+                raise RuntimeError(f"the probe process exited with {self.process.wait()}")
+            words.append(self._handle(line))
+            ready, _, _ = select.select([self.process.stdout], [], [], 0.0)
+        return words
+
+    def _await(self, word: str, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while word not in self._read_lines(0.1):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the probe process did not answer {word!r} within {timeout_s} s")
 
     def publish(self, msg_type, topic: str, msg) -> None:
-        from v2g_ros.graph import topics
+        import warnings
 
-        publisher = self.node.create_publisher(msg_type, topic, topics.LOCKSTEP_QOS)
-        publisher.publish(msg)
-        self.publishers.append(publisher)
+        from rclpy.serialization import serialize_message
 
-    def wait_for_slot(self, timeslot: int, timeout_s: float = 120.0) -> None:
+        with warnings.catch_warnings():  # lark (rosidl's parser, loaded with the type support) uses sre_parse
+            warnings.simplefilter("ignore", DeprecationWarning)
+            payload = serialize_message(msg).hex()
+        type_name = f"{msg_type.__module__}.{msg_type.__name__}"
+        self.process.stdin.write(f"publish {type_name} {topic} {payload}\n")
+        self.process.stdin.flush()
+        self._await("published", READY_TIMEOUT_S)
+
+    def wait_for_slot(self, timeslot: int, timeout_s: float = 120.0, processes=()) -> None:
+        """Wait until the DSO opens `timeslot`; fail at once when one of `processes` (bringup
+        NodeProcess) has exited with an error, instead of waiting out the timeout."""
         deadline = time.monotonic() + timeout_s
         while self.open_slot < timeslot:
+            failed = [f"{p.name} exited {p.process.returncode}" for p in processes
+                      if p.process is not None and p.process.poll() not in (None, 0)]
+            if failed:
+                raise RuntimeError(f"waiting for slot {timeslot} (last open slot {self.open_slot}): {failed}")
             if time.monotonic() > deadline:
                 raise TimeoutError(f"the graph did not open slot {timeslot} within {timeout_s} s "
                                    f"(last open slot {self.open_slot})")
-            self.executor.spin_once(timeout_sec=0.1)
+            self._read_lines(0.1)
 
     def spin_once(self, timeout_s: float = 0.05) -> None:
-        self.executor.spin_once(timeout_sec=timeout_s)
+        self._read_lines(timeout_s)
 
     def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.context.try_shutdown()
+        if self.process.poll() is None:
+            try:
+                self.process.stdin.write("quit\n")
+                self.process.stdin.flush()
+                self.process.wait(timeout=10)
+            except (BrokenPipeError, subprocess.TimeoutExpired):
+                self.process.kill()
+                self.process.wait()
+        self.process.stdout.close()
+        self.process.stdin.close()
+
+
+def _child() -> int:
+    """The probe node: reports slot openings on stdout, publishes what stdin asks for."""
+    import threading
+    import warnings
+    from queue import Empty, Queue
+
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from v2g_interfaces.msg import GridState
+
+    from v2g_ros.graph import topics
+    from v2g_ros.nodes._common import lean_node_options
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(os.environ["ROS_DOMAIN_ID"]))
+    with warnings.catch_warnings():  # lark (rosidl's parser, imported by rclpy) uses sre_parse
+        warnings.simplefilter("ignore", DeprecationWarning)
+        node = rclpy.create_node("graph_probe", context=context, **lean_node_options())
+    executor = EventsExecutor(context=context)
+    executor.add_node(node)
+
+    def say(text: str) -> None:
+        print(text, flush=True)
+
+    def on_grid(msg):
+        if msg.phase == GridState.PHASE_OPEN and len(msg.eva_power_budget_kw) == 0:
+            say(f"open {msg.timeslot} {time.monotonic()!r}")
+        elif msg.phase == GridState.PHASE_DAY_END:
+            say(f"day_end {time.monotonic()!r}")
+
+    node.create_subscription(GridState, topics.GRID_STATE, on_grid, topics.LOCKSTEP_READER_QOS)
+    commands: Queue[str] = Queue()
+    threading.Thread(target=lambda: [commands.put(line) for line in sys.stdin] + [commands.put("quit")],
+                     daemon=True).start()
+    publishers = []
+    say("ready")
+    try:
+        while True:
+            executor.spin_once(timeout_sec=0.05)
+            try:
+                command = commands.get_nowait().split()
+            except Empty:
+                continue
+            if command[0] == "quit":
+                break
+            _, type_name, topic, payload = command
+            module, _, name = type_name.rpartition(".")
+            publisher = node.create_publisher(getattr(importlib.import_module(module), name), topic,
+                                              topics.LOCKSTEP_QOS)
+            publisher.publish(bytes.fromhex(payload))
+            publishers.append(publisher)
+            say("published")
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        context.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_child())

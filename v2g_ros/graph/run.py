@@ -8,9 +8,13 @@ ends (GridState PHASE_DAY_END) or SIGINT/SIGTERM. Exit code 0 after a completed 
 
 from __future__ import annotations
 
+import faulthandler
+import os
 import signal
 import sys
+import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from v2g_ros.nodes._common import NodeParameter, lean_node_options, parse_node_args
@@ -21,6 +25,9 @@ COMMON_PARAMETERS = (
     NodeParameter("day_file", "", "the day as .npz (physics.save_day, written by v2g bringup); empty: build it "
                                   "from config and seed"),
 )
+# When set, every node process profiles its spinning (cProfile) into <dir>/<first node name>.prof:
+# how bench/bench_graph.py --profile finds where a slot's time goes (no py-spy on this machine).
+PROFILE_DIR_ENV = "V2G_GRAPH_PROFILE_DIR"
 # Seconds the DSO keeps spinning after the day so its last messages reach every subscriber.
 FLUSH_AFTER_DAY_S = 1.0
 
@@ -40,10 +47,23 @@ def _build_day(values: dict[str, Any]):
     return build_day(config_path, int(seed))
 
 
+def timer_state(timer) -> str:
+    """'off' for a cancelled timer, else the seconds until it fires (diagnostic dumps)."""
+    if timer.is_canceled():
+        return "off"
+    return f"{timer.time_until_next_call() / 1e9:.1f}s"
+
+
+def _dump_node_states(nodes: list) -> None:
+    """SIGUSR2: one line per node with its lockstep state (the nodes' describe()), into the log."""
+    for node in nodes:
+        describe = getattr(node, "describe", None)
+        if describe is not None:
+            print(f"state {node.get_fully_qualified_name()}: {describe()}", flush=True)
+
+
 def _spin(nodes: list, done: Callable[[], bool], context) -> int:
     """Spin until done() (then flush briefly) or a signal; destroy the nodes and shut down."""
-    import time
-
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
 
@@ -56,6 +76,8 @@ def _spin(nodes: list, done: Callable[[], bool], context) -> int:
         stop["signal"] = True
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    # Runs between callbacks (spin_once returns every 0.1 s), so the state it prints is consistent.
+    previous[signal.SIGUSR2] = signal.signal(signal.SIGUSR2, lambda _signum, _frame: _dump_node_states(nodes))
     finished_at = None
     try:
         while context.ok() and not stop["signal"]:
@@ -76,8 +98,19 @@ def _spin(nodes: list, done: Callable[[], bool], context) -> int:
     return 0
 
 
+def _startup_log(prog: str, started: float, stage: str) -> None:
+    """One line per start-up stage on stdout (the node's log): a node stuck before its first slot
+    shows in its log where it stopped."""
+    print(f"{prog}: {stage} after {time.monotonic() - started:.2f} s", flush=True)
+
+
 def _main(argv, description: str, prog: str, parameters: Sequence[NodeParameter], make_nodes) -> int:
     """argv: the arguments after the program name (None: sys.argv[1:]), as parse_node_args takes them."""
+    # A crash (SIGSEGV, SIGABRT, ...) leaves its Python stack in the node's log; SIGUSR1 dumps every
+    # thread's stack on demand (test/graph/graph_harness.py sends it to the nodes of a stalled graph).
+    faulthandler.enable(all_threads=True)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    started = time.monotonic()
     import rclpy
     from rclpy.node import Node
 
@@ -85,20 +118,37 @@ def _main(argv, description: str, prog: str, parameters: Sequence[NodeParameter]
     args = parse_node_args(argv, description, all_parameters, prog=prog)
     context = rclpy.Context()
     rclpy.init(args=args.ros_args, context=context)
+    _startup_log(prog, started, "rclpy initialised")
+    # The parameter reader lives as long as the process: the process's DDS participant is created
+    # with its first node and deleted with its last, and destroying this node before the others
+    # existed deleted the participant while the graph's other processes were discovering it. That
+    # crashed the process now and then (SIGSEGV in destroy_node) and, with shared memory, left peers
+    # writing to the deleted participant's port: the start-up stall of docs/graph.md.
     reader = Node(f"{prog}_parameters", context=context, **lean_node_options())
-    try:
-        values = _read_parameters(reader, all_parameters)
-    finally:
-        reader.destroy_node()
+    values = _read_parameters(reader, all_parameters)
     options = dict(lean_node_options(), context=context)
     try:
         day = _build_day(values)
+        _startup_log(prog, started, "day loaded")
         nodes = make_nodes(day, values, options)
     except Exception as error:  # a bad parameter or config: say which and exit non-zero
         print(f"{prog}: {type(error).__name__}: {error}", file=sys.stderr)
         context.try_shutdown()
         return 1
-    return _spin(nodes, lambda: all(getattr(n, "finished", True) for n in nodes), context)
+    _startup_log(prog, started, f"{len(nodes)} nodes created, spinning")
+    done = lambda: all(getattr(n, "finished", True) for n in nodes)  # noqa: E731
+    profile_dir = os.environ.get(PROFILE_DIR_ENV)
+    if not profile_dir:
+        return _spin([*nodes, reader], done, context)
+    import cProfile
+
+    stats_path = Path(profile_dir) / f"{nodes[0].get_fully_qualified_name().strip('/').replace('/', '.')}.prof"
+    profiler = cProfile.Profile()
+    try:
+        return profiler.runcall(_spin, [*nodes, reader], done, context)
+    finally:
+        stats_path.parent.mkdir(parents=True, exist_ok=True)
+        profiler.dump_stats(stats_path)
 
 
 def dso_grid_main(argv=None) -> int:
@@ -109,24 +159,25 @@ def dso_grid_main(argv=None) -> int:
         NodeParameter("startup_timeout_s", 120.0, "longest wait for the first reports (process start), s"),
         NodeParameter("result_path", "", "write the day's indices as JSON here (empty: do not)"),
         NodeParameter("day", 0, "index of the simulated day, carried in the messages"),
+        NodeParameter("slot_period_s", 0.0, "open a slot no sooner than this after the previous one, s (0: at once)"),
     )
 
     def make(day, v, options):
         return [DsoGridNode(day, float(v["slot_timeout_s"]), float(v["startup_timeout_s"]), v["result_path"],
-                            int(v["day"]), **options)]
+                            int(v["day"]), float(v["slot_period_s"]), **options)]
 
     return _main(argv, "DSO grid node: owns simulated time, closes each slot, publishes the day's indices.",
                  "dso_grid", parameters, make)
 
 
 def eva_agent_main(argv=None) -> int:
-    from v2g_ros.graph.agent_node import EvaAgentNode, GraphPolicy
+    from v2g_ros.graph.agent_node import TRAINING_PARAMETERS, EvaAgentNode, GraphPolicy
 
     parameters = (
         NodeParameter("eva_id", 0, "index of the EVA this agent controls"),
         NodeParameter("policy", "checkpoint", "checkpoint (MACPO), or the fallbacks zero | uncontrolled"),
         NodeParameter("checkpoint", "", "MACPO checkpoint (empty: the shipped checkpoints/macpo_default.pt)"),
-    )
+    ) + TRAINING_PARAMETERS  # listed in --help; the agent node declares and reads them itself
 
     def make(day, v, options):
         eva_id = int(v["eva_id"])
@@ -162,7 +213,7 @@ def pos_allocator_main(argv=None) -> int:
 def ev_battery_main(argv=None) -> int:
     import numpy as np
 
-    from v2g_ros.graph.ev_nodes import EvBatteryNode, EvFleetNode, EvHostNode
+    from v2g_ros.graph.ev_nodes import EvBatteryNode, EvFleetNode, EvHostNode, SharedSlotData
     from v2g_ros.graph.lockstep import Diagnostics
 
     parameters = (
@@ -189,8 +240,10 @@ def ev_battery_main(argv=None) -> int:
             evs = [EvFleetNode(day, eva_id, diagnostics, **options)]
         else:
             byzantine = {int(e) for e in v["byzantine_ev_ids"]} - {-1}
-            evs = [EvBatteryNode(day, int(n), diagnostics, int(day.scenario.fleet.ev_id[n]) in byzantine, **options)
-                   for n in index]
+            shared = SharedSlotData(day, eva_id)
+            evs = [EvBatteryNode(day, int(n), diagnostics, int(day.scenario.fleet.ev_id[n]) in byzantine, shared,
+                                 **options) for n in index]
+        host.ev_nodes = evs
         return [host, *evs]
 
     return _main(argv, "EV battery host: per-EV battery nodes (SOC/SOP/SOH) of one EVA in one process.",

@@ -1,38 +1,53 @@
 """Topic names and QoS profiles of the graph, one place for every node and docs/graph.md.
 
 QoS choices (all topics RELIABLE: a lost lockstep message would stall a slot until its timeout):
-- TRANSIENT_LOCAL, writer depth 1 (reader depth 8) on every lockstep topic (grid state, EVA state and setpoint, EV state and
-  setpoint, batched arrays): a late joiner (a restarted agent, an EV host whose subscription matched
-  after the first publication) gets the latest message at once instead of waiting a slot; stale
-  copies are recognised by their timeslot, so replaying the latest one is always safe.
-- VOLATILE, depth 64 on the PoS round topics (proposal, vote, commit) and diagnostics: many writers
-  per topic, each message only meaningful inside its round; a round that misses messages ends by its
-  own timeout and the allocator retries or falls back.
+- TRANSIENT_LOCAL, keep-last LOCKSTEP_DEPTH (writers and readers) on every lockstep topic (grid
+  state, EVA state and setpoint, ledger, EV state and setpoint, PoS context, batched arrays): a late
+  joiner (a restarted agent, an EV host whose subscription matched after the first publication)
+  gets the recent messages at once instead of waiting a slot, and a reader slower than the writer
+  (a recorder, docs/bags.md) does not lose a message that the next one follows closely (GridState
+  OPEN, then OPEN with the budget): a reliable keep-last-1 writer would replace it before it was
+  delivered. Stale copies are recognised by their timeslot, so replaying old ones is always safe.
+  10 covers the longest burst on one topic (the DSO's GridState: 2 per slot) many times over.
+- VOLATILE, keep-last ROUND_DEPTH on the PoS round topics (round, proposal, vote, commit) and
+  diagnostics: each message only means something inside its round; a round that misses messages
+  ends by its own timeout and the allocator retries or falls back. A writer sends at most two
+  messages per round (the allocator's call and relayed block), so 8 covers a slot's 4 rounds. The
+  allocator's vote and proposal readers collect one message from each of up to an EVA's EVs in a
+  burst: keep-last COLLECT_DEPTH there, above any EVA size, or a burst would push votes out.
+- The round topology is one-to-many or many-to-one only (docs/graph.md, "PoS rounds over topics"):
+  N EV writers to one allocator reader, one allocator writer to N EV readers. A topic that every
+  EV node both wrote and read would match N x N endpoints (~1.7 MB and heartbeat traffic per
+  EV node at 128 EVs per process).
 """
 
 from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+LOCKSTEP_DEPTH = 10
 LOCKSTEP_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
     history=HistoryPolicy.KEEP_LAST,
-    depth=1,
+    depth=LOCKSTEP_DEPTH,
 )
-# Readers keep a few samples: a burst (e.g. a stray or injected message next to the real one) must
-# not push out the one the lockstep waits for; every sample is checked on its timeslot anyway.
-LOCKSTEP_READER_QOS = QoSProfile(
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-    depth=8,
-)
+# Readers keep as many: a burst (e.g. a stray or injected message next to the real one) must not
+# push out the one the lockstep waits for; every sample is checked on its timeslot anyway.
+LOCKSTEP_READER_QOS = LOCKSTEP_QOS
+ROUND_DEPTH = 8
 ROUND_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
     history=HistoryPolicy.KEEP_LAST,
-    depth=64,
+    depth=ROUND_DEPTH,
+)
+COLLECT_DEPTH = 4096
+COLLECT_QOS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=COLLECT_DEPTH,
 )
 
 DSO_NAME = "/dso_grid"  # the only sender of the grid state
@@ -88,7 +103,14 @@ def ev_setpoints_batched(eva_id: int) -> str:
     return f"{eva_namespace(eva_id)}/ev_setpoints"
 
 
+def pos_round(eva_id: int) -> str:
+    """PosProposal from the allocator to every EV node: the round's call (empty ev_ids), then the
+    block: the proposer's proposal, relayed unchanged (its sender and digest are the proposer's)."""
+    return f"{eva_namespace(eva_id)}/pos/round"
+
+
 def pos_proposal(eva_id: int) -> str:
+    """PosProposal from the round's proposer EV to the allocator."""
     return f"{eva_namespace(eva_id)}/pos/proposal"
 
 
@@ -106,6 +128,7 @@ def eva_ledger(eva_id: int) -> str:
     return f"{eva_namespace(eva_id)}/ledger"
 
 
-def ev_pos_context(eva_id: int, ev_id: int) -> str:
-    """EvStateArray: the slot's ledger, sent only to the round's participants (proposer, committee)."""
-    return f"{eva_namespace(eva_id)}/{ev_node_name(ev_id)}/pos/context"
+def pos_context(eva_id: int) -> str:
+    """EvStateArray: the slot's ledger as the PoS rounds' public data, broadcast once per slot to
+    every EV node of the EVA (each finds its own role in it: proposer, committee member, neither)."""
+    return f"{eva_namespace(eva_id)}/pos/context"
