@@ -286,7 +286,9 @@ def test_killed_agent_is_covered_by_a_held_setpoint_and_resumes_after_restart(tm
     # The held setpoint is the previous projected power, kept inside this slot's feasible interval:
     # the DSO's projection took it unchanged (no violation charged to EVA 2 on held slots).
     np.testing.assert_allclose(evas[2]["budget_kw"][held_slots], evas[2]["setpoint_kw"][held_slots], atol=1e-6)
-    assert dso["timed_out_slots"] == []
+    # The only slot the DSO may wait out is the kill slot itself, when the SIGKILL landed after the
+    # agent's setpoint reached the allocator but before it reached the DSO (docs/graph.md, "Faults").
+    assert dso["timed_out_slots"] in ([], [int(held_slots[0]) - 1])
 
 
 def test_byzantine_ev_cannot_get_an_invalid_allocation_committed(tmp_path):
