@@ -27,9 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from v2g_ros.core import objective
+from v2g_ros.core.env import HISTORY_SLOTS  # loads in GridState.grid_load_history_kw
 from v2g_ros.graph import physics
 
-HISTORY_SLOTS = 24  # loads in GridState.grid_load_history_kw
 REALISED_PREVIOUS = HISTORY_SLOTS - 2  # index of P^{k-1} in the window of slot k (the last entry is exogenous)
 
 
@@ -118,8 +118,8 @@ class GraphRollout:
         target = fleet.soc_departure_target * fleet.capacity_kwh
         self.target_kwh = dict(zip(fleet.ev_id.tolist(), target.tolist()))
         # core env.py's reference load R: the day's mean exogenous load plus the charging all EVs need
-        required = np.maximum(target - day.arrival_energy_kwh, 0.0).sum() / scenario.eta_charge
-        self.reference_kw = float(self.exogenous_kw.mean() + required / (self.n_slots * day.dt_h))
+        required_kwh = np.maximum(target - day.arrival_energy_kwh, 0.0).sum() / scenario.eta_charge
+        self.reference_kw = objective.reference_load_kw(profiles, required_kwh, self.n_slots, day.dt_h)
         self.slots: dict[tuple[int, int], EvaSlot] = {}
         self.windows: dict[int, np.ndarray] = {}
         self.loads_kw: dict[int, float] = {}

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import tempfile
 import time
@@ -30,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from v2g_ros.commands import bringup
+from v2g_ros.core.env import draw_day_seeds
 
 RECORDER_READY = "recording into"  # the recorder's log line once its node runs (v2g_ros.bag.recorder)
 HELPER_START_TIMEOUT_S = 120.0
@@ -39,8 +39,7 @@ TRAINER_FINISH_TIMEOUT_S = 300.0  # after the last day: the last update (CPU-bou
 
 def training_day_seed(train_config, day: int, n_graphs: int, graph_index: int) -> int:
     """The scenario seed of row graph_index on training day ``day``, as core env.V2GVecEnv.reset draws it."""
-    rng = np.random.default_rng(train_config.day_seed(day))
-    return int(rng.integers(0, 2**63 - 1, size=n_graphs)[graph_index])
+    return int(draw_day_seeds(np.random.default_rng(train_config.day_seed(day)), n_graphs)[graph_index])
 
 
 def _helper(name: str, module: str, options: list[str], log_dir: Path) -> bringup.NodeProcess:
@@ -69,11 +68,6 @@ def _add_ros_parameters(process: bringup.NodeProcess, values: dict) -> None:
     for name, value in values.items():
         text = ("true" if value else "false") if isinstance(value, bool) else str(value)
         process.argv += ["-p", f"{name}:={text}"]
-
-
-def _failed(processes: list[bringup.NodeProcess]) -> list[bringup.NodeProcess]:
-    return [p for p in processes if p.process is not None and p.process.returncode not in (0, None)
-            and p.process.returncode not in (-signal.SIGINT, -signal.SIGTERM)]
 
 
 def option_problem(args: argparse.Namespace) -> str | None:
@@ -150,7 +144,7 @@ def run_session(args: argparse.Namespace) -> int:
                     _wait_for_exit(agents, AGENT_HANDOVER_TIMEOUT_S)
             finally:
                 bringup.stop(processes, args.shutdown_timeout_s)
-            failed = _failed(processes)
+            failed = bringup.failed_processes(processes)
             result_path = day_dir / "dso_result.json"
             if error is None and not result_path.is_file():
                 error = f"day {day}: dso_grid finished without writing its result"
@@ -173,7 +167,7 @@ def run_session(args: argparse.Namespace) -> int:
         error = str(problem)
     finally:
         bringup.stop(helpers, args.shutdown_timeout_s)  # SIGINT first: the recorder closes its bag
-    failed = _failed(helpers)
+    failed = bringup.failed_processes(helpers)
     for p in failed:
         print(f"{p.name} failed with exit code {p.process.returncode}; log: {p.log_path}", file=sys.stderr)
     if error is None:

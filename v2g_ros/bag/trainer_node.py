@@ -18,10 +18,9 @@ from pathlib import Path
 
 from v2g_ros.bag.trainer import WEIGHTS_FORMAT, TopicTrainer, Transition
 from v2g_ros.bag.writer import BagWriter, TopicSpec
-
-TRANSITIONS_TOPIC = "/trainer/transitions"
-POLICY_TOPIC = "/trainer/policy"
-METRICS_TOPIC = "/trainer/metrics"
+from v2g_ros.graph.topics import TRAINER_METRICS as METRICS_TOPIC
+from v2g_ros.graph.topics import TRAINER_POLICY as POLICY_TOPIC
+from v2g_ros.graph.topics import TRAINER_TRANSITIONS as TRANSITIONS_TOPIC
 
 
 @dataclass

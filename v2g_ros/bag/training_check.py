@@ -11,14 +11,14 @@ graph (B = 1, graph_index 0) and the same training config.
 
 from __future__ import annotations
 
-import io
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from v2g_ros.bag.trainer import Transition
+from v2g_ros.bag.trainer import Transition, load_release
+from v2g_ros.graph import topics
 
 
 @dataclass
@@ -28,10 +28,8 @@ class TrainerBag:
     metrics: list[dict]
 
 
-def read_trainer_bag(path: str | Path, transitions_topic: str = "/trainer/transitions",
-                     policy_topic: str = "/trainer/policy", metrics_topic: str = "/trainer/metrics") -> TrainerBag:
-    import torch
-
+def read_trainer_bag(path: str | Path, transitions_topic: str = topics.TRAINER_TRANSITIONS,
+                     policy_topic: str = topics.TRAINER_POLICY, metrics_topic: str = topics.TRAINER_METRICS) -> TrainerBag:
     from v2g_ros.bag.reader import decode_cdr, open_bag
 
     bag = open_bag(path)
@@ -42,8 +40,7 @@ def read_trainer_bag(path: str | Path, transitions_topic: str = "/trainer/transi
         if topic == transitions_topic:
             out.transitions.append(Transition.from_message(decoded))
         elif topic == policy_topic:
-            checkpoint = torch.load(io.BytesIO(bytes(decoded.weights)), weights_only=False)
-            out.policies[int(decoded.version)] = checkpoint
+            out.policies[int(decoded.version)] = load_release(bytes(decoded.weights), decoded.sha256)
         elif topic == metrics_topic:
             out.metrics.append(json.loads(decoded.message))
     return out

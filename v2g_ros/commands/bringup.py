@@ -145,6 +145,12 @@ def stop(processes: list[NodeProcess], timeout_s: float) -> None:
             time.sleep(0.1)
 
 
+def failed_processes(processes: list[NodeProcess]) -> list[NodeProcess]:
+    """The processes that exited with an error (stopping them with SIGINT or SIGTERM is none)."""
+    return [p for p in processes if p.process is not None and p.process.returncode not in (0, None)
+            and p.process.returncode not in (-signal.SIGINT, -signal.SIGTERM)]
+
+
 def wait_for_day(processes: list[NodeProcess], timeout_s: float) -> str | None:
     """Wait until the DSO exits; return an error text if it or any other node failed first."""
     dso = processes[0]
@@ -208,8 +214,7 @@ def run(args: argparse.Namespace) -> int:
         error = "interrupted (Ctrl-C)"
     finally:
         stop(processes, args.shutdown_timeout_s)
-    failed = [p for p in processes if p.process is not None and p.process.returncode not in (0, None)
-              and p.process.returncode not in (-signal.SIGINT, -signal.SIGTERM)]
+    failed = failed_processes(processes)
     result_path = log_dir / "dso_result.json"
     if error is None and result_path.is_file():
         indices = json.loads(result_path.read_text())

@@ -60,6 +60,11 @@ def _stack(scenarios: Sequence[Scenario], get) -> np.ndarray:
     return np.stack([np.asarray(get(s), dtype=float) for s in scenarios])
 
 
+def draw_day_seeds(rng: np.random.Generator, n_days: int) -> np.ndarray:
+    """The scenario seeds of one reset's B days, drawn from the env's generator (reset uses this)."""
+    return rng.integers(0, 2**63 - 1, size=n_days)
+
+
 class V2GVecEnv:
     """B parallel days of the 4-EVA CMDP (contract in the helper brief and docs/model.md)."""
 
@@ -91,7 +96,7 @@ class V2GVecEnv:
         if self._fixed_scenarios is not None:
             scenarios = self._fixed_scenarios
         else:
-            day_seeds = self._rng.integers(0, 2**63 - 1, size=self.n_days)
+            day_seeds = draw_day_seeds(self._rng, self.n_days)
             scenarios = [self._sample(self.config, int(s)) for s in day_seeds]
         self._load_days(scenarios)
         return self._observe()
@@ -184,7 +189,6 @@ class V2GVecEnv:
                                            0.0)
         self.sop_low_kw = -(self.p_discharge_kw @ self.eva_one_hot)  # eq. (7)
         self.sop_high_kw = self.p_charge_kw @ self.eva_one_hot
-        self.e_min_next, self.e_max_next = self._envelope_by_boundary[k + 1]
         # Per-EV [low, high] with the SOP limits and with infinite ones (rows 2-3), computed once for
         # the safety layer and the allocator.
         if any_plugged:

@@ -37,7 +37,7 @@ from v2g_ros.nodes._common import NodeParameter
 FALLBACK_ACTIONS = {"zero": 0.0, "uncontrolled": 1.0}
 # Trainer topics and QoS (v2g_ros.bag.trainer_node, docs/bags.md): transitions are a reliable stream
 # the trainer must not lose; the policy is latched so an agent that starts late gets the current one.
-TRANSITIONS_TOPIC, POLICY_TOPIC = "/trainer/transitions", "/trainer/policy"
+TRANSITIONS_TOPIC, POLICY_TOPIC = topics.TRAINER_TRANSITIONS, topics.TRAINER_POLICY
 TRANSITIONS_QOS_DEPTH = 10_000
 ACK_WAIT_S = 10.0  # at the day end: how long to wait for the trainer to acknowledge the transitions
 MATCH_POLL_S = 0.1  # before slot 0: how often to check that the rollout's inputs are matched
@@ -331,8 +331,11 @@ class TrainingSession:
         n_slots = self.agent.day.n_slots
         while self.published < n_slots and self.published in self.acted:
             k = self.published
-            state, cost, reward = self.rollout.global_state(k), self.rollout.cost(k, self.agent.eva_id), self.rollout.reward(k)
-            if state is None or cost is None or reward is None:
+            # Cheapest first: flush runs on every input message, and cost() reruns the joint projection.
+            reward = self.rollout.reward(k)
+            state = None if reward is None else self.rollout.global_state(k)
+            cost = None if state is None else self.rollout.cost(k, self.agent.eva_id)
+            if cost is None:
                 return
             obs, sample, log_prob = self.acted[k]
             self.publish(k, obs, sample, log_prob, reward, cost, state)

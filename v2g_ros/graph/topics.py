@@ -50,6 +50,11 @@ COLLECT_QOS = QoSProfile(
     depth=COLLECT_DEPTH,
 )
 
+# Training over topics (v2g_ros.bag.trainer_node, the eva_agents with trainer:=true; docs/bags.md).
+TRAINER_TRANSITIONS = "/trainer/transitions"
+TRAINER_POLICY = "/trainer/policy"
+TRAINER_METRICS = "/trainer/metrics"
+
 DSO_NAME = "/dso_grid"  # the only sender of the grid state
 GRID_STATE = "/grid/state"
 DSO_INDICES = "/grid/indices"

@@ -97,19 +97,19 @@ def train_config_from_dict(data: dict[str, Any], source: str = "<dict>") -> Trai
             _fail(source, key, values[key], "must lie in (0, 1]")
         elif key in values:
             values[key] = float(values[key])
-    for key in ("min_log_std", "ppo_min_log_std"):
-        if values.get(key) is not None:
-            floor = values[key]
-            if not isinstance(floor, (int, float)) or isinstance(floor, bool):
-                _fail(source, key, floor, "must be a number or null")
-            values[key] = float(floor)
-            if values[key] > float(values.get("log_std_init", TrainConfig.log_std_init)):
-                _fail(source, key, floor, "must not exceed log_std_init")
     for key in ("cost_limit", "cg_damping", "log_std_init"):
         if key in values:
             if not isinstance(values[key], (int, float)) or isinstance(values[key], bool):
                 _fail(source, key, values[key], "must be a number")
             values[key] = float(values[key])
+    for key in ("min_log_std", "ppo_min_log_std"):  # after log_std_init is checked as a number
+        if values.get(key) is not None:
+            floor = values[key]
+            if not isinstance(floor, (int, float)) or isinstance(floor, bool):
+                _fail(source, key, floor, "must be a number or null")
+            values[key] = float(floor)
+            if values[key] > values.get("log_std_init", TrainConfig.log_std_init):
+                _fail(source, key, floor, "must not exceed log_std_init")
     if values.get("cost_limit", 0.0) < 0 or values.get("cg_damping", 0.0) < 0:
         key = "cost_limit" if values.get("cost_limit", 0.0) < 0 else "cg_damping"
         _fail(source, key, values[key], "must be >= 0")

@@ -77,8 +77,8 @@ def evaluate_heldout(config, strategies: dict[str, Callable], seeds: np.ndarray,
     rows: dict[str, list] = {name: [] for name in strategies}
     for seed in seeds:
         scenario = sample_scenario(config, seed=int(seed))
+        state, soh = initial_aging(scenario.fleet.n_ev, battery_params)  # evaluate_day leaves both unchanged
         for name, strategy in strategies.items():
-            state, soh = initial_aging(scenario.fleet.n_ev, battery_params)
             indices, _ = evaluate_day(scenario, name, strategy(scenario), state, soh, battery_params)
             rows[name].append((indices.dso_cost, indices.charging_cost, indices.degradation_cost,
                                indices.load_variance_kw2, indices.total_violations,

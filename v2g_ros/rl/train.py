@@ -172,12 +172,15 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
         # the log of the resumed run: in out_dir, or beside the training state when exporting elsewhere
         source_log = log_path if log_path.is_file() else Path(resume).parent / LOG_NAME
         rows = _read_log(source_log, state.episode)
-    handle = open(log_path, "w", newline="")
+    handle = None
     writer = None
 
     def open_writer(new_keys: list[str]) -> csv.DictWriter:
         """Header = the resumed log's columns plus any this version logs in addition (older logs
-        lack them; their rows leave them empty), then the resumed rows."""
+        lack them; their rows leave them empty), then the resumed rows. The log is truncated only
+        here, so a run stopped during its first episode leaves the resumed log intact."""
+        nonlocal handle
+        handle = open(log_path, "w", newline="")
         old_keys = list(rows[0].keys()) if rows else []
         log_writer = csv.DictWriter(handle, fieldnames=old_keys + [k for k in new_keys if k not in old_keys], restval="")
         log_writer.writeheader()
@@ -214,7 +217,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
                 bar.set_postfix(reward=f"{metrics['reward']:.3f}", cost=f"{metrics['cost']:.3f}",
                                 var=f"{metrics['load_variance_kw2']:.3g}")
     finally:
-        handle.close()
+        if handle is not None:
+            handle.close()
         if bar is not None:
             bar.close()
     wall_s = time.perf_counter() - started
