@@ -40,6 +40,12 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ["ROS_DOMAIN_ID"] = str(_claim_domain_id())
 
 
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """Release the domain lock when the session ends (closing the file drops the flock)."""
+    while _held_domain_locks:
+        _held_domain_locks.pop().close()
+
+
 @pytest.fixture(scope="session")
 def ros_domain_id() -> int:
     """The ROS_DOMAIN_ID this session owns (already exported to os.environ)."""

@@ -1,4 +1,6 @@
-# All EV setpoints of one EVA for one timeslot in one message: the batched path for large fleets.
+# All EV setpoints of one EVA for one timeslot in one message (the batched EV fleet's command), as
+# parallel arrays: entry n of ev_id and power_kw is one EV's EvSetpoint. Primitive arrays, not
+# EvSetpoint[]: rclpy converts a sequence of nested messages element by element.
 
 int32 timeslot                 # index k of the slot the setpoints apply to
 int64 stamp_ns                 # sender's time of publication, nanoseconds
@@ -6,4 +8,5 @@ string sender                  # name of the publishing node
 uint16 eva_id                  # index of the EVA that allocated them
 uint32 consensus_round         # PoS consensus round that committed the allocation
 bool fallback                  # true when the safe fallback allocation is used
-EvSetpoint[] setpoints         # one entry per EV of the EVA
+uint32[] ev_id                 # EV index n of each entry
+float64[] power_kw             # grid-side power to apply during the slot, kW (+ = charging), per entry

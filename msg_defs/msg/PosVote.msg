@@ -6,6 +6,9 @@ uint8 REASON_ENVELOPE = 2      # the EV's next energy would leave its envelope
 uint8 REASON_RULE = 3          # the allocation breaks the equal-headroom-fraction rule
 uint8 REASON_SETPOINT = 4      # the allocation does not sum to the deliverable setpoint
 uint8 REASON_DIGEST = 5        # the digest does not match the proposal's contents
+uint8 REASON_PROPOSER = 6      # the sender is not the round's eligible proposer
+uint8 REASON_SLOT = 7          # wrong EVA, timeslot, EV set or array shape
+uint8 REASON_DISSENT = 8       # a vote against the validator's own verdict (core VoteReason.DISSENT)
 
 int32 timeslot                 # index k of the slot
 int64 stamp_ns                 # sender's time of publication, nanoseconds

@@ -25,10 +25,16 @@ def sample_messages(n_slots: int):
         grid.grid_load_history_kw[:] = [float(k + i) for i in range(24)]
         grid.eva_power_budget_kw = [10.0 * k, 20.0]
         out.append(("/grid/state", "v2g_interfaces/msg/GridState", grid))
-        states = [msgs.EvState(ev_id=100 + i, eva_id=1, timeslot=k, soc=0.25 + 0.125 * i, plugged_in=bool(i % 2))
-                  for i in range(3)]
-        out.append(("/eva_1/ev_states", "v2g_interfaces/msg/EvStateArray",
-                    msgs.EvStateArray(timeslot=k, eva_id=1, states=states, sender="pos_allocator_1")))
+        # Every column one entry per EV, as the graph sends them (Fast CDR pads an empty float64[]
+        # differently from rosbags' decoder, so a sample with empty columns would not be one).
+        states = msgs.EvStateArray(timeslot=k, eva_id=1, sender="pos_allocator_1", ev_id=[100, 101, 102],
+                                   soc=[0.25 + 0.125 * i for i in range(3)], plugged_in=[bool(i % 2) for i in range(3)],
+                                   available=[True] * 3, departure_slot=[k + 5] * 3,
+                                   **{name: [float(k + i) for i in range(3)] for name in (
+                                       "energy_kwh", "capacity_kwh", "e_min_kwh", "e_max_kwh", "p_charge_max_kw",
+                                       "p_discharge_max_kw", "applied_power_kw", "soh_pct", "equivalent_full_cycles",
+                                       "stake_kwh")})
+        out.append(("/eva_1/ev_states", "v2g_interfaces/msg/EvStateArray", states))
     return out
 
 

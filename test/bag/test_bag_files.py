@@ -21,12 +21,16 @@ from v2g_ros.bag.writer import BagExistsError, BagWriter  # noqa: E402
 
 def test_bag_schema_text_is_rosbag2_concatenation():
     library = MessageDefinitionLibrary()
-    text = library.full_text("v2g_interfaces/msg/EvStateArray")
-    own = (repo_msg_dir() / "EvStateArray.msg").read_text()
-    dependency = (repo_msg_dir() / "EvState.msg").read_text()
-    assert text == own + "\n" + DEFINITION_SEPARATOR + "MSG: v2g_interfaces/EvState\n" + dependency
+    # v2g_interfaces has no nested types (EvStateArray is arrays of primitives): std_msgs' nests twice.
+    std_msg_dir = library.msg_path("std_msgs/msg/Float64MultiArray").parent
+    own, layout, dimension = ((std_msg_dir / f"{name}.msg").read_text()
+                              for name in ("Float64MultiArray", "MultiArrayLayout", "MultiArrayDimension"))
+    assert library.full_text("std_msgs/msg/Float64MultiArray") == (
+        own + "\n" + DEFINITION_SEPARATOR + "MSG: std_msgs/MultiArrayLayout\n" + layout
+        + "\n" + DEFINITION_SEPARATOR + "MSG: std_msgs/MultiArrayDimension\n" + dimension)
     # a type without dependencies is its file verbatim
     assert library.full_text("v2g_interfaces/GridState") == (repo_msg_dir() / "GridState.msg").read_text()
+    assert library.full_text("v2g_interfaces/EvStateArray") == (repo_msg_dir() / "EvStateArray.msg").read_text()
 
 
 def test_bag_written_bag_is_rosbag2_mcap(tmp_path):
@@ -71,7 +75,7 @@ def test_bag_mcap_ros2_decoder_reads_every_message(tmp_path):
     for (topic, ros_msg), (published_topic, _, message) in zip(decoded, published):
         assert topic == published_topic and ros_msg.timeslot == message.timeslot
     assert list(decoded[2][1].grid_load_history_kw) == [float(1 + i) for i in range(24)]
-    assert decoded[3][1].states[2].soc == 0.5 and decoded[3][1].states[1].ev_id == 101
+    assert decoded[3][1].soc[2] == 0.5 and decoded[3][1].ev_id[1] == 101
 
 
 def test_bag_rosbags_anyreader_reads_every_message(tmp_path):
@@ -84,7 +88,7 @@ def test_bag_rosbags_anyreader_reads_every_message(tmp_path):
         rows = [(c.topic, decode_cdr(reader.typestore, raw, c.msgtype)) for c, _, raw in reader.messages()]
     assert [topic for topic, _ in rows] == [topic for topic, _, _ in published]
     assert rows[4][1].base_load_kw == 1502.0 and list(rows[4][1].eva_power_budget_kw) == [20.0, 20.0]
-    assert [s.plugged_in for s in rows[5][1].states] == [False, True, False]
+    assert list(rows[5][1].plugged_in) == [False, True, False]
 
 
 def test_bag_refuses_to_overwrite(tmp_path):
@@ -124,12 +128,12 @@ def test_bag_export_csv_json_arrays(tmp_path):
         export_topic_csv(open_bag(bag_dir), "/grid/state", out)
 
 
-def test_bag_export_csv_index_columns_for_nested_arrays(tmp_path):
+def test_bag_export_csv_index_columns_for_arrays(tmp_path):
     bag_dir = tmp_path / "day"
     write_sample_bag(bag_dir, n_slots=2)
     out = tmp_path / "states.csv"
     export_topic_csv(open_bag(bag_dir), "/eva_1/ev_states", out, arrays="columns")
     rows = list(csv.DictReader(out.open()))
     assert len(rows) == 2
-    assert rows[0]["states.2.ev_id"] == "102" and float(rows[0]["states.1.soc"]) == 0.375
-    assert rows[1]["states.1.plugged_in"] == "True" and "states.0.__msgtype__" not in rows[0]
+    assert rows[0]["ev_id.2"] == "102" and float(rows[0]["soc.1"]) == 0.375
+    assert rows[1]["plugged_in.1"] == "True" and not any("__msgtype__" in column for column in rows[0])

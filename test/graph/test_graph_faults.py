@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from v2g_ros.graph.lockstep import Diagnostics, SlotCollector
-from v2g_ros.graph.validation import (EvLimits, Rejection, validate_ev_setpoint, validate_ev_state,
-                                      validate_eva_setpoint)
+from v2g_ros.graph.validation import (EvLimits, Rejection, validate_ev_setpoint, validate_ev_setpoint_columns,
+                                      validate_ev_state, validate_ev_state_columns, validate_eva_setpoint)
 
 LIMITS = {7: EvLimits(eva_id=1, capacity_kwh=24.0, p_charge_max_kw=6.0, p_discharge_max_kw=6.0)}
 
@@ -90,6 +90,53 @@ def test_stale_duplicate_future_and_unknown_replies_change_nothing():
         collector.open(4)
 
 
+def test_a_late_copy_of_an_accepted_reply_is_a_duplicate_however_late():
+    collector = SlotCollector(expected=[1, 2])
+    collector.open(0)
+    assert collector.offer(1, 0, "real") is None and collector.offer(2, 0, "real") is None
+    collector.close()
+    collector.open(1)
+    collector.open(5)
+    # EV 1's slot-0 reply was accepted: a copy is a duplicate five slots later too; an EV that
+    # never replied for slot 3 is stale there.
+    assert collector.offer(1, 0, "copy") is Rejection.DUPLICATE
+    assert collector.offer(2, 3, "late") is Rejection.STALE
+    assert collector.offer(1, -3, "corrupt") is Rejection.STALE
+    assert collector.received == {}
+
+
+@pytest.mark.parametrize("changes, rejection", [
+    ({}, None), (dict(soc=math.nan), Rejection.NON_FINITE), (dict(energy_kwh=math.inf), Rejection.NON_FINITE),
+    (dict(applied_power_kw=6.5), Rejection.OUT_OF_RANGE), (dict(p_discharge_max_kw=7.0), Rejection.OUT_OF_RANGE),
+    (dict(energy_kwh=25.0), Rejection.OUT_OF_RANGE), (dict(soc=1.2), Rejection.OUT_OF_RANGE),
+    (dict(e_min_kwh=15.0), Rejection.OUT_OF_RANGE), (dict(e_min_kwh=15.0, plugged_in=False), None),
+    (dict(soh_pct=100.5), Rejection.OUT_OF_RANGE), (dict(stake_kwh=-0.1), Rejection.OUT_OF_RANGE),
+    (dict(ev_id=4242), Rejection.UNKNOWN_SENDER)])
+def test_batched_ev_state_entries_get_the_single_message_verdict(changes, rejection):
+    """An EvStateArray entry is judged as the equivalent EvState: entry 1 carries the change, its
+    neighbours (well formed) pass."""
+    good, bad = ev_state(), ev_state(**changes)
+    assert validate_ev_state(bad, eva_id=1, fleet=LIMITS) is rejection
+    entries = [good, bad, good]
+    columns = {name: np.array([getattr(e, name) for e in entries]) for name in vars(good)}
+    known = np.array([e.ev_id in LIMITS for e in entries])
+    limit = LIMITS[7]
+    full = np.full(3, 1.0)
+    verdicts = validate_ev_state_columns(columns, known, limit.capacity_kwh * full, limit.p_charge_max_kw * full,
+                                         limit.p_discharge_max_kw * full)
+    assert list(verdicts) == [None, rejection, None]
+
+
+def test_batched_ev_setpoint_entries_get_the_single_message_verdict():
+    power = np.array([3.0, -6.0, 6.01, -1e6, math.nan, math.inf, 1.0])
+    known = np.array([True] * 6 + [False])
+    verdicts = validate_ev_setpoint_columns(power, known, np.full(7, 6.0), np.full(7, 6.0))
+    singles = [validate_ev_setpoint(SimpleNamespace(ev_id=7 if k else 8, eva_id=1, power_kw=p), ev_id=7, eva_id=1,
+                                    limits=LIMITS[7]) for p, k in zip(power, known)]
+    assert list(verdicts) == singles == [None, None, Rejection.OUT_OF_RANGE, Rejection.OUT_OF_RANGE,
+                                         Rejection.NON_FINITE, Rejection.NON_FINITE, Rejection.UNKNOWN_SENDER]
+
+
 def test_diagnostics_count_every_rejection_by_name():
     diagnostics = Diagnostics(["ev_timeouts"])
     assert diagnostics.count(Rejection.STALE) is True  # first of its kind: the node logs it
@@ -127,11 +174,14 @@ def _assert_parity(config_path, log_dir, policy="uncontrolled"):
     return dso, evas
 
 
-# Not the start-up stall (fixed: docs/graph.md): the probe's injections are transient-local
-# messages published before the graph starts, and whether each node has matched the probe's
-# late-created publishers before it passes slot 0 (the duplicate copy) or writes its counters (the
-# day takes a few seconds) is discovery timing under load: about one run in seven missed one.
-@pytest.mark.flaky(reruns=2, reruns_delay=2)
+# The probe's injections are transient-local messages published before the graph starts; when each
+# node matches the probe's publishers is discovery timing. No assertion depends on it as long as the
+# messages arrive before the nodes write their counters at the day's end (the day is paced, 0.5 s a
+# slot, far past discovery's seconds): every injected message is rejected for its content whenever
+# it arrives, and of the two copies of EV 5's
+# slot-0 state one is a duplicate whichever comes first and however late (lockstep.SlotCollector
+# remembers accepted slots; it used to call a copy arriving after slot 0 had closed stale, the
+# race behind this test's reruns).
 def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path):
     msgs = _graph_modules()
     from graph_harness import GraphProbe, bringup_args, running_graph, small_config, write_params
@@ -175,10 +225,10 @@ def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path)
         probe.publish(msgs.EvState, "/eva_0/ev_0003/state", corrupted(3, p_charge_max_kw=50.0))
         probe.publish(msgs.EvState, "/eva_0/ev_0004/state", corrupted(4, timeslot=-3))
         probe.publish(msgs.EvState, "/eva_0/ev_0005/state", corrupted(5))  # a copy: one of the two is a duplicate
-        probe.publish(msgs.EvSetpoint, "/eva_0/ev_0000/setpoint",
-                      msgs.EvSetpoint(timeslot=0, sender="/eva_0/pos_allocator", ev_id=0, eva_id=0, power_kw=1e6))
-        probe.publish(msgs.EvSetpoint, "/eva_0/ev_0001/setpoint",
-                      msgs.EvSetpoint(timeslot=0, sender="/eva_0/pos_allocator", ev_id=1, eva_id=0, power_kw=math.inf))
+        # EV 0's entry beyond its charger, EV 1's infinite: both EVs reject their entry.
+        probe.publish(msgs.EvSetpointArray, "/eva_0/ev_setpoints",
+                      msgs.EvSetpointArray(timeslot=0, sender="/eva_0/pos_allocator", eva_id=0, ev_id=[0, 1],
+                                           power_kw=[1e6, math.inf]))
         probe.publish(msgs.EvaSetpoint, "/eva_0/setpoint", eva_setpoint(0, action=math.nan))
         probe.publish(msgs.EvaSetpoint, "/eva_1/setpoint", eva_setpoint(1, eva_id=0))
         probe.publish(msgs.EvaSetpoint, "/eva_2/setpoint", eva_setpoint(2, power_kw=1e6))

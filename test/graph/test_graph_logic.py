@@ -204,3 +204,30 @@ def test_participants_sharing_a_process_cache_vote_as_they_would_alone(day, byza
         proposal, votes = _play_round(context, participants)
         results.append((proposal.digest, [(v.round, v.digest, v.approve, v.reason) for v in votes]))
     assert results[0] == results[1] and results[0][1]
+
+
+def test_pos_vote_reason_constants_are_the_core_vote_reasons():
+    """PosVote.msg names every core VoteReason code (0-8), with the same values."""
+    msgs = pytest.importorskip("v2g_interfaces.msg", reason="v2g_interfaces not built (scripts/bootstrap)")
+    constants = {name.removeprefix("REASON_"): getattr(msgs.PosVote, name) for name in dir(msgs.PosVote)
+                 if name.startswith("REASON_")}
+    assert constants == {reason.name: int(reason) for reason in consensus.VoteReason}
+
+
+def test_ev_state_array_round_trips_a_ledger_column_by_column(day):
+    """The SoA EvStateArray carries a ledger exactly (dtypes and values), through serialization."""
+    pytest.importorskip("v2g_interfaces.msg", reason="v2g_interfaces not built (scripts/bootstrap)")
+    from rclpy.serialization import deserialize_message, serialize_message
+    from v2g_interfaces.msg import EvStateArray
+
+    from v2g_ros.graph.ev_logic import EvBatteries
+    from v2g_ros.graph.messages import LEDGER_FIELDS, ev_state_array, ledger_arrays
+
+    batteries = EvBatteries(day, day.ev_index_of_eva(1))
+    batteries.apply(np.full(batteries.n_ev, 2.0))
+    report = batteries.report()
+    raw = serialize_message(ev_state_array(report.timeslot, "/eva_1/ev_fleet", 1, report))
+    ledger = ledger_arrays(deserialize_message(raw, EvStateArray))
+    for name in LEDGER_FIELDS:
+        expected = np.asarray(getattr(report, name))
+        assert ledger[name].shape == expected.shape and np.array_equal(ledger[name], expected), name

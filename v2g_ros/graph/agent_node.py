@@ -172,7 +172,7 @@ class EvaAgentNode(Node):
             self.diagnostics.count(Rejection.STALE if msg.timeslot < self.ledger.timeslot else Rejection.DUPLICATE)
             return
         if self.ledger is not None:
-            self.previous_energy_kwh = float(np.sum([s.energy_kwh for s in self.ledger.states]))
+            self.previous_energy_kwh = float(np.sum(self.ledger.energy_kwh))
             self.previous_timeslot = self.ledger.timeslot
         self.ledger = msg
         if self.training is not None:
@@ -187,10 +187,10 @@ class EvaAgentNode(Node):
             return  # no policy version to act with yet: try_act runs again when one arrives
         k = grid.timeslot
         self.acted_for = k
-        aggregate = physics.eva_aggregate(self.day, ledger_arrays(ledger.states))
+        aggregate = physics.eva_aggregate(self.day, ledger_arrays(ledger))
         # |E^k - E^{k-1}|: battery energy all the EVA's EVs moved in slot k-1 (0 before the first slot,
         # and for the first slot after a restart, when the previous ledger is unknown).
-        moved_kwh = (float(np.sum([s.energy_kwh for s in ledger.states])) - self.previous_energy_kwh
+        moved_kwh = (float(np.sum(ledger.energy_kwh)) - self.previous_energy_kwh
                      if k > 0 and self.previous_timeslot == k - 1 else 0.0)
 
         def observation() -> np.ndarray:
@@ -292,7 +292,7 @@ class TrainingSession:
     # ---- what the rollout is derived from -------------------------------------------------------
     def on_ledger(self, msg: EvStateArray, eva_id: int) -> None:
         if msg.eva_id == eva_id and msg.sender == topics.allocator_name(eva_id):
-            self.rollout.add_ledger(eva_id, msg.timeslot, ledger_arrays(msg.states))
+            self.rollout.add_ledger(eva_id, msg.timeslot, ledger_arrays(msg))
             self.flush()
 
     def on_setpoint(self, msg: EvaSetpoint, eva_id: int) -> None:

@@ -15,23 +15,28 @@ Per slot k (docs/graph.md, "Lockstep"):
 
 from __future__ import annotations
 
+import operator
 from pathlib import Path
 
 import numpy as np
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
-from v2g_interfaces.msg import (EvaSetpoint, EvaState, EvSetpoint, EvSetpointArray, EvState, EvStateArray,
+from v2g_interfaces.msg import (EvaSetpoint, EvaState, EvSetpointArray, EvState, EvStateArray,
                                 GridState, NodeDiagnostics, PosCommit, PosProposal, PosVote)
 
 from v2g_ros.core.pos.consensus import NO_DIGEST, Commit, SlotConsensus, Vote, VoteReason, make_proposal
 from v2g_ros.graph import physics, topics
 from v2g_ros.graph.pos_participant import slot_context
 from v2g_ros.graph.lockstep import Diagnostics, SlotCollector
-from v2g_ros.graph.messages import diagnostics_message, ev_state_array, ledger_arrays, now_ns
-from v2g_ros.graph.validation import EvLimits, Rejection, validate_ev_state, validate_eva_setpoint
+from v2g_ros.graph.messages import (LEDGER_FIELDS, diagnostics_message, ev_state_array, ledger_arrays,
+                                    ledger_of_rows, now_ns, typed_array)
+from v2g_ros.graph.validation import (EvLimits, Rejection, validate_ev_state, validate_ev_state_columns,
+                                      validate_eva_setpoint)
 
 
 VOTE_REASON_CODES = frozenset(int(reason) for reason in VoteReason)
+AVAILABLE = LEDGER_FIELDS.index("available")
+LEDGER_ROW = operator.attrgetter(*LEDGER_FIELDS)  # an EvState's LEDGER_FIELDS values as a tuple
 
 
 class PosAllocatorNode(Node):
@@ -55,6 +60,12 @@ class PosAllocatorNode(Node):
                              for n in index}
         # An EV that never reported is carried at its start-of-day SOH: no ageing is claimed for it.
         self.initial_soh_pct = {int(fleet.ev_id[n]): float(day.initial_soh_pct[n]) for n in index}
+        # The EVA's fleet as arrays sorted by EV id, for the vectorised checks of batched reports.
+        order = np.argsort(fleet.ev_id[index])
+        self.sorted_ev_ids = fleet.ev_id[index][order].astype(np.int64)
+        self.sorted_capacity_kwh = fleet.capacity_kwh[index][order]
+        self.sorted_p_charge_kw = fleet.p_charge_max_kw[index][order]
+        self.sorted_p_discharge_kw = fleet.p_discharge_max_kw[index][order]
         self.hardware_low_kw = -float(fleet.p_discharge_max_kw[index].sum())
         self.hardware_high_kw = float(fleet.p_charge_max_kw[index].sum())
         self.diagnostics = Diagnostics(["ev_timeouts", "agent_silent_slots", "slots_allocated", "pos_rounds",
@@ -64,9 +75,11 @@ class PosAllocatorNode(Node):
 
         self.timeslot = 0
         self.collector = SlotCollector(self.ev_ids)
-        self.collector.open(0)
         self.lost: set[int] = set()
-        self.last_state: dict[int, EvState] = {}
+        self.awaiting: set[int] = set()  # EVs neither reported nor lost in the slot being collected
+        self.open_collection(0)
+        # The last accepted state of each EV as a row of LEDGER_FIELDS values.
+        self.last_state: dict[int, tuple] = {}
         self.ledger: dict[str, np.ndarray] | None = None
         self.aggregate: physics.EvaAggregate | None = None
         self.proposal_kw: float | None = None
@@ -97,12 +110,11 @@ class PosAllocatorNode(Node):
         self.diag_pub = self.create_publisher(NodeDiagnostics, topics.DIAGNOSTICS, rounds)
         self.create_subscription(EvaSetpoint, topics.eva_setpoint(eva_id), self.on_agent_setpoint, topics.LOCKSTEP_READER_QOS)
         self.create_subscription(GridState, topics.GRID_STATE, self.on_grid, topics.LOCKSTEP_READER_QOS)
+        # One setpoint message per slot for all the EVA's EVs (each takes its entry), in both modes.
+        self.ev_setpoints_pub = self.create_publisher(EvSetpointArray, topics.ev_setpoints(eva_id), lock)
         if batched:
-            self.ev_setpoints_pub = self.create_publisher(EvSetpointArray, topics.ev_setpoints_batched(eva_id), lock)
             self.create_subscription(EvStateArray, topics.ev_states_batched(eva_id), self.on_ev_state_array, topics.LOCKSTEP_READER_QOS)
         else:
-            self.ev_setpoint_pubs = {e: self.create_publisher(EvSetpoint, topics.ev_setpoint(eva_id, e), lock)
-                                     for e in self.ev_ids}
             for e in self.ev_ids:
                 self.create_subscription(EvState, topics.ev_state(eva_id, e), self.on_ev_state, topics.LOCKSTEP_READER_QOS)
         if self.consensus_mode == "topics":
@@ -130,32 +142,48 @@ class PosAllocatorNode(Node):
                                       f"(timeslot {msg.timeslot}): {rejection.value}; further ones only counted")
 
     # ---- EV states ---------------------------------------------------------------------------
+    def open_collection(self, timeslot: int) -> None:
+        self.collector.open(timeslot)
+        self.awaiting = set(self.ev_ids) - self.lost
+
     def on_ev_state_array(self, msg: EvStateArray) -> None:
-        if msg.eva_id != self.eva_id:
-            self.diagnostics.count(Rejection.WRONG_EVA)
+        """Batched: every entry checked as an EvState of its own (vectorised), then collected."""
+        if msg.eva_id != self.eva_id or msg.sender != f"{topics.eva_namespace(self.eva_id)}/ev_fleet":
+            self.reject(Rejection.WRONG_EVA if msg.eva_id != self.eva_id else Rejection.UNKNOWN_SENDER, msg)
             return
-        for state in msg.states:
-            self.on_ev_state(state)
+        columns = ledger_arrays(msg)
+        ev_ids = columns["ev_id"]
+        position = np.minimum(np.searchsorted(self.sorted_ev_ids, ev_ids), self.sorted_ev_ids.size - 1)
+        known = self.sorted_ev_ids[position] == ev_ids
+        rejections = validate_ev_state_columns(columns, known, self.sorted_capacity_kwh[position],
+                                               self.sorted_p_charge_kw[position], self.sorted_p_discharge_kw[position])
+        rows = zip(*(columns[name].tolist() for name in LEDGER_FIELDS))
+        for ev_id, rejection, row in zip(ev_ids.tolist(), rejections, rows):
+            self.collect(ev_id, int(msg.timeslot), row, rejection, msg)
 
     def on_ev_state(self, msg: EvState) -> None:
         rejection = validate_ev_state(msg, self.eva_id, self.fleet_limits)
         if rejection is None and msg.sender not in topics.ev_sender_names(self.eva_id, msg.ev_id):
             rejection = Rejection.UNKNOWN_SENDER
-        if rejection is None and msg.ev_id in self.lost and msg.timeslot == self.timeslot:
-            self.lost.discard(msg.ev_id)  # a lost EV that reports for the current slot rejoins
-        if rejection is None and msg.ev_id in self.lost:
+        self.collect(msg.ev_id, msg.timeslot, LEDGER_ROW(msg), rejection, msg)
+
+    def collect(self, ev_id: int, timeslot: int, row: tuple, rejection: Rejection | None, msg) -> None:
+        """One EV's state (a row of LEDGER_FIELDS values) for the collection, unless rejected."""
+        if rejection is None and ev_id in self.lost and timeslot == self.timeslot:
+            self.lost.discard(ev_id)  # a lost EV that reports for the current slot rejoins
+        if rejection is None and ev_id in self.lost:
             rejection = Rejection.STALE
-        rejection = rejection or self.collector.offer(msg.ev_id, msg.timeslot, msg)
+        rejection = rejection or self.collector.offer(ev_id, timeslot, row)
         if rejection is not None:
             self.reject(rejection, msg)
             return
-        self.last_state[msg.ev_id] = msg
+        self.last_state[ev_id] = row
+        self.awaiting.discard(ev_id)
         if self._collected():
             self.finish_collection()
 
     def _collected(self) -> bool:
-        return not self.collector.closed and self.collector.timeslot == self.timeslot and all(
-            e in self.collector.received or e in self.lost for e in self.ev_ids)
+        return not self.collector.closed and self.collector.timeslot == self.timeslot and not self.awaiting
 
     def on_ev_timeout(self) -> None:
         self.ev_timer.cancel()
@@ -171,16 +199,15 @@ class PosAllocatorNode(Node):
     def finish_collection(self) -> None:
         self.ev_timer.cancel()
         k = self.timeslot
-        states = []
+        rows = []
         for e in self.ev_ids:
-            state = self.collector.received.get(e)
-            if state is None:  # lost: its last known state, not available
-                state = self.last_state.get(e) or self._unknown_state(e)
-                state.available = False
-            states.append(state)
+            row = self.collector.received.get(e)
+            if row is None:  # lost: its last known state, not available
+                row = self.last_state.get(e) or self._unknown_state(e)
+                row = row[:AVAILABLE] + (False,) + row[AVAILABLE + 1:]
+            rows.append(row)
         self.collector.close()  # collection of slot k done; the next opens with the setpoints
-        self.ledger = ledger_arrays(states)
-        self.ledger_states = states
+        self.ledger = ledger_of_rows(rows)
         self.aggregate = physics.eva_aggregate(self.day, self.ledger)
         row = np.arange(len(self.ev_ids))
         self.energy_log[row, k] = self.ledger["energy_kwh"]
@@ -190,19 +217,18 @@ class PosAllocatorNode(Node):
                                               self.ledger["applied_power_kw"], 0.0)))
             self.eva_power_log[k - 1] = delivered
             self.publish_eva_state(k - 1, delivered)
-        self.ledger_pub.publish(ev_state_array(k, self.name, self.eva_id, states))
+        self.ledger_pub.publish(ev_state_array(k, self.name, self.eva_id, self.ledger))
         self.publish_diagnostics(k)
         if k >= self.day.n_slots:
             # Done, but spinning on until the DSO's day end: it still has to receive these reports.
             self.write_result()
 
-    def _unknown_state(self, ev_id: int) -> EvState:
-        msg = EvState()
-        msg.ev_id, msg.eva_id, msg.timeslot, msg.sender = ev_id, self.eva_id, self.timeslot, self.name
-        msg.stamp_ns = now_ns()
-        msg.capacity_kwh = self.fleet_limits[ev_id].capacity_kwh
-        msg.soh_pct = self.initial_soh_pct[ev_id]
-        return msg
+    def _unknown_state(self, ev_id: int) -> tuple:
+        """The row of an EV that never reported: nothing stored, not plugged in, its start-of-day SOH."""
+        values = dict.fromkeys(LEDGER_FIELDS, 0.0)
+        values.update(ev_id=ev_id, capacity_kwh=self.fleet_limits[ev_id].capacity_kwh,
+                      soh_pct=self.initial_soh_pct[ev_id], plugged_in=False, available=False, departure_slot=0)
+        return tuple(values[name] for name in LEDGER_FIELDS)
 
     def publish_eva_state(self, k: int, delivered_kw: float) -> None:
         close = self.pending_close
@@ -292,7 +318,7 @@ class PosAllocatorNode(Node):
             return
         # The slot's public data, once for all its rounds: one broadcast the EV nodes of a host
         # process decode once (ev_nodes.SharedSlotData), instead of one copy per participant.
-        self.context_pub.publish(ev_state_array(k, self.name, self.eva_id, self.ledger_states))
+        self.context_pub.publish(ev_state_array(k, self.name, self.eva_id, self.ledger))
         self.open_round()
 
     # ---- PoS rounds over topics --------------------------------------------------------------
@@ -402,33 +428,18 @@ class PosAllocatorNode(Node):
         self.consensus = None
         # Next collection opens before the setpoints leave, so no reply can arrive unexpected.
         self.timeslot = k + 1
-        self.collector.open(k + 1)
+        self.open_collection(k + 1)
         self._set_period(self.ev_timer, self.ev_timeout_s)
         self.ev_timer.reset()
-        stamp = now_ns()
-        setpoints = []
-        for n, e in enumerate(self.ev_ids):
-            if not active[n]:
-                continue
-            sp = EvSetpoint()
-            sp.timeslot, sp.stamp_ns, sp.sender, sp.ev_id, sp.eva_id = k, stamp, self.name, e, self.eva_id
-            sp.power_kw = float(power[n])
-            sp.consensus_round, sp.fallback = int(commit.round), bool(commit.fallback)
-            setpoints.append(sp)
-        if self.batched:
-            msg = EvSetpointArray()
-            msg.timeslot, msg.stamp_ns, msg.sender, msg.eva_id = k, stamp, self.name, self.eva_id
-            msg.consensus_round, msg.fallback = int(commit.round), bool(commit.fallback)
-            msg.setpoints = setpoints
-            self.ev_setpoints_pub.publish(msg)
-        else:
-            for sp in setpoints:
-                self.ev_setpoint_pubs[sp.ev_id].publish(sp)
-            for n, e in enumerate(self.ev_ids):
-                if not active[n] and e not in self.lost:
-                    sp = EvSetpoint()  # unplugged EVs still step their clock, at 0 kW
-                    sp.timeslot, sp.stamp_ns, sp.sender, sp.ev_id, sp.eva_id = k, stamp, self.name, e, self.eva_id
-                    self.ev_setpoint_pubs[e].publish(sp)
+        # Every EV not lost gets an entry: the unplugged ones 0 kW, so their clocks advance.
+        ev_ids = np.asarray(self.ev_ids, dtype=np.int64)
+        addressed = ~np.isin(ev_ids, list(self.lost))
+        msg = EvSetpointArray()
+        msg.timeslot, msg.stamp_ns, msg.sender, msg.eva_id = k, now_ns(), self.name, self.eva_id
+        msg.consensus_round, msg.fallback = int(commit.round), bool(commit.fallback)
+        msg.ev_id = typed_array("I", ev_ids[addressed])
+        msg.power_kw = typed_array("d", np.where(active, power, 0.0)[addressed])
+        self.ev_setpoints_pub.publish(msg)
 
     def describe(self) -> str:
         """The lockstep state in one line (run.py prints it on SIGUSR2, for stall reports)."""

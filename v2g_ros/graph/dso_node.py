@@ -93,7 +93,7 @@ class DsoGridNode(Node):
         if rejection is not None:
             self.reject(rejection, msg)
             return
-        self.latest_ledger[msg.eva_id] = ledger_arrays(msg.states)
+        self.latest_ledger[msg.eva_id] = ledger_arrays(msg)
         self.try_close()
 
     def on_eva_state(self, msg: EvaState, eva_id: int) -> None:

@@ -74,6 +74,7 @@ class EvBatteries:
         self.soh_before_pct = day.initial_soh_pct[self.index]
         self.soh_pct = self.soh_before_pct.copy()
         self.equivalent_full_cycles = day.initial_equivalent_full_cycles[self.index]
+        self.stake_kwh = physics.stake_kwh(day, self.index)  # locked at arrival: fixed for the day
 
     @property
     def n_ev(self) -> int:
@@ -96,9 +97,12 @@ class EvBatteries:
         """(charge, discharge) SOP limits for the current slot, grid side, >= 0; 0 when unplugged.
         Computed once per slot: the state reported for the slot and the clip of its setpoint share them."""
         if self._limits_slot != self.timeslot:
-            charge, discharge = physics.slot_power_limits_kw(self.day, self.index, self.energy_kwh)
             plugged = self.plugged()
-            self._limits = np.where(plugged, charge, 0.0), np.where(plugged, discharge, 0.0)
+            if plugged.any():
+                charge, discharge = physics.slot_power_limits_kw(self.day, self.index, self.energy_kwh)
+                self._limits = np.where(plugged, charge, 0.0), np.where(plugged, discharge, 0.0)
+            else:  # nobody plugged in (most single-EV nodes most of the day): no SOP to evaluate
+                self._limits = np.zeros(self.n_ev), np.zeros(self.n_ev)
             self._limits_slot = self.timeslot
         return self._limits
 
@@ -118,7 +122,7 @@ class EvBatteries:
             applied_power_kw=self.applied_power_kw.copy(), soh_pct=self.soh_pct.copy(),
             equivalent_full_cycles=self.equivalent_full_cycles.copy(), plugged_in=plugged,
             available=np.ones(self.n_ev, dtype=bool), departure_slot=self.departure_slot,
-            stake_kwh=physics.stake_kwh(self.day, self.index),
+            stake_kwh=self.stake_kwh,
         )
 
     def apply(self, power_kw: np.ndarray) -> np.ndarray:

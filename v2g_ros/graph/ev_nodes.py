@@ -1,10 +1,11 @@
 """ev_battery: per-EV rclpy nodes (many per process) and the batched per-EVA EV fleet node.
 
-Per-EV mode: node /eva_<i>/ev_<id> subscribes /eva_<i>/ev_<id>/setpoint (EvSetpoint) and publishes
-/eva_<i>/ev_<id>/state (EvState): at start the state for slot 0, then after each applied setpoint
-the state for the next slot (the EV contract, docs/graph.md). Batched mode: one node per EVA,
-/eva_<i>/ev_states (EvStateArray) and /eva_<i>/ev_setpoints (EvSetpointArray). The battery itself
-is v2g_ros.graph.ev_logic.EvBatteries (core models); invalid setpoints are rejected and counted.
+Per-EV mode: node /eva_<i>/ev_<id> takes its entry of the EVA's /eva_<i>/ev_setpoints
+(EvSetpointArray; the host process receives it once for all its EV nodes, SharedSlotData) and
+publishes /eva_<i>/ev_<id>/state (EvState): at start the state for slot 0, then after each applied
+setpoint the state for the next slot (the EV contract, docs/graph.md). Batched mode: one node per
+EVA, /eva_<i>/ev_states (EvStateArray) and /eva_<i>/ev_setpoints. The battery itself is
+v2g_ros.graph.ev_logic.EvBatteries (core models); invalid setpoints are rejected and counted.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
-from v2g_interfaces.msg import (EvSetpoint, EvSetpointArray, EvState, EvStateArray, GridState, NodeDiagnostics,
+from v2g_interfaces.msg import (EvSetpointArray, EvState, EvStateArray, GridState, NodeDiagnostics,
                                 PosProposal, PosVote)
 
 from v2g_ros.graph import topics
@@ -26,7 +27,7 @@ from v2g_ros.graph.lockstep import Diagnostics
 from v2g_ros.graph.messages import diagnostics_message, ev_state_array, ev_state_messages, ledger_arrays, now_ns
 from v2g_ros.graph.pos_participant import Call, PosParticipant, SlotContextCache, VoteOut
 from v2g_ros.graph.physics import DayModel
-from v2g_ros.graph.validation import EvLimits, Rejection, validate_ev_setpoint
+from v2g_ros.graph.validation import EvLimits, Rejection, validate_ev_setpoint, validate_ev_setpoint_columns
 
 
 def _limits(batteries: EvBatteries, n: int) -> EvLimits:
@@ -62,18 +63,61 @@ class RoundMessage:
     digest: int
 
 
-class SharedSlotData:
-    """What the EV nodes of one process share in the PoS rounds: the decoded broadcasts (slot
-    context, round calls and blocks) and the SlotContextCache built on them.
+@dataclass(frozen=True)
+class SetpointArray:
+    """A decoded EvSetpointArray: each EV's power by its id (None: ev_id and power_kw differ in length)."""
 
-    Every EV node subscribes to its EVA's broadcasts itself (raw bytes); rclpy would deserialize
-    each once per subscription (the 128-entry context ~5 ms, 0.6 s per slot for an EVA of 127
-    nodes), so the process decodes each broadcast once and hands every node the same read-only
-    result. Identical bytes are the identical message: it is what each node would decode itself."""
+    timeslot: int
+    eva_id: int
+    sender: str
+    power_by_ev: dict[int, float] | None
+
+
+@dataclass(frozen=True)
+class SetpointEntry:
+    """One EV's entry of a setpoint array, in the fields validate_ev_setpoint reads."""
+
+    eva_id: int
+    ev_id: int
+    power_kw: float
+
+
+class SharedSlotData:
+    """What the EV nodes of one process share: the broadcasts of their EVA (the setpoint array; for
+    the PoS rounds the slot context, round calls and blocks), received once and decoded once, and
+    the SlotContextCache built on them.
+
+    The host process holds one subscription per broadcast topic and hands every message to each
+    of its EV nodes in turn (subscribe()), instead of one subscription per EV node: DDS delivered
+    each broadcast to each of the 127 readers of an EVA's host process separately (a sample, a
+    listener wake-up and an acknowledgement per reader, ~0.3 ms of CPU each on this machine), 3-4
+    broadcasts per EV node and slot, more than half of a 509-EV step (bench_graph.py --phases,
+    docs/graph.md "Performance"). Each node still takes its own part: it checks the message, takes
+    its own setpoint entry or role, and publishes its own state, proposal and vote on its own
+    publishers. Identical bytes are
+    the identical message: what each node receives is what its own subscription would deliver."""
 
     def __init__(self, day: DayModel, eva_id: int):
+        self.eva_id = eva_id
         self.contexts = SlotContextCache(day, eva_id)
         self._last: dict[type, tuple[bytes, object]] = {}
+
+    def subscribe(self, node: Node, ev_nodes: list) -> None:
+        """Receive the EVA's broadcasts on `node` and hand each to every one of `ev_nodes`."""
+        def to_all(handler_name: str):
+            handlers = [getattr(ev, handler_name) for ev in ev_nodes]
+
+            def deliver(raw: bytes) -> None:
+                for handler in handlers:
+                    handler(raw)
+            return deliver
+
+        node.create_subscription(EvStateArray, topics.pos_context(self.eva_id), to_all("on_context"),
+                                 topics.LOCKSTEP_READER_QOS, raw=True)
+        node.create_subscription(PosProposal, topics.pos_round(self.eva_id), to_all("on_round_message"),
+                                 topics.ROUND_QOS, raw=True)
+        node.create_subscription(EvSetpointArray, topics.ev_setpoints(self.eva_id), to_all("on_setpoints"),
+                                 topics.LOCKSTEP_READER_QOS, raw=True)
 
     def _decode_once(self, raw: bytes, msg_type: type, convert):
         last = self._last.get(msg_type)
@@ -85,7 +129,15 @@ class SharedSlotData:
     def decode_context(self, raw: bytes) -> tuple[int, int, str, dict]:
         """(timeslot, eva_id, sender, ledger arrays) of a serialized EvStateArray."""
         return self._decode_once(raw, EvStateArray, lambda msg: (int(msg.timeslot), int(msg.eva_id), msg.sender,
-                                                                 ledger_arrays(msg.states)))
+                                                                 ledger_arrays(msg)))
+
+    def decode_setpoints(self, raw: bytes) -> SetpointArray:
+        def convert(msg) -> SetpointArray:
+            ev_ids, power = list(msg.ev_id), list(msg.power_kw)
+            # The first entry of an EV counts (a repeated id is not a second setpoint).
+            by_ev = dict(reversed(list(zip(ev_ids, power)))) if len(ev_ids) == len(power) else None
+            return SetpointArray(int(msg.timeslot), int(msg.eva_id), msg.sender, by_ev)
+        return self._decode_once(raw, EvSetpointArray, convert)
 
     def decode_round(self, raw: bytes) -> RoundMessage:
         return self._decode_once(raw, PosProposal, lambda msg: RoundMessage(
@@ -108,18 +160,17 @@ class EvBatteryNode(Node):
         self.limits = _limits(self.battery, 0)
         self.diagnostics = diagnostics
         self.state_pub = self.create_publisher(EvState, topics.ev_state(self.eva_id, self.ev_id), topics.LOCKSTEP_QOS)
-        self.create_subscription(EvSetpoint, topics.ev_setpoint(self.eva_id, self.ev_id), self.on_setpoint,
-                                 topics.LOCKSTEP_READER_QOS)
-        # PoS rounds (pos_participant.py): the slot's public data, then the round calls and proposals.
-        self.shared = shared if shared is not None else SharedSlotData(day, self.eva_id)
+        # The EVA's broadcasts (its setpoint array; the PoS rounds of pos_participant.py: the slot's
+        # public data, the round calls and blocks), received by the process for all its EV nodes
+        # (`shared`, SharedSlotData.subscribe) or, alone, by this node itself.
+        own_broadcasts = shared is None
+        self.shared = SharedSlotData(day, self.eva_id) if own_broadcasts else shared
         self.participant = PosParticipant(day, self.eva_id, self.ev_id, byzantine, self.shared.contexts)
         self.name = self.get_fully_qualified_name()
         self.proposal_pub = self.create_publisher(PosProposal, topics.pos_proposal(self.eva_id), topics.ROUND_QOS)
         self.vote_pub = self.create_publisher(PosVote, topics.pos_vote(self.eva_id), topics.ROUND_QOS)
-        self.create_subscription(EvStateArray, topics.pos_context(self.eva_id), self.on_context,
-                                 topics.LOCKSTEP_READER_QOS, raw=True)
-        self.create_subscription(PosProposal, topics.pos_round(self.eva_id), self.on_round_message,
-                                 topics.ROUND_QOS, raw=True)
+        if own_broadcasts:
+            self.shared.subscribe(self, [self])
         self.publish_state()
 
     def on_context(self, raw: bytes) -> None:
@@ -171,14 +222,23 @@ class EvBatteryNode(Node):
     def publish_state(self) -> None:
         self.state_pub.publish(ev_state_messages(self.battery.report(), self.get_fully_qualified_name())[0])
 
-    def on_setpoint(self, msg: EvSetpoint) -> None:
-        rejection = (validate_ev_setpoint(msg, self.ev_id, self.eva_id, self.limits)
+    def on_setpoints(self, raw: bytes) -> None:
+        """The EVA's setpoint array: this EV takes its own entry (none: not addressed to it)."""
+        msg = self.shared.decode_setpoints(raw)
+        if msg.eva_id != self.eva_id or msg.power_by_ev is None:
+            self.diagnostics.count(Rejection.WRONG_EVA if msg.eva_id != self.eva_id else Rejection.OUT_OF_RANGE)
+            return
+        power_kw = msg.power_by_ev.get(self.ev_id)
+        if power_kw is None:
+            return
+        rejection = (validate_ev_setpoint(SetpointEntry(msg.eva_id, self.ev_id, power_kw), self.ev_id, self.eva_id,
+                                          self.limits)
                      or _sender_rejection(msg.sender, self.eva_id)
                      or _timeslot_rejection(msg.timeslot, self.battery.timeslot))
         if rejection is not None:
             self.diagnostics.count(rejection)
             return
-        self.battery.apply(np.array([msg.power_kw]))
+        self.battery.apply(np.array([power_kw]))
         self.diagnostics.count("setpoints_applied")
         self.publish_state()
 
@@ -190,10 +250,12 @@ class EvFleetNode(Node):
         super().__init__("ev_fleet", namespace=topics.eva_namespace(eva_id), **node_options)
         self.eva_id = eva_id
         self.battery = EvBatteries(day, day.ev_index_of_eva(eva_id))
-        self.position = {int(e): n for n, e in enumerate(self.battery.ev_ids)}
+        # Entries of a setpoint array are found by EV id: the fleet's ids sorted, with their rows.
+        self.sorted_rows = np.argsort(self.battery.ev_ids)
+        self.sorted_ev_ids = self.battery.ev_ids[self.sorted_rows].astype(np.int64)
         self.diagnostics = diagnostics
         self.state_pub = self.create_publisher(EvStateArray, topics.ev_states_batched(eva_id), topics.LOCKSTEP_QOS)
-        self.create_subscription(EvSetpointArray, topics.ev_setpoints_batched(eva_id), self.on_setpoints,
+        self.create_subscription(EvSetpointArray, topics.ev_setpoints(eva_id), self.on_setpoints,
                                  topics.LOCKSTEP_READER_QOS)
         self.publish_state()
 
@@ -204,27 +266,30 @@ class EvFleetNode(Node):
     def publish_state(self) -> None:
         report = self.battery.report()
         name = self.get_fully_qualified_name()
-        self.state_pub.publish(ev_state_array(report.timeslot, name, self.eva_id, ev_state_messages(report, name)))
+        self.state_pub.publish(ev_state_array(report.timeslot, name, self.eva_id, report))
 
     def on_setpoints(self, msg: EvSetpointArray) -> None:
         rejection = None if msg.eva_id == self.eva_id else Rejection.WRONG_EVA
         rejection = rejection or _sender_rejection(msg.sender, self.eva_id)
         rejection = rejection or _timeslot_rejection(msg.timeslot, self.battery.timeslot)
+        if rejection is None and len(msg.ev_id) != len(msg.power_kw):
+            rejection = Rejection.OUT_OF_RANGE  # entries without a power (or power without an EV)
         if rejection is not None:
             self.diagnostics.count(rejection)
             return
+        ev_ids = np.asarray(msg.ev_id, dtype=np.int64)
+        position = np.minimum(np.searchsorted(self.sorted_ev_ids, ev_ids), self.sorted_ev_ids.size - 1)
+        known = self.sorted_ev_ids[position] == ev_ids
+        rows = self.sorted_rows[position]
+        rejections = validate_ev_setpoint_columns(msg.power_kw, known, self.battery.p_charge_hw_kw[rows],
+                                                  self.battery.p_discharge_hw_kw[rows])
+        accepted = np.array([reason is None for reason in rejections], dtype=bool)
+        for reason in set(rejections[~accepted]):
+            self.diagnostics.count(reason, int(np.sum(rejections == reason)))
         power = np.zeros(self.battery.n_ev)  # an EV without a valid setpoint idles this slot
-        for setpoint in msg.setpoints:
-            n = self.position.get(int(setpoint.ev_id))
-            reason = (Rejection.UNKNOWN_SENDER if n is None else
-                      validate_ev_setpoint(setpoint, setpoint.ev_id, self.eva_id, _limits(self.battery, n))
-                      or _timeslot_rejection(setpoint.timeslot, self.battery.timeslot))
-            if reason is not None:
-                self.diagnostics.count(reason)
-                continue
-            power[n] = setpoint.power_kw
+        power[rows[accepted]] = np.asarray(msg.power_kw, dtype=float)[accepted]
         self.battery.apply(power)
-        self.diagnostics.count("setpoints_applied", len(msg.setpoints))
+        self.diagnostics.count("setpoints_applied", int(accepted.sum()))
         self.publish_state()
 
 

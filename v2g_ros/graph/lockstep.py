@@ -1,8 +1,10 @@
 """Lockstep bookkeeping of the graph: which replies a node still waits for in the current slot.
 
 A SlotCollector is told the timeslot it is collecting and the senders it expects. Each offered
-(sender, timeslot) pair is accepted once; an earlier slot is stale, a second copy a duplicate, a
-later slot a future message, an unexpected sender unknown. The node decides what "complete" and
+(sender, timeslot) pair is accepted once; a second copy of an accepted pair is a duplicate whenever
+it comes (also after the collector moved on to later slots: the classification never depends on
+how late a copy is delivered), any other earlier slot is stale, a later slot a future message, an
+unexpected sender unknown. The node decides what "complete" and
 "timed out" mean for its slot: collectors never look at a clock, so correctness never depends on
 wall-clock sleeps; timeouts (ROS timers in the nodes) only end waits for senders that failed.
 """
@@ -23,6 +25,9 @@ class SlotCollector:
         self.timeslot: int | None = None
         self.closed = False
         self.received: dict[Hashable, object] = {}
+        # Per sender the timeslots (>= 0) accepted so far, as bits of one int: tells a late copy of
+        # an accepted reply (duplicate) from a reply for a slot that was never received (stale).
+        self._accepted_slots: dict[Hashable, int] = {}
 
     def open(self, timeslot: int) -> None:
         """Start collecting `timeslot`; whatever was received for the previous slot is dropped."""
@@ -42,13 +47,13 @@ class SlotCollector:
             return Rejection.UNKNOWN_SENDER
         if self.timeslot is None or timeslot > self.timeslot:
             return Rejection.FUTURE
-        if timeslot < self.timeslot:
-            return Rejection.STALE
-        if sender in self.received:
+        if timeslot >= 0 and (self._accepted_slots.get(sender, 0) >> timeslot) & 1:
             return Rejection.DUPLICATE
-        if self.closed:
-            return Rejection.STALE  # for the current slot, but after its collection closed
+        if timeslot < self.timeslot or self.closed:
+            return Rejection.STALE  # an earlier slot, or the current one after its collection closed
         self.received[sender] = payload
+        if timeslot >= 0:
+            self._accepted_slots[sender] = self._accepted_slots.get(sender, 0) | (1 << timeslot)
         return None
 
     @property

@@ -3,6 +3,7 @@ and in the node modules)."""
 
 from __future__ import annotations
 
+import array
 import time
 
 import numpy as np
@@ -46,20 +47,48 @@ def ev_state_messages(report: EvReport, sender: str | list[str]) -> list[EvState
 LEDGER_FIELDS = ("ev_id", "soc", "energy_kwh", "capacity_kwh", "e_min_kwh", "e_max_kwh", "p_charge_max_kw",
                  "p_discharge_max_kw", "applied_power_kw", "soh_pct", "equivalent_full_cycles", "plugged_in",
                  "available", "departure_slot", "stake_kwh")
+# array.array type codes of EvStateArray's numeric columns (uint32[] ev_id, int32[] departure_slot,
+# float64[] the rest); the bool[] columns are Python lists in rclpy.
+_INTEGER_CODES = {"ev_id": "I", "departure_slot": "i"}
+_BOOL_FIELDS = ("plugged_in", "available")
+_NUMPY_TYPES = {"ev_id": np.int64, "departure_slot": np.int64, "plugged_in": bool, "available": bool}
+LEDGER_DTYPES = {name: _NUMPY_TYPES.get(name, np.float64) for name in LEDGER_FIELDS}
 
 
-def ledger_arrays(states) -> dict[str, np.ndarray]:
-    """Column arrays of a sequence of EvState messages (in the given order)."""
-    return {name: np.array([getattr(s, name) for s in states]) for name in LEDGER_FIELDS}
+def typed_array(code: str, values) -> array.array:
+    """values as the array.array an rclpy primitive-sequence field stores: assigned in one copy,
+    where a list or ndarray would be checked and converted element by element."""
+    dtype = {"d": np.float64, "I": np.uint32, "i": np.int32}[code]
+    out = array.array(code)
+    out.frombytes(np.ascontiguousarray(values, dtype=dtype).tobytes())
+    return out
 
 
-def ev_state_array(timeslot: int, sender: str, eva_id: int, states: list[EvState]) -> EvStateArray:
+def ledger_of_rows(rows) -> dict[str, np.ndarray]:
+    """Column arrays of per-EV rows of LEDGER_FIELDS values (in the given order)."""
+    columns = list(zip(*rows)) or [()] * len(LEDGER_FIELDS)
+    return {name: np.array(column, dtype=LEDGER_DTYPES[name]) for name, column in zip(LEDGER_FIELDS, columns)}
+
+
+def ledger_arrays(msg) -> dict[str, np.ndarray]:
+    """Column arrays of an EvStateArray (one entry per EV, in the message's order)."""
+    return {name: np.asarray(getattr(msg, name), dtype=LEDGER_DTYPES[name]) for name in LEDGER_FIELDS}
+
+
+def ev_state_array(timeslot: int, sender: str, eva_id: int, columns) -> EvStateArray:
+    """An EvStateArray of `columns` (LEDGER_FIELDS -> per-EV values: a ledger, or an EvReport)."""
     msg = EvStateArray()
     msg.timeslot = int(timeslot)
     msg.stamp_ns = now_ns()
     msg.sender = sender
     msg.eva_id = int(eva_id)
-    msg.states = states
+    get = columns.__getitem__ if isinstance(columns, dict) else lambda name: getattr(columns, name)
+    for name in LEDGER_FIELDS:
+        values = get(name)
+        if name in _BOOL_FIELDS:
+            setattr(msg, name, np.asarray(values, dtype=bool).tolist())
+        else:
+            setattr(msg, name, typed_array(_INTEGER_CODES.get(name, "d"), values))
     return msg
 
 

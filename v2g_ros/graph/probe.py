@@ -9,11 +9,13 @@ The node runs in a child process started with the graph's own environment
 it up to one announcement period (3 s) late and missed injected messages of slot 0. The parent
 talks to the child over its stdin/stdout, one line per command or event:
   parent -> child: `publish <module>.<Type> <topic> <serialized message, hex>`, `quit`
-  child -> parent: `ready`, `published`, `open <timeslot> <monotonic s>`, `day_end <monotonic s>`
+  child -> parent: `ready`, `published`, `open <timeslot> <monotonic s>`, `day_end <monotonic s>`,
+  and with phases (GraphProbe(..., phase_evas=G)) `phase <name> <eva> <timeslot> <monotonic s>` for
+  the first message of each slot on the lockstep topics between two openings (bench_graph --phases)
 CLOCK_MONOTONIC is one clock for every process of the machine, so the times compare with the
 parent's time.monotonic().
 
-    python -m v2g_ros.graph.probe     (the child; started by GraphProbe)
+    python -m v2g_ros.graph.probe [--phases G]    (the child; started by GraphProbe)
 """
 
 from __future__ import annotations
@@ -31,13 +33,16 @@ READY_TIMEOUT_S = 60.0
 class GraphProbe:
     """The parent's handle on the probe node of domain `domain_id`."""
 
-    def __init__(self, domain_id: int):
+    def __init__(self, domain_id: int, phase_evas: int = 0):
         from v2g_ros.commands import bringup
 
         self.open_slot = -1
         self.opened_at: dict[int, float] = {}  # slot -> monotonic time its opening was received
         self.day_ended_at: float | None = None
-        self.process = subprocess.Popen([sys.executable, "-m", "v2g_ros.graph.probe"], stdin=subprocess.PIPE,
+        # (phase name, eva, timeslot) -> monotonic time of its first message (phase_evas > 0 only)
+        self.phase_at: dict[tuple[str, int, int], float] = {}
+        command = [sys.executable, "-m", "v2g_ros.graph.probe"] + (["--phases", str(phase_evas)] if phase_evas else [])
+        self.process = subprocess.Popen(command, stdin=subprocess.PIPE,
                                         stdout=subprocess.PIPE, env=bringup.graph_environment(domain_id), text=True,
                                         bufsize=1)
         self._await("ready", READY_TIMEOUT_S)
@@ -50,6 +55,8 @@ class GraphProbe:
             self.opened_at.setdefault(timeslot, stamp)
         elif word == "day_end" and self.day_ended_at is None:
             self.day_ended_at = float(rest[0])
+        elif word == "phase":
+            self.phase_at.setdefault((rest[0], int(rest[1]), int(rest[2])), float(rest[3]))
         return word
 
     def _read_lines(self, timeout_s: float) -> list[str]:
@@ -113,6 +120,23 @@ class GraphProbe:
         self.process.stdin.close()
 
 
+
+def _phase_topics(eva_id: int) -> list[tuple[str, str, str]]:
+    """(phase name, message type, topic) of one EVA in slot order: the agent's setpoint, the
+    allocator's first round call (PoS started), its commit (the EV setpoints leave) and its ledger
+    (every EV state of the next slot in)."""
+    from v2g_ros.graph import topics
+
+    return [("setpoint", "EvaSetpoint", topics.eva_setpoint(eva_id)), ("round", "PosProposal", topics.pos_round(eva_id)),
+            ("commit", "PosCommit", topics.pos_commit(eva_id)), ("ledger", "EvStateArray", topics.eva_ledger(eva_id))]
+
+
+def _raw_timeslot(raw: bytes) -> int:
+    """The timeslot of a serialized graph message: its first field (int32 after the 4-byte CDR
+    encapsulation header, little endian as this rmw writes it)."""
+    return int.from_bytes(raw[4:8], "little", signed=True)
+
+
 def _child() -> int:
     """The probe node: reports slot openings on stdout, publishes what stdin asks for."""
     import threading
@@ -140,10 +164,22 @@ def _child() -> int:
     def on_grid(msg):
         if msg.phase == GridState.PHASE_OPEN and len(msg.eva_power_budget_kw) == 0:
             say(f"open {msg.timeslot} {time.monotonic()!r}")
+        elif msg.phase == GridState.PHASE_OPEN:
+            say(f"phase budget 0 {msg.timeslot} {time.monotonic()!r}")
         elif msg.phase == GridState.PHASE_DAY_END:
             say(f"day_end {time.monotonic()!r}")
 
     node.create_subscription(GridState, topics.GRID_STATE, on_grid, topics.LOCKSTEP_READER_QOS)
+    phase_evas = int(sys.argv[sys.argv.index("--phases") + 1]) if "--phases" in sys.argv else 0
+    import v2g_interfaces.msg as graph_messages
+
+    for eva_id in range(phase_evas):
+        for name, type_name, topic in _phase_topics(eva_id):
+            qos = topics.LOCKSTEP_READER_QOS if name in ("setpoint", "ledger") else topics.ROUND_QOS
+            node.create_subscription(  # raw: the probe must not add a decode to what it measures
+                getattr(graph_messages, type_name), topic,
+                lambda raw, name=name, eva_id=eva_id: say(f"phase {name} {eva_id} {_raw_timeslot(raw)} "
+                                                          f"{time.monotonic()!r}"), qos, raw=True)
     commands: Queue[str] = Queue()
     threading.Thread(target=lambda: [commands.put(line) for line in sys.stdin] + [commands.put("quit")],
                      daemon=True).start()

@@ -30,6 +30,7 @@ COMMON_PARAMETERS = (
 PROFILE_DIR_ENV = "V2G_GRAPH_PROFILE_DIR"
 # Seconds the DSO keeps spinning after the day so its last messages reach every subscriber.
 FLUSH_AFTER_DAY_S = 1.0
+DONE_CHECK_S = 0.05
 
 
 def _read_parameters(node, parameters: Sequence[NodeParameter]) -> dict[str, Any]:
@@ -62,8 +63,9 @@ def _dump_node_states(nodes: list) -> None:
             print(f"state {node.get_fully_qualified_name()}: {describe()}", flush=True)
 
 
-def _spin(nodes: list, done: Callable[[], bool], context) -> int:
-    """Spin until done() (then flush briefly) or a signal; destroy the nodes and shut down."""
+def _spin(nodes: list, done: Callable[[], bool], context, on_done: Callable[[], None] | None = None) -> int:
+    """Spin until done() (then flush briefly) or a signal; destroy the nodes and shut down.
+    on_done runs once when done() first holds (the profile's thread report, while DDS still runs)."""
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
 
@@ -79,11 +81,18 @@ def _spin(nodes: list, done: Callable[[], bool], context) -> int:
     # Runs between callbacks (spin_once returns every 0.1 s), so the state it prints is consistent.
     previous[signal.SIGUSR2] = signal.signal(signal.SIGUSR2, lambda _signum, _frame: _dump_node_states(nodes))
     finished_at = None
+    checked_at = 0.0
     try:
         while context.ok() and not stop["signal"]:
-            executor.spin_once(timeout_sec=0.1)
-            if finished_at is None and done():
-                finished_at = time.monotonic()
+            executor.spin_once(timeout_sec=0.1)  # one callback (or none within the timeout)
+            # done() asks every node (129 in an EV host): at most every DONE_CHECK_S, not per callback.
+            now = time.monotonic()
+            if finished_at is None and now - checked_at > DONE_CHECK_S:
+                checked_at = now
+                if done():
+                    finished_at = now
+                    if on_done is not None:
+                        on_done()
             if finished_at is not None and time.monotonic() - finished_at > FLUSH_AFTER_DAY_S:
                 break
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -143,12 +152,29 @@ def _main(argv, description: str, prog: str, parameters: Sequence[NodeParameter]
     import cProfile
 
     stats_path = Path(profile_dir) / f"{nodes[0].get_fully_qualified_name().strip('/').replace('/', '.')}.prof"
-    profiler = cProfile.Profile()
+    profiler = cProfile.Profile(time.process_time)  # CPU time: idle waits in spin_once do not count
+    stats_path.parent.mkdir(parents=True, exist_ok=True)
+
+    def write_thread_report() -> None:  # the process CPU includes the DDS threads' work: per thread here
+        stats_path.with_suffix(".threads").write_text(_thread_cpu_report())
+
     try:
-        return profiler.runcall(_spin, [*nodes, reader], done, context)
+        return profiler.runcall(_spin, [*nodes, reader], done, context, write_thread_report)
     finally:
-        stats_path.parent.mkdir(parents=True, exist_ok=True)
         profiler.dump_stats(stats_path)
+
+
+def _thread_cpu_report() -> str:
+    """One line per thread of this process: name and user + system CPU seconds (/proc)."""
+    lines = []
+    for task in sorted(Path("/proc/self/task").iterdir()):
+        try:
+            name = (task / "comm").read_text().strip()
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        lines.append(f"{name} {(int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK'):.2f}")
+    return "\n".join(lines) + "\n"
 
 
 def dso_grid_main(argv=None) -> int:
@@ -243,6 +269,7 @@ def ev_battery_main(argv=None) -> int:
             shared = SharedSlotData(day, eva_id)
             evs = [EvBatteryNode(day, int(n), diagnostics, int(day.scenario.fleet.ev_id[n]) in byzantine, shared,
                                  **options) for n in index]
+            shared.subscribe(host, evs)  # the PoS broadcasts: one subscription per process, not per EV
         host.ev_nodes = evs
         return [host, *evs]
 

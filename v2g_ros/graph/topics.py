@@ -96,15 +96,13 @@ def ev_state(eva_id: int, ev_id: int) -> str:
     return f"{eva_namespace(eva_id)}/{ev_node_name(ev_id)}/state"
 
 
-def ev_setpoint(eva_id: int, ev_id: int) -> str:
-    return f"{eva_namespace(eva_id)}/{ev_node_name(ev_id)}/setpoint"
-
-
 def ev_states_batched(eva_id: int) -> str:
     return f"{eva_namespace(eva_id)}/ev_states"
 
 
-def ev_setpoints_batched(eva_id: int) -> str:
+def ev_setpoints(eva_id: int) -> str:
+    """EvSetpointArray from the allocator to all the EVA's EVs (per-EV nodes and the batched fleet):
+    one message per slot, each EV takes its own entry."""
     return f"{eva_namespace(eva_id)}/ev_setpoints"
 
 

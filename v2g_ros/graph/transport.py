@@ -20,6 +20,8 @@ process with the default LOCALHOST settings (a probe or recorder in a test proce
 host's own non-loopback address, which a loopback-only transport may not send to (its messages
 then reached the graph seconds late). Such a process discovers the graph and talks to it over UDP.
 
+The UDP socket buffers are 4 MB (SOCKET_BUFFER_BYTES): with the default ones the kernel dropped
+datagrams of every slot's bursts and the lost samples waited for their writers' heartbeats.
 `python -m v2g_ros.graph.transport` writes the profile and prints the variables for running the
 nodes by hand.
 """
@@ -34,6 +36,12 @@ PROFILES_FILE_ENV = "FASTDDS_DEFAULT_PROFILES_FILE"
 DISCOVERY_RANGE_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 # Participant ids probed on 127.0.0.1: a graph has 13 processes, plus probes, recorders, restarts.
 MAX_PARTICIPANTS_PER_DOMAIN = 32
+# UDP socket buffers: a slot's bursts (an allocator receives one EvState from each of its EVs at
+# once, every EV writer's acknowledgements) overflowed the kernel's default 208 kB receive buffer
+# (/proc/net/snmp RcvbufErrors: ~145,000 datagrams dropped in one 509-EV day); a dropped sample
+# waits for the writer's next heartbeat to be resent. 4 MB is this machine's net.core.rmem_max
+# (the kernel caps a larger request there).
+SOCKET_BUFFER_BYTES = 4 * 1024 * 1024
 
 PROFILE_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
 <!-- v2g_ros graph processes: UDPv4, discovery on 127.0.0.1 only, no shared memory (v2g_ros/graph/transport.py) -->
@@ -44,6 +52,8 @@ PROFILE_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
         <transport_id>v2g_udp_loopback</transport_id>
         <type>UDPv4</type>
         <maxInitialPeersRange>{MAX_PARTICIPANTS_PER_DOMAIN}</maxInitialPeersRange>
+        <sendBufferSize>{SOCKET_BUFFER_BYTES}</sendBufferSize>
+        <receiveBufferSize>{SOCKET_BUFFER_BYTES}</receiveBufferSize>
       </transport_descriptor>
     </transport_descriptors>
     <participant profile_name="v2g_graph_udp_loopback" is_default_profile="true">

@@ -11,6 +11,10 @@ Range rules (tolerance ABS_TOL_KW absorbs rounding, not physics):
   limits; a policy action in [-1, 1].
 Anything above is an out-of-range message, never clipped silently: clipping to the SOP is the EV's
 own physics (ev_battery), applied only to in-range setpoints.
+
+The batched messages (EvStateArray, EvSetpointArray: one entry per EV) are checked entry by entry
+with the same rules, vectorised (*_columns below): each entry gets the Rejection the scalar
+validator would give the equivalent single message.
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ import enum
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+
+import numpy as np
 
 ABS_TOL_KW = 1e-6
 ABS_TOL_KWH = 1e-6
@@ -50,12 +56,11 @@ class EvLimits:
 def _all_finite(msg, names: Iterable[str]) -> bool:
     for name in names:
         value = getattr(msg, name)
-        try:
-            if not all(math.isfinite(v) for v in value):
-                return False
-        except TypeError:
+        if isinstance(value, (float, int)):
             if not math.isfinite(value):
                 return False
+        elif not all(map(math.isfinite, value)):
+            return False
     return True
 
 
@@ -92,7 +97,8 @@ def validate_ev_state(msg, eva_id: int, fleet: Mapping[int, EvLimits]) -> Reject
 
 
 def validate_ev_setpoint(msg, ev_id: int, eva_id: int, limits: EvLimits) -> Rejection | None:
-    """An EvSetpoint reaching EV `ev_id`: out-of-range means beyond the charger, not the SOP."""
+    """A setpoint (an EvSetpoint, or one EV's entry of an EvSetpointArray) reaching EV `ev_id`:
+    out-of-range means beyond the charger, not the SOP."""
     if msg.eva_id != eva_id:
         return Rejection.WRONG_EVA
     if msg.ev_id != ev_id:
@@ -142,3 +148,48 @@ def validate_grid_state(msg) -> Rejection | None:
     if msg.load_variance_kw2 < 0.0 or len(msg.grid_load_history_kw) != 24:
         return Rejection.OUT_OF_RANGE
     return None
+
+
+def _first_rejection(checks: list[tuple[Rejection, np.ndarray]], n: int) -> np.ndarray:
+    """Per entry the first Rejection whose mask is set (checks in precedence order), else None."""
+    out = np.full(n, None, dtype=object)
+    for rejection, mask in reversed(checks):
+        out[mask] = rejection
+    return out
+
+
+def validate_ev_state_columns(columns: Mapping[str, np.ndarray], known: np.ndarray, capacity_kwh: np.ndarray,
+                              p_charge_hw_kw: np.ndarray, p_discharge_hw_kw: np.ndarray) -> np.ndarray:
+    """validate_ev_state for every entry of an EvStateArray's columns (the message's eva_id checked
+    by the caller): `known` marks the entries whose ev_id is one of the EVA's EVs, the limit arrays
+    are those EVs' hardware facts per entry (any value where not known)."""
+    n = known.size
+    with np.errstate(invalid="ignore"):
+        finite = np.logical_and.reduce([np.isfinite(np.asarray(columns[name], dtype=float))
+                                        for name in EV_STATE_FLOATS])
+        c = {name: np.asarray(columns[name], dtype=float) for name in EV_STATE_FLOATS}
+        plugged = np.asarray(columns["plugged_in"], dtype=bool)
+        in_range = ((c["soc"] >= -1e-9) & (c["soc"] <= 1.0 + 1e-9)
+                    & (c["capacity_kwh"] >= 0.0) & (c["capacity_kwh"] <= capacity_kwh + ABS_TOL_KWH)
+                    & (c["energy_kwh"] >= -ABS_TOL_KWH) & (c["energy_kwh"] <= c["capacity_kwh"] + ABS_TOL_KWH)
+                    & (c["p_charge_max_kw"] >= -ABS_TOL_KW) & (c["p_charge_max_kw"] <= p_charge_hw_kw + ABS_TOL_KW)
+                    & (c["p_discharge_max_kw"] >= -ABS_TOL_KW)
+                    & (c["p_discharge_max_kw"] <= p_discharge_hw_kw + ABS_TOL_KW)
+                    & (c["applied_power_kw"] >= -p_discharge_hw_kw - ABS_TOL_KW)
+                    & (c["applied_power_kw"] <= p_charge_hw_kw + ABS_TOL_KW)
+                    & (~plugged | (c["e_min_kwh"] <= c["e_max_kwh"] + ABS_TOL_KWH))
+                    & (c["soh_pct"] >= -1e-9) & (c["soh_pct"] <= 100.0 + 1e-9)
+                    & (c["stake_kwh"] >= 0.0))
+    return _first_rejection([(Rejection.UNKNOWN_SENDER, ~known), (Rejection.NON_FINITE, ~finite),
+                             (Rejection.OUT_OF_RANGE, ~in_range)], n)
+
+
+def validate_ev_setpoint_columns(power_kw: np.ndarray, known: np.ndarray, p_charge_hw_kw: np.ndarray,
+                                 p_discharge_hw_kw: np.ndarray) -> np.ndarray:
+    """validate_ev_setpoint for every entry of an EvSetpointArray (its eva_id checked by the caller):
+    `known` marks entries addressed to one of the receiver's EVs, the limits are per entry."""
+    power = np.asarray(power_kw, dtype=float)
+    with np.errstate(invalid="ignore"):
+        in_range = (power >= -p_discharge_hw_kw - ABS_TOL_KW) & (power <= p_charge_hw_kw + ABS_TOL_KW)
+    return _first_rejection([(Rejection.UNKNOWN_SENDER, ~known), (Rejection.NON_FINITE, ~np.isfinite(power)),
+                             (Rejection.OUT_OF_RANGE, ~in_range)], power.size)

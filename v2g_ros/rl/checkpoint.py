@@ -6,7 +6,15 @@ Python values (loadable with weights_only=True):
     n_agents, obs_dim, config (TrainConfig as a dict), policies (list of state_dicts: one per EVA
     for MACPO, one fleet policy for PPO), obs_normalizer {mean, var, count, clip}, metadata.
 `load_policy(path)` turns it into a torch-free callable obs (n_agents, 28) -> actions (n_agents,):
-the deterministic mean action tanh(MLP(normalised obs)), evaluated in numpy.
+the deterministic mean action tanh(MLP(normalised obs)), evaluated in numpy. It reads the file
+without importing torch (torch cost each eva_agent process ~195 MB of RSS and ~1.5 s of import):
+`read_torch_file` opens torch.save's zip format (`<archive>/data.pkl`, a pickle whose tensors are
+torch._utils._rebuild_tensor_v2 calls on persistent storage ids, and `<archive>/data/<key>`, each
+storage's raw bytes in `<archive>/byteorder` order) with a restricted Unpickler: tensors become
+numpy arrays with the tensor's dtype, storage offset, size and stride; any global outside the
+tensor machinery, collections.OrderedDict and a few builtins is refused. Files in torch's legacy
+(pre-1.6, non-zip) format still load, through torch.load. Acting with a PPO (BL5) fleet policy
+imports rl.ppo for its fleet features, and with it torch; the MACPO agents never do.
 
 Training state (every N episodes, for --resume): the algorithm's whole state_dict (policies and
 critics), optimiser states, both normalisers, the numpy and torch RNG states and the episode
@@ -15,14 +23,20 @@ counter.
 
 from __future__ import annotations
 
+import codecs
+import collections
+import pickle
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from v2g_ros.rl.normalizer import RunningNormalizer
+
+if TYPE_CHECKING:  # torch is imported where a function needs it: reading a policy does not
+    import torch
 
 POLICY_FORMAT = "v2g_ros.policy"
 POLICY_FORMAT_VERSION = 1
@@ -41,19 +55,24 @@ def package_version() -> str:
 
 
 def _normalizer_tensors(normalizer: RunningNormalizer) -> dict[str, Any]:
+    import torch
+
     state = normalizer.state_dict()
     return {"mean": torch.as_tensor(state["mean"]), "var": torch.as_tensor(state["var"]),
             "count": state["count"], "clip": state["clip"]}
 
 
-def _normalizer_from_tensors(state: dict[str, Any]) -> RunningNormalizer:
-    return RunningNormalizer.from_state_dict({"mean": state["mean"].numpy(), "var": state["var"].numpy(),
+def _normalizer_from_arrays(state: dict[str, Any]) -> RunningNormalizer:
+    """The normaliser of a checkpoint's obs_normalizer entry (numpy arrays or torch tensors)."""
+    return RunningNormalizer.from_state_dict({"mean": np.asarray(state["mean"]), "var": np.asarray(state["var"]),
                                               "count": state["count"], "clip": state["clip"]})
 
 
 def save_policy_checkpoint(path: str | Path, algo: str, n_agents: int, obs_dim: int, config: dict[str, Any],
                            policies: list[dict[str, torch.Tensor]], obs_normalizer: RunningNormalizer,
                            metadata: dict[str, Any] | None = None) -> Path:
+    import torch
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save({
@@ -65,11 +84,12 @@ def save_policy_checkpoint(path: str | Path, algo: str, n_agents: int, obs_dim: 
     return path
 
 
-def load_policy_checkpoint(path: str | Path) -> dict[str, Any]:
-    path = Path(path)
+def _require_policy_file(path: Path) -> None:
     if not path.is_file():
         raise FileNotFoundError(f"policy checkpoint {path} does not exist (train one with `v2g train`)")
-    data = torch.load(path, map_location="cpu", weights_only=True)
+
+
+def _checked_policy_data(path: Path, data: Any) -> dict[str, Any]:
     if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
         raise ValueError(f"{path}: not a {POLICY_FORMAT} checkpoint (key 'format' = "
                          f"{data.get('format') if isinstance(data, dict) else type(data).__name__!r})")
@@ -79,6 +99,121 @@ def load_policy_checkpoint(path: str | Path) -> dict[str, Any]:
     return data
 
 
+def load_policy_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The checkpoint dict with torch tensors (training and the trainer node)."""
+    import torch
+
+    path = Path(path)
+    _require_policy_file(path)
+    return _checked_policy_data(path, torch.load(path, map_location="cpu", weights_only=True))
+
+
+# torch's storage classes as pickled by torch.save (torch.<Name>Storage) -> the numpy dtype of their
+# elements. bfloat16 has no numpy dtype: such a file is refused by name.
+TORCH_STORAGE_DTYPES = {
+    "DoubleStorage": np.float64, "FloatStorage": np.float32, "HalfStorage": np.float16,
+    "LongStorage": np.int64, "IntStorage": np.int32, "ShortStorage": np.int16, "CharStorage": np.int8,
+    "ByteStorage": np.uint8, "BoolStorage": np.bool_,
+    "ComplexDoubleStorage": np.complex128, "ComplexFloatStorage": np.complex64,
+}
+# Plain Python values pickled through a global, the ones torch.load(weights_only=True) accepts:
+# protocol 2 writes bytes as _codecs.encode(text, "latin1").
+ALLOWED_BUILTINS = {"set": set, "complex": complex, "bytearray": bytearray}
+
+
+@dataclass(frozen=True)
+class _StorageType:
+    """Stand-in for a torch.<Name>Storage global: which dtype the storage's bytes hold."""
+
+    name: str
+    dtype: np.dtype
+
+
+class _TorchFreeUnpickler(pickle.Unpickler):
+    """Unpickles torch.save's data.pkl with numpy arrays for tensors; refuses every other global."""
+
+    def __init__(self, file, path: Path, archive: zipfile.ZipFile, prefix: str, byteorder: str):
+        super().__init__(file)
+        self.path, self.archive, self.prefix, self.byteorder = path, archive, prefix, byteorder
+        self.storages: dict[str, np.ndarray] = {}  # key -> flat array; tensors may share a storage
+
+    def find_class(self, module: str, name: str) -> Any:
+        module = "builtins" if module == "__builtin__" else module  # protocol 2 writes Python 2's name
+        if module == "torch._utils" and name == "_rebuild_tensor_v2":
+            return self.rebuild_tensor
+        if module == "torch" and name in TORCH_STORAGE_DTYPES:
+            return _StorageType(name, np.dtype(TORCH_STORAGE_DTYPES[name]))
+        if module == "collections" and name == "OrderedDict":
+            return collections.OrderedDict
+        if module == "builtins" and name in ALLOWED_BUILTINS:
+            return ALLOWED_BUILTINS[name]
+        if module == "_codecs" and name == "encode":
+            return codecs.encode
+        raise pickle.UnpicklingError(
+            f"{self.path}: refusing global {module}.{name} in the pickle; a policy file may hold only tensors "
+            f"(torch._utils._rebuild_tensor_v2, torch.<dtype>Storage of {sorted(TORCH_STORAGE_DTYPES)}), "
+            f"collections.OrderedDict, builtins {sorted(ALLOWED_BUILTINS)}, _codecs.encode and plain Python values")
+
+    def persistent_load(self, pid: Any) -> np.ndarray:
+        if not (isinstance(pid, tuple) and len(pid) == 5 and pid[0] == "storage"
+                and isinstance(pid[1], _StorageType)):
+            raise pickle.UnpicklingError(f"{self.path}: persistent id {pid!r} is not a torch storage reference "
+                                         "('storage', torch.<dtype>Storage, key, location, numel)")
+        _, storage_type, key, _location, numel = pid
+        if key not in self.storages:
+            raw = self.archive.read(f"{self.prefix}/data/{key}")
+            dtype = storage_type.dtype
+            if len(raw) != numel * dtype.itemsize:
+                raise pickle.UnpicklingError(f"{self.path}: storage {key} holds {len(raw)} bytes, expected {numel} "
+                                             f"elements of {storage_type.name} ({numel * dtype.itemsize} bytes)")
+            stored = np.frombuffer(raw, dtype=dtype.newbyteorder("<" if self.byteorder == "little" else ">"))
+            self.storages[key] = stored.astype(dtype)  # native byte order, writable
+        return self.storages[key]
+
+    def rebuild_tensor(self, storage: np.ndarray, storage_offset: int, size: tuple, stride: tuple,
+                       requires_grad: bool, backward_hooks: Any, metadata: Any = None) -> np.ndarray:
+        if metadata:
+            raise pickle.UnpicklingError(f"{self.path}: tensor metadata {metadata!r} (a tensor subclass or "
+                                         "conjugate/negative view) has no numpy equivalent")
+        if len(size) != len(stride):
+            raise pickle.UnpicklingError(f"{self.path}: tensor size {size} and stride {stride} differ in length")
+        if 0 in size:
+            return np.empty(size, dtype=storage.dtype)
+        last_element = storage_offset + sum((n - 1) * step for n, step in zip(size, stride))
+        if storage_offset < 0 or min(stride, default=0) < 0 or last_element >= storage.size:
+            raise pickle.UnpicklingError(f"{self.path}: tensor (offset {storage_offset}, size {size}, stride "
+                                         f"{stride}) reaches outside its storage of {storage.size} elements")
+        view = np.lib.stride_tricks.as_strided(storage[storage_offset:], shape=tuple(size),
+                                               strides=tuple(step * storage.itemsize for step in stride))
+        return np.array(view)  # an owned copy: tensors sharing a storage stay independent, as after torch.load
+
+
+def read_torch_file(path: str | Path) -> Any:
+    """The object torch.save wrote to ``path`` (zip format), tensors as numpy arrays, without torch."""
+    path = Path(path)
+    with zipfile.ZipFile(path) as archive:
+        pickles = [name for name in archive.namelist() if name.count("/") == 1 and name.endswith("/data.pkl")]
+        if len(pickles) != 1:
+            raise ValueError(f"{path}: not a torch.save zip file (expected one <archive>/data.pkl, found {pickles})")
+        prefix = pickles[0].split("/")[0]
+        names = set(archive.namelist())
+        byteorder = (archive.read(f"{prefix}/byteorder").decode().strip() if f"{prefix}/byteorder" in names
+                     else "little")  # no byteorder record (older torch): little-endian, torch.load's default
+        if byteorder not in ("little", "big"):
+            raise ValueError(f"{path}: {prefix}/byteorder is {byteorder!r}, expected 'little' or 'big'")
+        with archive.open(pickles[0]) as pickled:
+            return _TorchFreeUnpickler(pickled, path, archive, prefix, byteorder).load()
+
+
+def read_policy_file(path: str | Path) -> dict[str, Any]:
+    """The checkpoint dict with numpy arrays for the tensors; torch is imported only for legacy files."""
+    path = Path(path)
+    _require_policy_file(path)
+    if zipfile.is_zipfile(path):
+        return _checked_policy_data(path, read_torch_file(path))
+    return load_policy_checkpoint(path)  # torch's pre-1.6 format: only torch.load reads it
+
+
 @dataclass(frozen=True)
 class NumpyMLPPolicy:
     """Deterministic policy: tanh of a ReLU MLP on normalised observations, in plain numpy."""
@@ -86,10 +221,12 @@ class NumpyMLPPolicy:
     weights: tuple[tuple[np.ndarray, np.ndarray], ...]  # per layer (W (out, in), bias (out,))
 
     @classmethod
-    def from_state_dict(cls, state: dict[str, torch.Tensor]) -> "NumpyMLPPolicy":
+    def from_state_dict(cls, state: dict[str, Any]) -> "NumpyMLPPolicy":
+        """From a GaussianPolicy state dict of numpy arrays (or torch tensors)."""
         names = sorted({k.rsplit(".", 1)[0] for k in state if k.startswith("mean_net.")},
                        key=lambda name: int(name.split(".")[1]))
-        return cls(tuple((state[f"{n}.weight"].double().numpy(), state[f"{n}.bias"].double().numpy()) for n in names))
+        return cls(tuple((np.asarray(state[f"{n}.weight"], dtype=np.float64),
+                          np.asarray(state[f"{n}.bias"], dtype=np.float64)) for n in names))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         x = obs
@@ -109,7 +246,7 @@ class LoadedPolicy:
         self.obs_dim: int = data["obs_dim"]
         self.config: dict[str, Any] = data["config"]
         self.metadata: dict[str, Any] = data.get("metadata", {})
-        self.normalizer = _normalizer_from_tensors(data["obs_normalizer"])
+        self.normalizer = _normalizer_from_arrays(data["obs_normalizer"])
         self.policies = [NumpyMLPPolicy.from_state_dict(state) for state in data["policies"]]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -127,14 +264,16 @@ class LoadedPolicy:
 
 
 def load_policy(path: str | Path) -> LoadedPolicy:
-    """The deterministic (mean-action) policy of a checkpoint, torch-free at call time."""
-    return LoadedPolicy(load_policy_checkpoint(path))
+    """The deterministic (mean-action) policy of a checkpoint, read and evaluated without torch."""
+    return LoadedPolicy(read_policy_file(path))
 
 
 def save_training_state(path: str | Path, algorithm: torch.nn.Module, optimizers: dict[str, torch.optim.Optimizer],
                         obs_normalizer: RunningNormalizer, state_normalizer: RunningNormalizer,
                         rng: np.random.Generator, generator: torch.Generator, episode: int,
                         config: dict[str, Any]) -> Path:
+    import torch
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -151,6 +290,8 @@ def save_training_state(path: str | Path, algorithm: torch.nn.Module, optimizers
 
 
 def load_training_state(path: str | Path) -> dict[str, Any]:
+    import torch
+
     data = torch.load(Path(path), map_location="cpu", weights_only=False)
     if not isinstance(data, dict) or data.get("format") != TRAINING_STATE_FORMAT:
         raise ValueError(f"{path}: not a {TRAINING_STATE_FORMAT} file")

@@ -37,7 +37,7 @@ NO_DIGEST = 0  # digest field of a fallback Commit (no proposal)
 
 
 class VoteReason(IntEnum):
-    """Why a validator approves or rejects; 0-5 are PosVote.msg's REASON_* constants."""
+    """Why a validator approves or rejects; the values are PosVote.msg's REASON_* constants."""
 
     OK = 0
     SOP_LIMIT = 1
@@ -45,8 +45,8 @@ class VoteReason(IntEnum):
     RULE = 3
     SETPOINT = 4
     DIGEST = 5
-    PROPOSER = 6  # not (yet) in PosVote.msg: the proposer is not the eligible one for the round
-    SLOT = 7  # not (yet) in PosVote.msg: wrong EVA, timeslot, EV set or array shape
+    PROPOSER = 6  # the proposer is not the eligible one for the round
+    SLOT = 7  # wrong EVA, timeslot, EV set or array shape
     DISSENT = 8  # a vote against the honest verdict (Byzantine EVs in the in-process runs)
 
 
