@@ -5,8 +5,10 @@ run (3500 episodes x 20 steps x 5 parallel days, MACPO Section IV-B).
 Run: .venv/bin/python bench/bench_env.py   (rows for bench/run_all.py via run())
 Times are process CPU time (time.process_time): the env is single-threaded numpy, and CPU time is
 less inflated than wall time on a machine shared with other jobs (it still grows when they compete
-for caches and cores). The paper-size figure is 3500 times the median CPU time of 20 episodes at
-B = 5 (the mean is reported beside it): a few episodes slowed by other jobs then do not move it.
+for caches and cores). The paper-size figure is 3500 times the median CPU time of 60 episodes at
+B = 5 (the mean and the 90th percentile are reported beside it): a few episodes slowed by other
+jobs then do not move it. (Garbage collection is not a source of spread: an episode allocates few
+tracked objects, one generation-0 collection in 50 episodes.)
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 COMMAND = ".venv/bin/python bench/bench_env.py"
 PAPER_EPISODES = 3500
 PAPER_PARALLEL_DAYS = 5
-PAPER_SAMPLE_EPISODES = 20  # episodes measured at B = 5 for the paper-size figure
+PAPER_SAMPLE_EPISODES = 60  # episodes measured at B = 5 for the paper-size figure (about 1 s)
 
 
 def _episode_timings(config, n_days: int, episodes: int) -> dict:
@@ -53,6 +55,7 @@ def _episode_timings(config, n_days: int, episodes: int) -> dict:
         "reset_ms": 1e3 * reset_s / episodes,
         "episode_s": float(np.mean(episode_times_s)),
         "median_episode_s": float(np.median(episode_times_s)),
+        "p90_episode_s": float(np.percentile(episode_times_s, 90)),
     }
 
 
@@ -96,6 +99,8 @@ def run() -> list[dict]:
                  "value": paper["median_episode_s"] * PAPER_EPISODES, "unit": "s", "command": COMMAND})
     rows.append({"benchmark": "env", "figure": f"env time of a paper-size run, mean of {PAPER_SAMPLE_EPISODES} episodes",
                  "value": paper["episode_s"] * PAPER_EPISODES, "unit": "s", "command": COMMAND})
+    rows.append({"benchmark": "env", "figure": f"env time of a paper-size run, 90th percentile of {PAPER_SAMPLE_EPISODES} episodes",
+                 "value": paper["p90_episode_s"] * PAPER_EPISODES, "unit": "s", "command": COMMAND})
     return rows
 
 

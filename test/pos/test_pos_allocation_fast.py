@@ -25,8 +25,11 @@ def reference_allocate_grouped(
     eta_charge: float,
     eta_discharge: float,
     dt_h: float,
+    segment_clamp: bool = True,
 ) -> dict:
-    """The implementation before the speed-up, verbatim (fields of GroupedAllocation as a dict)."""
+    """The implementation before the speed-up, verbatim (fields of GroupedAllocation as a dict), plus
+    the later segment clamp of zeta (segment_clamp=False: without it, as first written): without the
+    clamp the property test fails on the rare draws where the remaining rate cancels."""
     setpoint_kw = np.asarray(setpoint_kw, dtype=float)
     group_index = np.asarray(group_index, dtype=np.int64)
     if setpoint_kw.ndim != 2:
@@ -121,6 +124,9 @@ def reference_allocate_grouped(
     stopped_span = np.where(first > 0, gather(span_cum, previous), 0.0)[..., 0]
     moving_rate = np.where(first > 0, rate_total - gather(rate_cum, previous), rate_total)[..., 0]
     zeta = np.divide(target - stopped_span, moving_rate, out=np.zeros_like(target), where=moving_rate > 0)
+    if segment_clamp:  # the later fix (commit 1ab5c2a): zeta held inside its segment of breakpoints
+        segment_low = np.where(first > 0, gather(t_sorted, previous), 0.0)[..., 0]
+        zeta = np.minimum(np.maximum(zeta, segment_low), gather(t_sorted, first)[..., 0])
     zeta = np.where(reachable, np.minimum(np.maximum(zeta, 0.0), 1.0), 1.0)
 
     q = np.minimum(q0 + zeta[..., None] * rate, far)
@@ -288,5 +294,5 @@ def test_a_remaining_rate_that_cancels_still_delivers_the_feasible_setpoint():
     assert result.delivered_kw[0, 0] == pytest.approx(setpoint, abs=1e-9)
     np.testing.assert_allclose(result.power_kw[0], low, atol=1e-9)  # every EV at its lower bound
     reference = reference_allocate_grouped(np.array([[setpoint]]), np.zeros(8, dtype=np.int64), *(a[None] for a in per_ev),
-                                           eta_charge, eta_discharge, 1.0)
+                                           eta_charge, eta_discharge, 1.0, segment_clamp=False)
     assert reference["delivered_kw"][0, 0] > 3.0  # what the clamp fixes

@@ -189,18 +189,33 @@ def _ocv_by_insertion_index(ocv_soc: tuple[float, ...], ocv_voltage_v: tuple[flo
     return arrays
 
 
-def _ocv_and_resistance(soc: np.ndarray, params: BatteryParams, horizon_h: float) -> tuple[np.ndarray, np.ndarray]:
-    """U_oc(SOC) (= open_circuit_voltage_v) and the SOP resistance R0 + horizon_h / Q dU_oc/dSOC
-    (with ocv_slope_v's slope), from one table search; the resistance per table segment is computed
-    on the table (the same operations per value as on the SOC array) and then looked up."""
+@functools.lru_cache(maxsize=32)
+def _sop_table(params: BatteryParams, horizon_h: float) -> tuple[np.ndarray, np.ndarray]:
+    """(table SOC, rows (4, n + 1)): per insertion index i of _ocv_by_insertion_index the
+    interpolation slope, segment start SOC, segment start voltage and the SOP resistance
+    R0 + horizon_h / Q * segment slope (computed on the table, the same operations per value as on
+    an SOC array), stacked so that one take looks all four up."""
     table_soc, start_soc, start_voltage, interpolation_slope, segment_slope = _ocv_by_insertion_index(
         params.ocv_soc, params.ocv_voltage_v)
+    resistance_ohm = params.cell_r0_ohm + horizon_h / params.cell_capacity_ah * segment_slope
+    rows = np.stack([interpolation_slope, start_soc, start_voltage, resistance_ohm])
+    rows.flags.writeable = False
+    return table_soc, rows
+
+
+def _ocv_and_resistance(soc: np.ndarray, params: BatteryParams, horizon_h: float,
+                        soc_in_unit_interval: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """U_oc(SOC) (= open_circuit_voltage_v) and the SOP resistance R0 + horizon_h / Q dU_oc/dSOC
+    (with ocv_slope_v's slope), from one table search and one lookup of _sop_table's rows."""
+    table_soc, rows = _sop_table(params, float(horizon_h))
     at = np.searchsorted(table_soc, soc, side="right")
+    interpolation_slope, start_soc, start_voltage, resistance_ohm = rows.take(at, axis=1)
     # Clipping to the table changes no SOC inside it; outside, the slope is 0 and an infinite SOC
-    # would otherwise give 0 * inf = NaN where np.interp gives the end voltage.
-    inside = np.minimum(np.maximum(soc, table_soc[0]), table_soc[-1])
-    uoc_v = interpolation_slope.take(at) * (inside - start_soc.take(at)) + start_voltage.take(at)
-    resistance_ohm = (params.cell_r0_ohm + horizon_h / params.cell_capacity_ah * segment_slope).take(at)
+    # would otherwise give 0 * inf = NaN where np.interp gives the end voltage. The table spans
+    # [0, 1] (validated), so an SOC the caller clipped there skips it (at -0.0 the clip only turns
+    # the 0 SOC offset into +0, which the voltage sum absorbs).
+    inside = soc if soc_in_unit_interval else np.minimum(np.maximum(soc, table_soc[0]), table_soc[-1])
+    uoc_v = interpolation_slope * (inside - start_soc) + start_voltage
     return uoc_v, resistance_ohm
 
 
@@ -213,16 +228,22 @@ def parallel_strings(capacity_kwh: np.ndarray, params: BatteryParams) -> np.ndar
 def apply_power_kwh(energy_kwh, power_kw, dt_h: float, eta_charge: float, eta_discharge: float) -> np.ndarray:
     """Battery energy after one slot of grid-side power (SOC by energy counting with efficiency)."""
     power_kw = np.asarray(power_kw, dtype=float)
-    delta_kwh = np.where(power_kw > 0, eta_charge * power_kw * dt_h, power_kw * dt_h / eta_discharge)
+    charge_kwh, discharge_kwh = eta_charge * power_kw, power_kw
+    if dt_h != 1.0:  # x * 1.0 == x: one-hour slots skip the products
+        charge_kwh, discharge_kwh = charge_kwh * dt_h, power_kw * dt_h
+    delta_kwh = np.where(power_kw > 0, charge_kwh, discharge_kwh / eta_discharge)
     return np.asarray(energy_kwh, dtype=float) + delta_kwh
 
 
-def _sop_limits_a(soc: np.ndarray, params: BatteryParams, horizon_h: float, soc_min, soc_max):
+def _sop_limits_a(soc: np.ndarray, params: BatteryParams, horizon_h: float, soc_min, soc_max,
+                  soc_in_unit_interval: bool = False):
     """(SOC limits, terminal-voltage limits, U_oc): the first two as (discharge, charge) in A."""
     q_ah = params.cell_capacity_ah
-    soc_limit = (np.maximum(q_ah * (soc - soc_min) / horizon_h, 0.0),
-                 np.maximum(q_ah * (soc_max - soc) / horizon_h, 0.0))
-    uoc_v, resistance_ohm = _ocv_and_resistance(soc, params, horizon_h)
+    soc_limit = (q_ah * (soc - soc_min), q_ah * (soc_max - soc))
+    if horizon_h != 1.0:  # x / 1.0 == x: one-hour slots skip the division
+        soc_limit = tuple(limit / horizon_h for limit in soc_limit)
+    soc_limit = tuple(np.maximum(limit, 0.0) for limit in soc_limit)
+    uoc_v, resistance_ohm = _ocv_and_resistance(soc, params, horizon_h, soc_in_unit_interval)
     # The paper's |.| would allow charging when U_oc is already above U_max: clip at 0 instead.
     voltage_limit = (np.maximum((uoc_v - params.cell_voltage_min_v) / resistance_ohm, 0.0),
                      np.maximum((params.cell_voltage_max_v - uoc_v) / resistance_ohm, 0.0))
@@ -245,13 +266,25 @@ def sop_limits_kw(soc, capacity_kwh, params: BatteryParams, horizon_h: float, so
     voltage at that current (U_oc + I R0 charging, U_oc - I R0 discharging) times the current. The
     caller caps the result with the charger limits.
     """
+    return sop_limits_of_pack_kw(soc, pack_cells(capacity_kwh, params), params, horizon_h, soc_min, soc_max)
+
+
+def pack_cells(capacity_kwh, params: BatteryParams) -> np.ndarray:
+    """Cells in the pack of capacity_kwh: cells_in_series times the parallel strings (fixed per EV)."""
+    return params.cells_in_series * parallel_strings(capacity_kwh, params)
+
+
+def sop_limits_of_pack_kw(soc, cells, params: BatteryParams, horizon_h: float, soc_min, soc_max,
+                          soc_in_unit_interval: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """sop_limits_kw with the pack given by its cell count (pack_cells(capacity_kwh, params)), bit for
+    bit: a caller that steps the same packs every slot computes the count once. soc_in_unit_interval:
+    the caller has clipped soc to [0, 1] (one clip fewer, the same result)."""
     if not horizon_h > 0:
         raise ValueError(f"sop_limits_kw: horizon_h = {horizon_h!r} must be > 0")
     soc = np.asarray(soc, dtype=float)
-    soc_limit, voltage_limit, uoc_v = _sop_limits_a(soc, params, horizon_h, soc_min, soc_max)
+    soc_limit, voltage_limit, uoc_v = _sop_limits_a(soc, params, horizon_h, soc_min, soc_max, soc_in_unit_interval)
     discharge_a = np.minimum(np.minimum(soc_limit[0], voltage_limit[0]), params.cell_discharge_current_max_a)
     charge_a = np.minimum(np.minimum(soc_limit[1], voltage_limit[1]), params.cell_charge_current_max_a)
-    cells = params.cells_in_series * parallel_strings(capacity_kwh, params)
     charge_kw = cells * (uoc_v + charge_a * params.cell_r0_ohm) * charge_a / 1000.0
     discharge_kw = cells * np.maximum(uoc_v - discharge_a * params.cell_r0_ohm, 0.0) * discharge_a / 1000.0
     return charge_kw, discharge_kw
@@ -376,10 +409,13 @@ def _reversals_by_slot(series: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     reversals[:1] = current
     counts = (n_present > 0).astype(np.int64)
     slope = np.full(n_rows, np.nan)
-    for column in np.ascontiguousarray(series.T):
-        moved = (column == column) & (column != current)  # a value (not NaN) that is not a repeat
+    for column, present_now in zip(np.ascontiguousarray(series.T), np.ascontiguousarray(present.T)):
+        moved = np.not_equal(column, current)
+        moved &= present_now  # a value (not NaN) that is not a repeat
         step = column - current
-        rows = np.flatnonzero(moved & (slope * step < 0))  # x turned out a reversal
+        turned = np.multiply(slope, step) < 0
+        turned &= moved
+        rows = np.flatnonzero(turned)  # x turned out a reversal
         if rows.size:
             flat[counts[rows] * n_rows + rows] = current[rows]
             counts[rows] += 1
@@ -435,11 +471,13 @@ def rainflow_rows(series: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
             depth[rows] -= 2
             top = depth[rows] * n_rows + rows
             new_a, new_b, new_c = flat[top], flat[top + n_rows], flat[top + 2 * n_rows]
-            ab[rows] = np.abs(new_a - new_b)
+            ab[rows] = new_ab = np.abs(new_a - new_b)
             bc[rows] = inner = np.abs(new_b - new_c)
             b[rows], c[rows] = new_b, new_c
             cd[rows] = outer = np.abs(new_c - d[rows])
-            rows = rows[(inner <= ab[rows]) & (inner <= outer)]
+            closing = inner <= new_ab
+            closing &= inner <= outer
+            rows = rows[closing]
         flat[(depth[:n] + 3) * n_rows + column[:n]] = d
         depth[:n] += 1
         ab[:n] = bc[:n]
@@ -474,7 +512,8 @@ def _mean_c_rates(soc_trajectory: np.ndarray, dt_h: float, reference: float) -> 
     rate = np.empty(flat.size)
     np.subtract(flat[1:], flat[:-1], out=rate[:-1])
     rate[-1] = np.nan
-    rate /= dt_h
+    if dt_h != 1.0:  # x / 1.0 == x
+        rate /= dt_h
     in_row = np.ones(n_points)
     in_row[-1] = 0.0  # the last step of a row runs into the next row
     means = []
@@ -516,7 +555,8 @@ def age_over_trajectory(soc_trajectory, state: AgingState, params: BatteryParams
 
     previous_residue = state.residue if isinstance(state.residue, ResidueRows) else ResidueRows.from_rows(state.residue)
     # The residue's NaN padding is skipped like unplugged slots: each row reads residue, then the day.
-    series = np.concatenate([previous_residue.values, soc_trajectory], axis=1)
+    series = (np.concatenate([previous_residue.values, soc_trajectory], axis=1) if previous_residue.values.shape[1]
+              else soc_trajectory)  # no open reversals (the initial state): the day alone, uncopied
     closed_ev, closed_range, closed_mean, residue = rainflow_rows(series)
     # The residue read as half cycles, EV by EV in order (as bincount sums them).
     # Pairs of neighbours on the flattened residue (1-D passes); a row's last pair runs into the next row.

@@ -29,6 +29,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from v2g_ros.core import battery, objective
+from v2g_ros.core import scenario as scenario_module
 from v2g_ros.core.envelopes import ev_power_intervals_kw, safety_envelopes_by_boundary_kwh
 from v2g_ros.core.pos.allocation import allocate_grouped_from_intervals
 from v2g_ros.core.safety import eva_power_interval_kw, project_eva_power
@@ -80,6 +81,7 @@ class V2GVecEnv:
         self.reward_scale = config.reward.scale
         self._fixed_scenarios = list(scenarios) if scenarios is not None else None
         self._sample = sample_scenario
+        self._profiles = None
         self.n_days = len(self._fixed_scenarios) if self._fixed_scenarios is not None else int(n_days)
         if self.n_days < 1:
             raise EnvError(f"n_days = {n_days!r}: must be >= 1")
@@ -97,7 +99,9 @@ class V2GVecEnv:
             scenarios = self._fixed_scenarios
         else:
             day_seeds = draw_day_seeds(self._rng, self.n_days)
-            scenarios = [self._sample(self.config, int(s)) for s in day_seeds]
+            if self._profiles is None:  # the configured day's profiles, looked up once (sample_scenario's default)
+                self._profiles = scenario_module.scenario_profiles(self.config)
+            scenarios = [self._sample(self.config, int(s), profiles=self._profiles) for s in day_seeds]
         self._load_days(scenarios)
         return self._observe()
 
@@ -125,6 +129,7 @@ class V2GVecEnv:
              "capacity_kwh", "p_charge_max_kw", "p_discharge_max_kw", "soc_min", "soc_max", "soc_arrival",
              "soc_departure_target")])
         self.target_kwh = soc_departure_target * self.capacity_kwh
+        self._pack_cells = battery.pack_cells(self.capacity_kwh, self.battery_params)  # fixed per day: once per reset
         stacked = SimpleNamespace(arrival_slot=self.arrival_slot, departure_slot=self.departure_slot,
                                   capacity_kwh=self.capacity_kwh, p_charge_max_kw=self.charger_charge_kw,
                                   p_discharge_max_kw=self.charger_discharge_kw, soc_min=self.soc_min, soc_max=self.soc_max,
@@ -133,8 +138,9 @@ class V2GVecEnv:
         # Per-day constants of every slot, laid out slot-major so each step reads contiguous blocks:
         # the envelope at each boundary (K+1, 2, B, N; the lower bound raised so later forced charging
         # fits the transformer, eq. 6) and the plugged-in mask of each slot (K, B, N).
-        self._envelope_by_boundary = np.stack(safety_envelopes_by_boundary_kwh(
-            stacked, first.time, self.exogenous_kw, self.grid.transformer_limit_kw, self.eta_charge, self.eta_discharge), axis=1)
+        self._envelope_by_boundary = np.empty((first.time.n_slots + 1, 2) + self.arrival_slot.shape)
+        safety_envelopes_by_boundary_kwh(stacked, first.time, self.exogenous_kw, self.grid.transformer_limit_kw,
+                                         self.eta_charge, self.eta_discharge, out=self._envelope_by_boundary)
         self.e_min, self.e_max = np.moveaxis(self._envelope_by_boundary, 0, -1)  # (B, N, K+1) views
         slots = np.arange(first.time.n_slots)[:, None, None]
         self._plugged_by_slot = (slots >= self.arrival_slot) & (slots < self.departure_slot)
@@ -181,8 +187,9 @@ class V2GVecEnv:
             self.p_discharge_kw = np.zeros(self.plugged.shape)
         else:
             soc = (self.energy_kwh / self.capacity_kwh).clip(0.0, 1.0)
-            sop_charge, sop_discharge = battery.sop_limits_kw(soc, self.capacity_kwh, self.battery_params,
-                                                              self.dt_h, self.soc_min, self.soc_max)
+            sop_charge, sop_discharge = battery.sop_limits_of_pack_kw(soc, self._pack_cells, self.battery_params,
+                                                                      self.dt_h, self.soc_min, self.soc_max,
+                                                                      soc_in_unit_interval=True)
             # battery-side SOP to grid side: charging p gives eta_ch p to the battery; discharging takes |p| / eta_dis.
             self.p_charge_kw = np.where(self.plugged, np.minimum(self.charger_charge_kw, sop_charge / self.eta_charge), 0.0)
             self.p_discharge_kw = np.where(self.plugged, np.minimum(self.charger_discharge_kw, sop_discharge * self.eta_discharge),
@@ -274,14 +281,20 @@ class V2GVecEnv:
                                                      feasible_sums=False)  # the safety layer's EVA intervals stand
         power = allocation.power_kw
         new_energy = battery.apply_power_kwh(self.energy_kwh, power, self.dt_h, self.eta_charge, self.eta_discharge)
-        battery_power = (new_energy - self.energy_kwh) / self.dt_h
-        self.eva_energy_moved_kwh = (battery_power @ self.eva_one_hot) * self.dt_h
+        # battery-side power (new - old) / dt per EVA, and the energy it moved (times dt; with dt = 1 h both
+        # are the energy change itself: x / 1.0 * 1.0 == x)
+        one_hour = self.dt_h == 1.0
+        energy_change = new_energy - self.energy_kwh
+        if one_hour:
+            self.eva_energy_moved_kwh = energy_change @ self.eva_one_hot
+        else:
+            self.eva_energy_moved_kwh = ((energy_change / self.dt_h) @ self.eva_one_hot) * self.dt_h
         self.energy_kwh = new_energy
         self._energy_by_boundary[k + 1] = new_energy
         self._ev_power_by_slot[k] = power
         delivered = allocation.delivered_kw
         self.eva_power_kw[:, :, k] = delivered
-        self.eva_battery_power_kw[:, :, k] = self.eva_energy_moved_kwh / self.dt_h
+        self.eva_battery_power_kw[:, :, k] = self.eva_energy_moved_kwh if one_hour else self.eva_energy_moved_kwh / self.dt_h
         self.costs_history[:, k, :] = projection.cost
         self.tracking_error_history[:, k, :] = allocation.tracking_error_kw
         total = delivered.sum(axis=1)

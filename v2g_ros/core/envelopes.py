@@ -81,15 +81,22 @@ def ev_power_intervals_kw(
     np.maximum(high, low, out=high)
     envelope_low[...] = to_min  # with infinite limits the clips are identities
     np.maximum(to_max, to_min, out=envelope_high)
-    return np.where(plugged, intervals, 0.0)
+    if np.shape(plugged) != shape:  # a mask of another shape broadcasts as np.where does
+        return np.where(plugged, intervals, 0.0)
+    np.copyto(intervals, 0.0, where=np.logical_not(plugged))  # in place: np.where(plugged, intervals, 0.0)
+    return intervals
 
 
 def _power_for_energy_change(delta_kwh: np.ndarray, eta_charge: float, eta_discharge: float, dt_h: float) -> np.ndarray:
     """Grid-side power that changes the battery energy by delta_kwh in one slot (scenario.py convention)."""
-    discharge_kw = delta_kwh * eta_discharge
+    power_kw = delta_kwh * eta_discharge
     if dt_h != 1.0:  # x / 1.0 == x: hourly slots skip the division
-        discharge_kw /= dt_h
-    return np.where(delta_kwh > 0, delta_kwh / (eta_charge * dt_h), discharge_kw)
+        power_kw /= dt_h
+    if not isinstance(power_kw, np.ndarray):  # scalars
+        return np.where(delta_kwh > 0, delta_kwh / (eta_charge * dt_h), power_kw)
+    # charging where delta > 0, in place: np.where(delta > 0, delta / (eta_ch dt), discharge) element for element
+    np.divide(delta_kwh, eta_charge * dt_h, out=power_kw, where=delta_kwh > 0)
+    return power_kw
 
 
 def energy_envelopes_kwh(fleet, time, eta_charge: float, eta_discharge: float) -> tuple[np.ndarray, np.ndarray]:
@@ -101,9 +108,11 @@ def energy_envelopes_kwh(fleet, time, eta_charge: float, eta_discharge: float) -
     return np.moveaxis(e_min, 0, -1).copy(), np.moveaxis(e_max, 0, -1).copy()
 
 
-def _energy_envelopes_by_boundary_kwh(fleet, time, eta_charge: float, eta_discharge: float) -> tuple[np.ndarray, np.ndarray]:
+def _energy_envelopes_by_boundary_kwh(fleet, time, eta_charge: float, eta_discharge: float,
+                                      out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """energy_envelopes_kwh boundary-major, (K+1, ..., N): the broadcasts then run over long contiguous
-    rows (the (..., N, K+1) layout's rows are K+1 short)."""
+    rows (the (..., N, K+1) layout's rows are K+1 short). With out (K+1, 2, ..., N) the two are
+    written into out[:, 0] and out[:, 1] (views returned)."""
     # Slot counts as floats (exact for these small integers): the products below then need no casts.
     arrival = np.asarray(fleet.arrival_slot, dtype=float)
     k = np.arange(time.n_slots + 1, dtype=float).reshape((-1,) + (1,) * arrival.ndim)
@@ -115,11 +124,11 @@ def _energy_envelopes_by_boundary_kwh(fleet, time, eta_charge: float, eta_discha
     charge_step_kwh = eta_charge * np.asarray(fleet.p_charge_max_kw) * time.slot_hours
     discharge_step_kwh = np.asarray(fleet.p_discharge_max_kw) * time.slot_hours / eta_discharge
     # e_max = min(soc_max Q, e_arr + charge_step (k - a)), in place
-    e_max = np.multiply(charge_step_kwh, since_arrival)
+    e_max = np.multiply(charge_step_kwh, since_arrival, out=None if out is None else out[:, 1])
     np.add(e_arrival, e_max, out=e_max)
     np.minimum(np.asarray(fleet.soc_max) * capacity, e_max, out=e_max)
     # e_min = max(soc_min Q, e_target - charge_step (d - k), e_arr - discharge_step (k - a)), capped at e_max
-    e_min = np.multiply(charge_step_kwh, until_departure)
+    e_min = np.multiply(charge_step_kwh, until_departure, out=None if out is None else out[:, 0])
     np.subtract(e_target, e_min, out=e_min)
     np.maximum(np.asarray(fleet.soc_min) * capacity, e_min, out=e_min)
     drained = np.multiply(discharge_step_kwh, since_arrival)
@@ -207,10 +216,11 @@ def _raise_lower_by_boundary(low: np.ndarray, e_max: np.ndarray, p_charge_max_kw
 
 
 def safety_envelopes_by_boundary_kwh(fleet, time, exogenous_load_kw, transformer_limit_kw: float,
-                                     eta_charge: float, eta_discharge: float) -> tuple[np.ndarray, np.ndarray]:
+                                     eta_charge: float, eta_discharge: float, out: np.ndarray | None = None
+                                     ) -> tuple[np.ndarray, np.ndarray]:
     """safety_envelopes_kwh boundary-major: (e_min, e_max) each (K+1, ..., N), the layout the env
-    reads slot by slot."""
-    e_min, e_max = _energy_envelopes_by_boundary_kwh(fleet, time, eta_charge, eta_discharge)
+    reads slot by slot; with out (K+1, 2, ..., N) written into it (the env's stacked block, no copy)."""
+    e_min, e_max = _energy_envelopes_by_boundary_kwh(fleet, time, eta_charge, eta_discharge, out)
     headroom_kw = transformer_limit_kw - np.moveaxis(np.asarray(exogenous_load_kw, dtype=float), -1, 0)
     _raise_lower_by_boundary(e_min, e_max, fleet.p_charge_max_kw, headroom_kw, eta_charge, time.slot_hours)
     return e_min, e_max

@@ -140,7 +140,7 @@ def eva_assignment(config) -> np.ndarray:
 
 
 def _clipped_normal_sample(rng: np.random.Generator, dist, size: int) -> np.ndarray:
-    return np.clip(rng.normal(dist.mean, dist.std, size), dist.low, dist.high)
+    return rng.normal(dist.mean, dist.std, size).clip(dist.low, dist.high)  # np.clip's method, without its wrapper
 
 
 def sample_fleet(config, seed: int) -> Fleet:
@@ -156,7 +156,6 @@ def sample_fleet(config, seed: int) -> Fleet:
     departure_h = _clipped_normal_sample(rng, fleet_cfg.departure_hour, n) + 24.0
     soc_arrival = _clipped_normal_sample(rng, fleet_cfg.soc_arrival, n)
     target = rng.uniform(fleet_cfg.soc_departure_target.low, fleet_cfg.soc_departure_target.high, n)
-    full = np.full(n, 1.0)
     return Fleet(
         ev_id=np.arange(n, dtype=np.int64),
         eva_index=eva_assignment(config),
@@ -164,11 +163,11 @@ def sample_fleet(config, seed: int) -> Fleet:
         departure_slot=departure_slot_from_hours(departure_h - time.start_hour, time),
         soc_arrival=soc_arrival,
         soc_departure_target=target,
-        capacity_kwh=full * fleet_cfg.capacity_kwh,
-        p_charge_max_kw=full * fleet_cfg.p_charge_max_kw,
-        p_discharge_max_kw=full * fleet_cfg.p_discharge_max_kw,
-        soc_min=full * fleet_cfg.soc_min,
-        soc_max=full * fleet_cfg.soc_max,
+        capacity_kwh=np.full(n, float(fleet_cfg.capacity_kwh)),
+        p_charge_max_kw=np.full(n, float(fleet_cfg.p_charge_max_kw)),
+        p_discharge_max_kw=np.full(n, float(fleet_cfg.p_discharge_max_kw)),
+        soc_min=np.full(n, float(fleet_cfg.soc_min)),
+        soc_max=np.full(n, float(fleet_cfg.soc_max)),
     )
 
 

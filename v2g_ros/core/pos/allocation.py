@@ -109,12 +109,17 @@ def allocate_eva_power(
 @dataclass(frozen=True)
 class _PaddedLayout:
     """Where each EV sits in the padded (G, n_max) layout of one group_index (EVs of a group keep
-    their original order; padding slots come last in each row)."""
+    their original order; padding slots come last in each row), and the sort keys of its rows."""
 
     n_max: int
     position: np.ndarray | None  # (N,) flat slot of EV n; None for one group (the layout is the identity)
-    source: np.ndarray | None  # (G * n_max,) the EV in each slot, N for padding
+    gather: np.ndarray | None  # (G * n_max,) the EV in each slot (0 for padding, zeroed after the gather)
+    padding: np.ndarray | None  # (G * n_max,) bool, True at padding slots
     breakpoint_start: np.ndarray  # (G, n_max): 0 for EVs, _PADDING_BREAKPOINT for padding
+    # Sort keys for breakpoints 0 and 1 (the common ties), increasing with the slot and inside the
+    # value's gap, so the fast unstable sort keeps those ties in slot order (_sorted_by_breakpoint).
+    zero_key: np.ndarray  # (n_max,) slot - n_max: below every breakpoint > 0
+    one_key: np.ndarray  # (n_max,) in (1, 2): above every breakpoint < 1, below padding
 
 
 @functools.lru_cache(maxsize=32)
@@ -125,19 +130,22 @@ def _padded_layout(group_bytes: bytes, n_groups: int) -> _PaddedLayout:
         raise ValueError(f"group_index must lie in [0, {n_groups}) for setpoint_kw with {n_groups} columns;"
                          f" got values in [{group_index.min()}, {group_index.max()}]")
     n_ev = group_index.size
-    if n_groups == 1:
-        return _PaddedLayout(n_ev, None, None, _read_only(np.zeros((1, n_ev))))
     counts = np.bincount(group_index, minlength=n_groups)
-    n_max = int(counts.max())
+    n_max = n_ev if n_groups == 1 else int(counts.max())
+    slot = np.arange(n_max, dtype=float)
+    zero_key, one_key = _read_only(slot - n_max), _read_only(1.0 + (slot + 1.0) / (n_max + 1.0))
+    if n_groups == 1:
+        return _PaddedLayout(n_ev, None, None, None, _read_only(np.zeros((1, n_ev))), zero_key, one_key)
     order = np.argsort(group_index, kind="stable")
     slot_in_group = np.empty_like(group_index)
     slot_in_group[order] = np.arange(n_ev) - np.repeat(np.cumsum(counts) - counts, counts)
     position = group_index * n_max + slot_in_group
     source = np.full(n_groups * n_max, n_ev, dtype=np.int64)
     source[position] = np.arange(n_ev)
-    padding = (source == n_ev).reshape(n_groups, n_max)
-    return _PaddedLayout(n_max, _read_only(position), _read_only(source),
-                         _read_only(np.where(padding, _PADDING_BREAKPOINT, 0.0)))
+    padding = source == n_ev
+    return _PaddedLayout(n_max, _read_only(position), _read_only(np.where(padding, 0, source)), _read_only(padding),
+                         _read_only(np.where(padding, _PADDING_BREAKPOINT, 0.0).reshape(n_groups, n_max)),
+                         zero_key, one_key)
 
 
 def _read_only(array: np.ndarray) -> np.ndarray:
@@ -150,6 +158,13 @@ def _row_offset(n_rows: int, n_max: int) -> np.ndarray:
     """(n_rows, 1) start of each padded row in the flattened array: gathers along the last axis go
     through flat indices and np.take (np.take_along_axis and fancy indexing cost more per call)."""
     return _read_only((np.arange(n_rows) * n_max)[:, None])
+
+
+@functools.lru_cache(maxsize=32)
+def _far_row_base(n_rows: int) -> np.ndarray:
+    """(2, n_rows) rows of low and envelope_low in the (4 * n_rows, n_max) view of the padded block;
+    adding n_rows (charging) gives high and envelope_high."""
+    return _read_only(np.arange(n_rows) + np.array([[0], [2 * n_rows]]))
 
 
 def allocate_grouped(
@@ -221,32 +236,33 @@ def _allocate_padded(setpoint_kw: np.ndarray, layout: _PaddedLayout, intervals_k
         zeros = np.zeros((n_days, n_groups))
         return GroupedAllocation(np.zeros((n_days, n_ev)), zeros, setpoint_kw - zeros, zeros.copy(), zeros.copy(),
                                  zeros.copy(), setpoint_kw >= 0)
-    # Rows: p0 = clip(0, low, high) (the zero-power point), low, high, envelope_low, envelope_high.
-    # Padding slots (column N of the source block) are unplugged: all five are 0.
-    width = n_ev if layout.source is None else n_ev + 1
-    block = np.empty((5, n_days, width))
-    low, high = intervals_kw[0], intervals_kw[1]
-    np.minimum(np.maximum(low, 0.0), high, out=block[0, :, :n_ev])
-    block[1:, :, :n_ev] = intervals_kw.reshape(4, -1, n_ev)  # (4, N) broadcasts over the days
-    if layout.source is not None:
-        block[:, :, n_ev] = 0.0
-        block = block.take(layout.source, axis=2)  # take: several times faster than fancy indexing
-    padded = block.reshape(5, n_days, n_groups, n_max)
-    p0 = padded[0]
+    if intervals_kw.ndim == 2:  # (4, N) broadcasts over the days
+        intervals_kw = np.broadcast_to(intervals_kw[:, None, :], (4, n_days, n_ev))
+    # Rows low, high, envelope_low, envelope_high in the padded layout; padding slots are unplugged
+    # EVs: all four 0 (take: several times faster than fancy indexing).
+    if layout.gather is None:
+        padded = intervals_kw.reshape(4, n_days, 1, n_max)
+    else:
+        padded = intervals_kw.take(layout.gather, axis=2)
+        np.copyto(padded, 0.0, where=layout.padding)
+        padded = padded.reshape(4, n_days, n_groups, n_max)
+    p0 = np.maximum(padded[0], 0.0)  # the zero-power point clip(0, low, high)
+    np.minimum(p0, padded[1], out=p0)
 
     # Sequential (cumsum) sums: trailing zero padding leaves them bit-identical to the unpadded sums.
-    if feasible_sums:
-        sum_p0, feasible_low, feasible_high = padded[:3].cumsum(axis=-1)[..., -1]
-    else:
-        sum_p0, feasible_low, feasible_high = p0.cumsum(axis=-1)[..., -1], None, None
+    sum_p0 = p0.cumsum(axis=-1)[..., -1]
+    feasible_low, feasible_high = padded[:2].cumsum(axis=-1)[..., -1] if feasible_sums else (None, None)
     charging = setpoint_kw >= sum_p0
     sign = np.where(charging, 1.0, -1.0)
-    moving_up, sign_per_ev = charging[..., None], sign[..., None]
+    sign_per_ev = sign[..., None]
 
     # Work in the direction of motion: q = +p when charging, -p when discharging, so every EV moves up
     # from q0 along q0 + zeta * rate until it stops at its far bound (row 0; row 1: the envelope's).
     q0 = sign_per_ev * p0
-    far_bounds = np.where(moving_up, padded[2::2], padded[1::2])
+    # far bounds (high, envelope_high) of the charging groups, (low, envelope_low) of the others: whole
+    # padded rows picked by one take (np.where would read both)
+    picked_rows = _far_row_base(n_days * n_groups) + (n_days * n_groups) * charging.reshape(-1)
+    far_bounds = padded.reshape(-1, n_max).take(picked_rows, axis=0).reshape(2, n_days, n_groups, n_max)
     far_bounds *= sign_per_ev
     far = far_bounds[0]
     # work rows: span = far - q0 >= 0, rate >= span (the envelope bound lies beyond the SOP-capped one;
@@ -261,8 +277,7 @@ def _allocate_padded(setpoint_kw: np.ndarray, layout: _PaddedLayout, intervals_k
     np.divide(span, rate, out=breakpoint, where=rate > 0)
 
     row_offset = _row_offset(n_days * n_groups, n_max).reshape(n_days, n_groups, 1)
-    by_breakpoint = breakpoint.argsort(axis=-1, kind="stable") + row_offset
-    work_sorted = work.reshape(3, -1).take(by_breakpoint, axis=1)
+    work_sorted = _sorted_by_breakpoint(work, layout, row_offset)
     t_sorted = work_sorted[2]
     # Prefix sums in breakpoint order with a leading 0: cumulative[..., i] sums the first i EVs.
     cumulative = np.empty((2, n_days, n_groups, n_max + 1))
@@ -271,7 +286,9 @@ def _allocate_padded(setpoint_kw: np.ndarray, layout: _PaddedLayout, intervals_k
     span_cum, rate_cum = cumulative[..., 1:]
     rate_total = rate_cum[..., -1:]
     # Total motion once the first i+1 EVs (in breakpoint order) have stopped, at zeta = t_sorted[i].
-    motion_at_breakpoint = span_cum + t_sorted * (rate_total - rate_cum)
+    motion_at_breakpoint = rate_total - rate_cum
+    motion_at_breakpoint *= t_sorted
+    motion_at_breakpoint += span_cum
 
     target = sign * (setpoint_kw - sum_p0)  # >= 0
     reached = motion_at_breakpoint >= target[..., None]
@@ -290,10 +307,12 @@ def _allocate_padded(setpoint_kw: np.ndarray, layout: _PaddedLayout, intervals_k
     zeta = np.minimum(np.maximum(zeta, segment_low), t_sorted.reshape(-1).take(flat_first))
     zeta = np.where(reachable, np.minimum(np.maximum(zeta, 0.0), 1.0), 1.0)
 
-    q = np.minimum(q0 + zeta[..., None] * rate, far)
+    q = zeta[..., None] * rate
+    q += q0
+    np.minimum(q, far, out=q)
     if not reachable.all():
         q = np.where(reachable[..., None], q, far)  # infeasible: every EV at its far bound
-    power_padded = sign_per_ev * q
+    power_padded = np.multiply(sign_per_ev, q, out=q)
     delivered = power_padded.cumsum(axis=-1)[..., -1]
 
     power = power_padded[:, 0, :] if layout.position is None else power_padded.reshape(n_days, -1).take(layout.position, axis=1)
@@ -307,3 +326,33 @@ def _allocate_padded(setpoint_kw: np.ndarray, layout: _PaddedLayout, intervals_k
         charging=charging,
     )
 
+
+def _sorted_by_breakpoint(work: np.ndarray, layout: _PaddedLayout, row_offset: np.ndarray) -> np.ndarray:
+    """The work rows (3, B, G, n_max) gathered in each row's breakpoint order, exactly as the stable
+    sort (ties kept in slot order) gathers them.
+
+    The stable sort costs several times numpy's SIMD quicksort, so the quicksort runs first, on keys
+    that are distinct where most ties are (breakpoints 0 and 1: the slot's own key inside the value's
+    gap). Its gathered rows equal the stable sort's when the breakpoints come out in order and every
+    run of equal keys holds identical (span, rate) bits (padding, EVs in the same state): any order of
+    such a run gathers the same values. Otherwise (ties between different EVs, NaN) the stable sort runs."""
+    breakpoint = work[2]
+    key = np.where(breakpoint == 0.0, layout.zero_key, breakpoint)
+    np.copyto(key, layout.one_key, where=breakpoint == 1.0)
+    by_breakpoint = key.argsort(axis=-1)
+    by_breakpoint += row_offset
+    work_sorted = work.reshape(3, -1).take(by_breakpoint, axis=1)
+    t_sorted = work_sorted[2]
+    exact = (t_sorted[..., 1:] >= t_sorted[..., :-1]).all()  # False on NaN too
+    if exact:
+        key_sorted = key.reshape(-1).take(by_breakpoint)
+        ties = key_sorted[..., 1:] == key_sorted[..., :-1]
+        if ties.any():
+            bits = work_sorted[:2].view(np.int64)  # bit patterns: -0.0 and 0.0 differ
+            differ = (bits[..., 1:] != bits[..., :-1]).any(axis=0)
+            exact = not (ties & differ).any()
+    if not exact:
+        by_breakpoint = breakpoint.argsort(axis=-1, kind="stable")
+        by_breakpoint += row_offset
+        work_sorted = work.reshape(3, -1).take(by_breakpoint, axis=1)
+    return work_sorted
