@@ -3,7 +3,9 @@ days, 20 steps; rollout and update time per iteration separately), the projected
 paper's 3500-episode budget, and load_policy's inference time per decision (4 EVAs, one call).
 
 CPU time (time.process_time) is reported beside wall time: the machine's 2 cores are shared, so the
-wall figures depend on what else runs. Peak RSS from resource.getrusage.
+wall figures depend on what else runs. process_time counts every thread of the process, and MACPO's
+critics run in a second thread during the agents' steps, so its update's wall time can be below its
+CPU time when a second core is free. Peak RSS from resource.getrusage.
 
 Run: .venv/bin/python bench/bench_train.py   (rows for bench/run_all.py via run())
 """

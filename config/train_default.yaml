@@ -47,6 +47,13 @@ line_search_backtrack: 0.8  # step fraction per backtrack (OmniSafe CPO default 
 # after 700 episodes fell from 366 to 338 (docs/training.md, "Tuning runs").
 critic_lr: 5.0e-4
 critic_epochs: 20
+# The reward critic regresses on returns normalised by their running mean / std over all batches so far
+# and is read denormalised (MAPPO's value normalisation, Yu et al. 2022). The day's training reward rises
+# from ~-3.3 to ~-0.34 over the run while the within-slot return spread (the advantages) is ~0.03, so the raw
+# targets kept drifting in scale. Screened at 1000 episodes on 20 held-out days: DSO cost 305.8 vs 340.5
+# with raw returns; the full 3500-episode run: 280.8 vs 285.4 on 100 held-out days (docs/training.md,
+# "Speed and tuning"). MACPO only (BL5 stays as shipped).
+value_normalization: true
 
 # BL5 PPO (Schulman et al. 2017 / CleanRL continuous defaults: lr 3e-4, clip 0.2, 10 epochs,
 # grad-norm 0.5; 4 minibatches of the 100-sample episode batch).

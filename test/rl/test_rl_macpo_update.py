@@ -1,10 +1,13 @@
-"""MACPO's per-agent update: the joint ratio M handed on, the line-search acceptance rules, KL bound."""
+"""MACPO's update: the joint ratio M handed on, the line-search acceptance rules, KL bound, the critics' thread
+and the reward critic's value normalisation."""
+
+from concurrent.futures import Future
 
 import numpy as np
 import pytest
 import torch
 
-from v2g_ros.rl.buffer import EpisodeBatch
+from v2g_ros.rl.buffer import EpisodeBatch, generalized_advantages
 from v2g_ros.rl.config import TrainConfig
 from v2g_ros.rl.cpo import CPOCase
 from v2g_ros.rl.macpo import MACPO
@@ -69,11 +72,8 @@ def test_line_search_acceptance(case, c, kl, reward_gain, cost_change, expected)
     assert make_model()._acceptable(case, c, kl, reward_gain, cost_change) is expected
 
 
-def test_update_permutes_agents_and_counts_one_case_each():
-    model = make_model()
-    rng = np.random.default_rng(0)
-    k, b = 4, 3
-    batch = EpisodeBatch(
+def random_batch(rng: np.random.Generator, k: int = 4, b: int = 3) -> EpisodeBatch:
+    return EpisodeBatch(
         obs=rng.normal(size=(k, b, 2, 5)).astype(np.float32),
         global_state=rng.normal(size=(k + 1, b, 3)).astype(np.float32),
         actions=rng.normal(size=(k, b, 2)).astype(np.float32) * 0.3,
@@ -81,6 +81,12 @@ def test_update_permutes_agents_and_counts_one_case_each():
         rewards=rng.normal(size=(k, b)),
         costs=(rng.uniform(size=(k, b, 2)) < 0.3).astype(float),
     )
+
+
+def test_update_permutes_agents_and_counts_one_case_each():
+    model = make_model()
+    rng = np.random.default_rng(0)
+    batch = random_batch(rng)
     orders = set()
     for _ in range(6):
         stats = model.update(batch, rng)
@@ -88,3 +94,47 @@ def test_update_permutes_agents_and_counts_one_case_each():
         assert all(stats[f"kl_agent{i}"] <= 0.02 for i in range(2))
         orders.add(stats["update_order"])
     assert orders == {"0-1", "1-0"}
+
+
+class InlineExecutor:
+    """Runs a submitted job at once in the calling thread (the critics' update without the thread)."""
+
+    def submit(self, job, *args):
+        future = Future()
+        future.set_result(job(*args))
+        return future
+
+
+@pytest.mark.parametrize("value_normalization", [False, True])
+def test_critics_in_their_thread_give_the_same_weights_as_in_sequence(value_normalization):
+    threaded, inline = make_model(value_normalization=value_normalization), make_model(value_normalization=value_normalization)
+    inline._critic_worker = InlineExecutor()
+    rng_threaded, rng_inline = np.random.default_rng(3), np.random.default_rng(3)
+    for _ in range(4):
+        batch = random_batch(np.random.default_rng(int(rng_threaded.integers(1 << 30))))
+        rng_inline.integers(1 << 30)
+        assert threaded.update(batch, rng_threaded) == inline.update(batch, rng_inline)
+    for (name, x), (_, y) in zip(threaded.state_dict().items(), inline.state_dict().items()):
+        assert torch.equal(x, y), name
+
+
+def test_value_normalization_fits_normalised_returns_and_reads_them_denormalised():
+    model = make_model(value_normalization=True)
+    rng = np.random.default_rng(1)
+    first, second = random_batch(rng), random_batch(rng)
+    returns = []
+    for batch in (first, second):
+        values = model.critic_values(batch.states_tensor())[0]
+        if returns:  # from the second batch on the critic's outputs are denormalised
+            with torch.no_grad():
+                raw = model.value(batch.states_tensor()).double().numpy()
+            np.testing.assert_allclose(values, raw * np.sqrt(model.return_var.numpy() + 1e-8) + model.return_mean.numpy())
+        values[-1] = 0.0  # the end of the day (bootstrap_final_value false)
+        rewards = np.repeat(batch.rewards[..., None], 2, axis=-1)
+        returns.append(generalized_advantages(rewards, values, 0.99, 0.95)[1].reshape(-1, 2))
+        model.update(batch, rng)
+    seen = np.concatenate(returns)
+    np.testing.assert_allclose(model.return_mean.numpy(), seen.mean(axis=0))
+    np.testing.assert_allclose(model.return_var.numpy(), seen.var(axis=0))
+    assert float(model.return_count) == seen.shape[0]
+    assert "return_mean" not in make_model().state_dict()  # off: the state dict of the older code

@@ -64,6 +64,7 @@ def test_default_config_is_the_paper_budget():
 @pytest.mark.parametrize("key, value, rule", [
     ("episodes", 0, "positive integer"), ("gamma", 1.5, "(0, 1]"), ("algo", "sac", "one of"),
     ("hidden_sizes", [], "non-empty"), ("max_kl", -1, "positive"), ("bogus", 1, "unknown key"),
+    ("value_normalization", "yes", "true or false"),
 ])
 def test_config_errors_name_key_value_and_rule(key, value, rule):
     with pytest.raises(TrainConfigError) as error:
@@ -91,3 +92,10 @@ def test_fisher_vector_product_equals_autograd_hessian_of_kl():
         torch.testing.assert_close(product(v), expected.double(), rtol=1e-4, atol=1e-6)
     matrix = torch.randn(kl_grad.numel(), 2, dtype=torch.float64)
     torch.testing.assert_close(product(matrix), torch.stack([product(matrix[:, 0]), product(matrix[:, 1])], 1))
+
+
+def test_denormalize_inverts_normalize():
+    normalizer = RunningNormalizer.zeros((3,), clip=np.inf)
+    normalizer.update(np.random.default_rng(0).normal(5.0, 2.0, size=(40, 3)))
+    x = np.random.default_rng(1).normal(5.0, 2.0, size=(10, 3))
+    np.testing.assert_allclose(normalizer.denormalize(normalizer.normalize(x)), x, rtol=1e-6)

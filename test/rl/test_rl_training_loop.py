@@ -47,11 +47,11 @@ def test_same_seed_same_weights_other_seed_other_weights(tmp_path, algo):
     assert not all(torch.equal(x, y) for x, y in zip(first, other))
 
 
-@pytest.mark.parametrize("algo", ["macpo", "ppo"])
-def test_resume_continues_exactly(tmp_path, algo):
-    straight = run(tmp_path, "straight", algo=algo)
-    half = run(tmp_path, "half", algo=algo, episodes=3)
-    resumed = train(small_config(algo=algo), half.out_dir, env_factory=toy_factory, progress=False,
+@pytest.mark.parametrize("algo, extra", [("macpo", {}), ("ppo", {}), ("macpo", {"value_normalization": True})])
+def test_resume_continues_exactly(tmp_path, algo, extra):
+    straight = run(tmp_path, "straight", algo=algo, **extra)
+    half = run(tmp_path, "half", algo=algo, episodes=3, **extra)
+    resumed = train(small_config(algo=algo, **extra), half.out_dir, env_factory=toy_factory, progress=False,
                     make_figures=False, resume=half.out_dir / "training_state.pt")
     assert resumed.episodes == 6
     assert all(torch.equal(x, y) for x, y in zip(policy_tensors(straight.policy_path),

@@ -43,6 +43,7 @@ class TrainConfig:
     line_search_backtrack: float = 0.8
     critic_lr: float = 5e-4  # paper Sec. IV-B
     critic_epochs: int = 5
+    value_normalization: bool = False  # MACPO's reward critic regresses on running-normalised returns
     ppo_lr: float = 3e-4
     ppo_epochs: int = 10
     ppo_clip: float = 0.2
@@ -113,8 +114,9 @@ def train_config_from_dict(data: dict[str, Any], source: str = "<dict>") -> Trai
     if values.get("cost_limit", 0.0) < 0 or values.get("cg_damping", 0.0) < 0:
         key = "cost_limit" if values.get("cost_limit", 0.0) < 0 else "cg_damping"
         _fail(source, key, values[key], "must be >= 0")
-    if "bootstrap_final_value" in values and not isinstance(values["bootstrap_final_value"], bool):
-        _fail(source, "bootstrap_final_value", values["bootstrap_final_value"], "must be true or false")
+    for key in ("bootstrap_final_value", "value_normalization"):
+        if key in values and not isinstance(values[key], bool):
+            _fail(source, key, values[key], "must be true or false")
     if "algo" in values and values["algo"] not in ALGORITHMS:
         _fail(source, "algo", values["algo"], f"must be one of {ALGORITHMS}")
     if "seed" in values and (not isinstance(values["seed"], int) or values["seed"] < 0):

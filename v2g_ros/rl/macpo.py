@@ -20,11 +20,15 @@ Each iteration (one episode of B parallel days, K steps), with T = K * B samples
        - otherwise: c + L_C(theta) - L_C(theta_0) <= 0 and L(theta) - L(theta_0) > 0;
    if none qualifies the agent keeps theta_0. Then M <- M * rho(theta_new) (detached).
 3. Critics: Adam (lr 5e-4, paper Sec. IV-B) on the mean squared error to the GAE returns for a
-   few full-batch epochs.
+   few full-batch epochs (with value_normalization the reward critic's targets are the returns
+   normalised by their running mean / std, and its outputs are denormalised in step 1), in a
+   second thread while step 2 runs.
 """
 
 from __future__ import annotations
 
+import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +40,7 @@ from v2g_ros.rl.buffer import (EpisodeBatch, center_advantages, generalized_adva
 from v2g_ros.rl.config import TrainConfig
 from v2g_ros.rl.cpo import CPOCase, cpo_step, damped
 from v2g_ros.rl.networks import GaussianPolicy, ValueNet, flat_grad, flat_parameters, set_flat_parameters
+from v2g_ros.rl.normalizer import RunningNormalizer
 
 
 def gaussian_kl(old_mean, old_std, new_dist: torch.distributions.Normal) -> torch.Tensor:
@@ -64,9 +69,17 @@ class MACPO(nn.Module):
             [GaussianPolicy(obs_dim, 1, hidden, config.log_std_init, config.min_log_std) for _ in range(n_agents)]
         )
         self.value = ValueNet(state_dim, n_agents, hidden)
+        if config.value_normalization:
+            # running mean / variance of every head's returns over all batches so far (saved with the
+            # weights): the reward critic is fitted to the normalised returns and read denormalised
+            self.register_buffer("return_mean", torch.zeros(n_agents, dtype=torch.float64))
+            self.register_buffer("return_var", torch.ones(n_agents, dtype=torch.float64))
+            self.register_buffer("return_count", torch.zeros((), dtype=torch.float64))
         self.cost_values = nn.ModuleList([ValueNet(state_dim, 1, hidden) for _ in range(n_agents)])
-        self.value_optimizer = torch.optim.Adam(self.value.parameters(), lr=config.critic_lr)
-        self.cost_optimizer = torch.optim.Adam(self.cost_values.parameters(), lr=config.critic_lr)
+        # foreach: the same per-element Adam arithmetic as the per-tensor loop, fewer Python calls
+        self.value_optimizer = torch.optim.Adam(self.value.parameters(), lr=config.critic_lr, foreach=True)
+        self.cost_optimizer = torch.optim.Adam(self.cost_values.parameters(), lr=config.critic_lr, foreach=True)
+        self._critic_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="macpo-critics")
 
     @property
     def n_policies(self) -> int:
@@ -92,6 +105,8 @@ class MACPO(nn.Module):
     @torch.no_grad()
     def critic_values(self, states: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
         values = self.value(states).double().numpy()
+        if self.config.value_normalization and float(self.return_count) > 0:
+            values = self._return_statistics().denormalize(values)
         cost_values = torch.cat([critic(states) for critic in self.cost_values], dim=-1).double().numpy()
         return values, cost_values
 
@@ -110,6 +125,15 @@ class MACPO(nn.Module):
         cost_advantages = center_advantages(cost_advantages.reshape(n_samples, self.n_agents))
         constraint_values = batch.costs.reshape(n_samples, self.n_agents).mean(axis=0) - cfg.cost_limit
 
+        # The critics' regression (step 3) reads only the returns above and shares no tensor with the
+        # agents' steps (step 2), so it runs in a second thread meanwhile (torch releases the GIL in
+        # its kernels): the same arithmetic in the same order per thread, hence the same weights.
+        returns = returns.reshape(n_samples, self.n_agents)
+        if cfg.value_normalization:
+            returns = self._merge_and_normalize_returns(returns)
+        critic_job = self._critic_worker.submit(
+            self._update_critics, states[:-1].reshape(n_samples, -1), torch.as_tensor(returns),
+            torch.as_tensor(cost_returns.reshape(n_samples, self.n_agents)))
         order = rng.permutation(self.n_agents)
         joint_ratio = torch.ones(n_samples, dtype=torch.float64)
         stats: dict[str, float | str] = {f"n_case_{case.name.lower()}": 0.0 for case in CPOCase}
@@ -136,9 +160,7 @@ class MACPO(nn.Module):
         for agent, policy in enumerate(self.policies):
             stats[f"std_agent{agent}"] = float(policy.log_std.detach().exp().mean())  # exploration left
         stats["update_order"] = "-".join(str(int(a)) for a in order)
-        stats.update(self._update_critics(states[:-1].reshape(n_samples, -1),
-                                          torch.as_tensor(returns.reshape(n_samples, self.n_agents)),
-                                          torch.as_tensor(cost_returns.reshape(n_samples, self.n_agents))))
+        stats.update(critic_job.result())
         return stats
 
     def _update_agent(self, agent: int, obs: torch.Tensor, actions: torch.Tensor, advantages: torch.Tensor,
@@ -152,12 +174,13 @@ class MACPO(nn.Module):
             old_mean, old_std = old_dist.mean.clone(), old_dist.stddev.clone()
             old_log_prob = old_dist.log_prob(actions).sum(-1).double()
 
-        def surrogates() -> tuple[torch.Tensor, torch.Tensor]:
-            log_prob = policy.distribution(obs).log_prob(actions).sum(-1).double()
-            weighted_ratio = torch.exp(log_prob - old_log_prob) * joint_ratio
-            return (weighted_ratio * advantages).mean(), (weighted_ratio * cost_advantages).mean()
+        def surrogates(dist: torch.distributions.Normal) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            """(reward surrogate, cost surrogate, ratio rho_t) at the policy that gave dist."""
+            ratio = torch.exp(dist.log_prob(actions).sum(-1).double() - old_log_prob)
+            weighted_ratio = ratio * joint_ratio
+            return (weighted_ratio * advantages).mean(), (weighted_ratio * cost_advantages).mean(), ratio
 
-        reward_surrogate, cost_surrogate = surrogates()
+        reward_surrogate, cost_surrogate, _ = surrogates(policy.distribution(obs))
         g = flat_grad(reward_surrogate, policy, retain_graph=True).double()
         b = flat_grad(cost_surrogate, policy).double()
         reward_surrogate_0, cost_surrogate_0 = float(reward_surrogate.detach()), float(cost_surrogate.detach())
@@ -166,26 +189,39 @@ class MACPO(nn.Module):
                         cfg.max_kl, cfg.cg_iterations)
         theta_0 = flat_parameters(policy)
         accepted, achieved_kl = False, 0.0
+        ratio = torch.ones_like(old_log_prob)  # no step: pi = pi_0, rho = exp(0) exactly
         if step.case != CPOCase.NONFINITE and bool(torch.any(step.direction != 0)):
             for backtracks in range(cfg.line_search_steps):
                 fraction = cfg.line_search_backtrack**backtracks
                 set_flat_parameters(policy, theta_0 + fraction * step.direction.to(theta_0.dtype))
                 policy.project_log_std_()  # the trial point is the projected one (KL and surrogates measured there)
                 with torch.no_grad():
-                    new_reward, new_cost = surrogates()
-                    new_kl = float(gaussian_kl(old_mean, old_std, policy.distribution(obs)))
+                    trial_dist = policy.distribution(obs)
+                    new_reward, new_cost, trial_ratio = surrogates(trial_dist)
+                    new_kl = float(gaussian_kl(old_mean, old_std, trial_dist))
                 reward_gain = float(new_reward) - reward_surrogate_0
                 cost_change = float(new_cost) - cost_surrogate_0
                 if self._acceptable(step.case, constraint_value, new_kl, reward_gain, cost_change):
-                    accepted, achieved_kl = True, new_kl
+                    accepted, achieved_kl, ratio = True, new_kl, trial_ratio
                     break
             if not accepted:
                 set_flat_parameters(policy, theta_0)
-        with torch.no_grad():
-            new_log_prob = policy.distribution(obs).log_prob(actions).sum(-1).double()
-            new_joint_ratio = joint_ratio * torch.exp(new_log_prob - old_log_prob)
         update = AgentUpdate(step.case, step.rescaled, accepted, achieved_kl, constraint_value)
-        return update, new_joint_ratio
+        return update, joint_ratio * ratio
+
+    def _return_statistics(self) -> RunningNormalizer:
+        return RunningNormalizer(self.return_mean.numpy(), self.return_var.numpy(), float(self.return_count),
+                                 clip=math.inf)
+
+    @torch.no_grad()
+    def _merge_and_normalize_returns(self, returns: np.ndarray) -> np.ndarray:
+        """Add the batch's reward returns (n_samples, N) to the running statistics; return them normalised."""
+        statistics = self._return_statistics()
+        statistics.update(returns)
+        self.return_mean.copy_(torch.as_tensor(statistics.mean))
+        self.return_var.copy_(torch.as_tensor(statistics.var))
+        self.return_count.fill_(statistics.count)
+        return statistics.normalize(returns)
 
     def _acceptable(self, case: CPOCase, constraint_value: float, kl: float, reward_gain: float,
                     cost_change: float) -> bool:
@@ -201,13 +237,14 @@ class MACPO(nn.Module):
         returns, cost_returns = returns.float(), cost_returns.float()
         for _ in range(self.config.critic_epochs):
             value_loss = ((self.value(states) - returns) ** 2).mean()
-            self.value_optimizer.zero_grad()
-            value_loss.backward()
-            self.value_optimizer.step()
             predicted_costs = torch.cat([critic(states) for critic in self.cost_values], dim=-1)
             cost_value_loss = ((predicted_costs - cost_returns) ** 2).mean()
+            self.value_optimizer.zero_grad()
             self.cost_optimizer.zero_grad()
-            cost_value_loss.backward()
+            # one backward pass for both losses: the critics share no parameters, so each one's
+            # gradient is that of its own loss (the sum passes the gradient 1 on unchanged)
+            (value_loss + cost_value_loss).backward()
+            self.value_optimizer.step()
             self.cost_optimizer.step()
         return {"value_loss": float(value_loss.detach()), "cost_value_loss": float(cost_value_loss.detach())}
 

@@ -1,7 +1,8 @@
 """Running mean / variance of observations (Chan et al. parallel update), saved in checkpoints.
 
 Inputs to every network are normalised, (x - mean) / sqrt(var + eps) clipped to +-clip, with the
-statistics of all observations seen so far in training; at inference they are frozen.
+statistics of all observations seen so far in training; at inference they are frozen. MACPO's
+reward critic also uses one for its regression targets (value_normalization, macpo.py).
 """
 
 from __future__ import annotations
@@ -43,6 +44,10 @@ class RunningNormalizer:
     def normalize(self, x: np.ndarray) -> np.ndarray:
         z = (np.asarray(x, dtype=np.float64) - self.mean) / np.sqrt(self.var + self.eps)
         return np.clip(z, -self.clip, self.clip).astype(np.float32)
+
+    def denormalize(self, z: np.ndarray) -> np.ndarray:
+        """The inverse of normalize (without its clip): z sqrt(var + eps) + mean, float64."""
+        return np.asarray(z, dtype=np.float64) * np.sqrt(self.var + self.eps) + self.mean
 
     def state_dict(self) -> dict:
         return {"mean": self.mean.copy(), "var": self.var.copy(), "count": float(self.count), "clip": self.clip}
