@@ -173,8 +173,8 @@ def test_legacy_torch_format_still_loads(tmp_path):
     assert np.array_equal(load_policy(legacy)(obs), load_policy(zip_path)(obs))
 
 
-def test_policy_loads_and_acts_where_torch_cannot_be_imported(tmp_path):
-    path = SHIPPED[0]
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_policy_loads_and_acts_where_torch_cannot_be_imported(tmp_path, path):
     obs = random_observations(17, batch=3)
     obs_file = tmp_path / "obs.npy"
     np.save(obs_file, obs)

@@ -14,7 +14,7 @@ from v2g_ros.rl.checkpoint import load_policy, load_policy_checkpoint
 from v2g_ros.rl.config import TrainConfig
 from v2g_ros.rl.cpo import CPOCase
 from v2g_ros.rl.macpo import MACPO
-from v2g_ros.rl.ppo import fleet_observation
+from v2g_ros.rl.fleet import fleet_observation
 from v2g_ros.rl.train import train
 
 

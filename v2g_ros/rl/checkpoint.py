@@ -13,8 +13,8 @@ torch._utils._rebuild_tensor_v2 calls on persistent storage ids, and `<archive>/
 storage's raw bytes in `<archive>/byteorder` order) with a restricted Unpickler: tensors become
 numpy arrays with the tensor's dtype, storage offset, size and stride; any global outside the
 tensor machinery, collections.OrderedDict and a few builtins is refused. Files in torch's legacy
-(pre-1.6, non-zip) format still load, through torch.load. Acting with a PPO (BL5) fleet policy
-imports rl.ppo for its fleet features, and with it torch; the MACPO agents never do.
+(pre-1.6, non-zip) format still load, through torch.load. Acting with either policy (MACPO or the
+PPO fleet policy of BL5, whose features come from rl.fleet) needs numpy only.
 
 Training state (every N episodes, for --resume): the algorithm's whole state_dict (policies and
 critics), optimiser states, both normalisers, the numpy and torch RNG states and the episode
@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from v2g_ros.rl.fleet import fleet_observation
 from v2g_ros.rl.normalizer import RunningNormalizer
 
 if TYPE_CHECKING:  # torch is imported where a function needs it: reading a policy does not
@@ -254,8 +255,6 @@ class LoadedPolicy:
         if obs.shape[-2:] != (self.n_agents, self.obs_dim):
             raise ValueError(f"observation shape {obs.shape}: expected (..., {self.n_agents}, {self.obs_dim})")
         if self.algo == "ppo":
-            from v2g_ros.rl.ppo import fleet_observation
-
             fleet = self.normalizer.normalize(fleet_observation(obs)).astype(np.float64)
             action = self.policies[0](fleet[..., 0, :])
             return np.repeat(action[..., None], self.n_agents, axis=-1)

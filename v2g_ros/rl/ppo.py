@@ -7,7 +7,7 @@ limits P_min = sum_i P_min^i, P_max = sum_i P_max^i: broadcasting one action is 
 map of the fleet's aggregate power onto the aggregate limits, the single-agent control of BL5.
 
 Observation: the fleet-level version of the 28 EVA features, built from the agents' observations
-(fleet_observation): the 24 grid loads, sigma^2_k and c^k are common to all agents; E^k and
+(rl.fleet.fleet_observation, torch-free for the evaluation and agent processes): the 24 grid loads, sigma^2_k and c^k are common to all agents; E^k and
 |E^k - E^{k-1}| are summed over the EVAs (the latter equals |E_fleet^k - E_fleet^{k-1}| whenever
 the EVAs move in the same direction, which the broadcast action makes the rule).
 
@@ -27,22 +27,8 @@ from torch import nn
 
 from v2g_ros.rl.buffer import EpisodeBatch, generalized_advantages, normalize_advantages, with_final_value
 from v2g_ros.rl.config import TrainConfig
+from v2g_ros.rl.fleet import fleet_observation
 from v2g_ros.rl.networks import GaussianPolicy, ValueNet
-
-# indices of the EVA observation (paper Sec. III-A state: P^{k-23..k}, E^k, sigma^2_k, c^k, |dE|)
-ENERGY_FEATURE = 24
-ENERGY_CHANGE_FEATURE = 27
-SUMMED_FEATURES = (ENERGY_FEATURE, ENERGY_CHANGE_FEATURE)
-
-
-def fleet_observation(agent_obs: np.ndarray) -> np.ndarray:
-    """(..., n_agents, 28) -> (..., 1, 28): common features from agent 0, E and |dE| summed."""
-    obs = np.asarray(agent_obs, dtype=np.float64)
-    fleet = obs[..., :1, :].copy()
-    for feature in SUMMED_FEATURES:
-        fleet[..., 0, feature] = obs[..., feature].sum(axis=-1)
-    return fleet
-
 
 class PPO(nn.Module):
     n_policies = 1
