@@ -25,8 +25,6 @@ from bag_test_support import REPO, Processes, fresh_domain_id  # noqa: E402
 from v2g_ros.bag.reader import decode_cdr, open_bag  # noqa: E402
 from v2g_ros.commands import bringup  # noqa: E402
 
-# The graph's known intermittent start-up stall (issue 7, test_graph_parity.py): rerun like GRAPH's tests.
-GRAPH_RERUN = pytest.mark.flaky(reruns=2, reruns_delay=2)
 N_SLOTS, N_AGENTS = 20, 4
 DAYS = 2
 
@@ -67,7 +65,6 @@ def messages(bag_dir, topic: str) -> list:
     return [decode_cdr(store, m.data, type_name) for _, type_name, m in bag.iter_raw(topics=[topic])]
 
 
-@GRAPH_RERUN
 def test_bag_bringup_record_info_export_and_lockstep_replay_into_eva_agent(procs, tmp_path):
     scenario, bag_dir, logs = small_scenario(tmp_path), tmp_path / "day_bag", tmp_path / "logs"
     code, output = bringup_command(procs, "--config", scenario, "--seed", "3", "--log-dir", str(logs),
@@ -98,7 +95,6 @@ def test_bag_bringup_record_info_export_and_lockstep_replay_into_eva_agent(procs
     assert f"{N_SLOTS}/{N_SLOTS} outputs equal the recording" in output
 
 
-@GRAPH_RERUN
 def test_bag_bringup_train_over_topics_equals_in_process_training(procs, tmp_path):
     from v2g_ros.bag.training_check import compare, in_process_run, read_trainer_bag
     from v2g_ros.rl.config import load_train_config

@@ -51,8 +51,13 @@ def test_graph_day_equals_in_process_day(tmp_path, policy, batched):
         np.testing.assert_allclose(graph_soc[present], env_soc[present], rtol=0, atol=1e-9)
         np.testing.assert_allclose(eva["power_kw"], expected.ev_power_kw[ids], rtol=0, atol=1e-9)
         assert not eva["fallback"].any()
+        # The EVA state's setpoint is the agent's, unprojected, whichever of it and the DSO's budget
+        # reached the allocator first: its violations are the DSO's, and no setpoint came twice.
+        counters = dict(zip(eva["counter_names"], eva["counter_values"]))
+        g = int(fleet.eva_index[ids[0]])
+        assert int(np.sum(np.abs(eva["setpoint_kw"] - eva["budget_kw"]) > 1e-6)) == dso["eva_violations"][g]
+        assert counters["rejected_duplicate_timeslot"] == 0 and not eva["held"].any()
         if not batched:  # honest EVs: every PoS round commits at the first proposal
-            counters = dict(zip(eva["counter_names"], eva["counter_values"]))
             assert counters["pos_rounds_rejected"] == 0 and counters["pos_votes_against"] == 0
     # The day's indices agree too (F3 from the EV nodes' own SOH after the day).
     for key in ("F1", "F2", "F3"):

@@ -9,8 +9,10 @@ Per slot k (docs/graph.md, "Lockstep"):
 3. when the DSO opens slot k, start agent_timeout_s; if the agent's EvaSetpoint(k) does not come,
    publish one on its behalf (sender = this node): the last projected setpoint, which the DSO's
    safety projection keeps feasible ("hold");
-4. when the DSO publishes the projected budget for k: allocate (core SlotContext.rule_allocation,
-   i.e. allocate_eva_power, eqs. 18-24) and publish the EV setpoints; back to 1 for k+1.
+4. once both the slot's setpoint and the DSO's projected budget for k are in, in either order
+   (lockstep.SetpointGate): allocate (core SlotContext.rule_allocation, i.e. allocate_eva_power,
+   eqs. 18-24) and publish the EV setpoints; back to 1 for k+1. The EVA state of k reports the
+   unprojected setpoint and whether the projection changed it (the violation).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from v2g_interfaces.msg import (EvaSetpoint, EvaState, EvSetpointArray, EvState,
 from v2g_ros.core.pos.consensus import NO_DIGEST, Commit, SlotConsensus, Vote, VoteReason, make_proposal
 from v2g_ros.graph import physics, topics
 from v2g_ros.graph.pos_participant import slot_context
-from v2g_ros.graph.lockstep import Diagnostics, SlotCollector
+from v2g_ros.graph.lockstep import Diagnostics, SetpointGate, SlotCollector
 from v2g_ros.graph.messages import (LEDGER_FIELDS, diagnostics_message, ev_state_array, ledger_arrays,
                                     ledger_of_rows, now_ns, typed_array)
 from v2g_ros.graph.validation import (EvLimits, Rejection, validate_ev_state, validate_ev_state_columns,
@@ -70,7 +72,7 @@ class PosAllocatorNode(Node):
         self.hardware_high_kw = float(fleet.p_charge_max_kw[index].sum())
         self.diagnostics = Diagnostics(["ev_timeouts", "agent_silent_slots", "slots_allocated", "pos_rounds",
                                         "pos_rounds_rejected", "pos_fallbacks", "pos_votes_ignored",
-                                        "pos_votes_against"])
+                                        "pos_votes_against", "agent_setpoint_unseen"])
         self.name = self.get_fully_qualified_name()
 
         self.timeslot = 0
@@ -82,9 +84,9 @@ class PosAllocatorNode(Node):
         self.last_state: dict[int, tuple] = {}
         self.ledger: dict[str, np.ndarray] | None = None
         self.aggregate: physics.EvaAggregate | None = None
-        self.proposal_kw: float | None = None
+        self.gate = SetpointGate()  # the slot's setpoint and budget, in either arrival order
+        self.gate.open(0)
         self.held_setpoint_kw = 0.0
-        self.budget_done_for = -1
         self.opened_for = -1
         n_slots = day.n_slots
         self.energy_log = np.full((len(self.ev_ids), n_slots + 1), np.nan)
@@ -186,13 +188,14 @@ class PosAllocatorNode(Node):
         return not self.collector.closed and self.collector.timeslot == self.timeslot and not self.awaiting
 
     def on_ev_timeout(self) -> None:
+        waited_s = self.ev_timer.timer_period_ns / 1e9  # slot 0: the startup timeout
         self.ev_timer.cancel()
         if self.collector.closed or self.collector.timeslot != self.timeslot or self.finished:
             return
         missing = [e for e in self.collector.missing() if e not in self.lost]
         self.lost.update(missing)
         self.diagnostics.count("ev_timeouts", len(missing))
-        self.get_logger().warning(f"slot {self.timeslot}: EVs {missing} silent for {self.ev_timeout_s} s, "
+        self.get_logger().warning(f"slot {self.timeslot}: EVs {missing} silent for {waited_s:g} s, "
                                   "marked unavailable")
         self.finish_collection()
 
@@ -249,65 +252,89 @@ class PosAllocatorNode(Node):
             return  # our own hold setpoint coming back
         rejection = None if msg.sender == topics.agent_name(self.eva_id) else Rejection.UNKNOWN_SENDER
         rejection = rejection or validate_eva_setpoint(msg, self.eva_id, self.hardware_low_kw, self.hardware_high_kw)
-        if rejection is None and msg.timeslot != self.timeslot:
-            rejection = Rejection.STALE if msg.timeslot < self.timeslot else Rejection.FUTURE
-        if rejection is None and self.proposal_kw is not None:
-            rejection = Rejection.DUPLICATE
+        rejection = rejection or self.gate.offer_setpoint(msg.timeslot, msg.power_kw)
         if rejection is not None:
             self.reject(rejection, msg)
             return
-        self.proposal_kw = float(msg.power_kw)
         self.agent_timer.cancel()
         self._set_period(self.agent_timer, self.agent_timeout_s)
+        if self.gate.ready:  # the DSO's budget came first
+            self.allocate()
 
     def on_grid(self, msg: GridState) -> None:
+        if msg.sender != topics.DSO_NAME:
+            self.reject(Rejection.UNKNOWN_SENDER, msg)
+            return
         if msg.phase == GridState.PHASE_DAY_END:
             self.finished = True
             return
         if msg.phase != GridState.PHASE_OPEN or msg.timeslot != self.timeslot or self.ledger is None:
             return
         if len(msg.eva_power_budget_kw) == 0:
-            if self.opened_for < msg.timeslot and self.proposal_kw is None:
+            if self.opened_for < msg.timeslot and self.gate.setpoint_kw is None:
                 self.opened_for = msg.timeslot
                 # Slot 0 waits for the agent's process start; every later slot for its reply only.
                 self._set_period(self.agent_timer, self.startup_timeout_s if msg.timeslot == 0 else self.agent_timeout_s)
                 self.agent_timer.reset()
             return
-        if self.budget_done_for >= msg.timeslot or len(msg.eva_power_budget_kw) <= self.eva_id:
+        if len(msg.eva_power_budget_kw) <= self.eva_id:
+            self.reject(Rejection.OUT_OF_RANGE, msg)
             return
-        self.budget_done_for = msg.timeslot
-        self.allocate(float(msg.eva_power_budget_kw[self.eva_id]))
-
-    def on_agent_timeout(self) -> None:
+        budget_kw = float(msg.eva_power_budget_kw[self.eva_id])
+        if not np.isfinite(budget_kw):
+            self.reject(Rejection.NON_FINITE, msg)
+            return
+        if self.gate.offer_budget(msg.timeslot, budget_kw) is not None:
+            return  # a second copy of the budget (transient-local history): nothing new
+        if self.gate.ready:
+            self.allocate()
+            return
+        # The DSO projected a setpoint that has not reached this node yet: it is on its way (another
+        # writer, so unordered with the budget); agent_timeout_s from now covers an agent that died
+        # right after sending it, within the DSO's slot timeout.
         self.agent_timer.cancel()
         self._set_period(self.agent_timer, self.agent_timeout_s)
-        if self.proposal_kw is not None or self.aggregate is None:
+        self.agent_timer.reset()
+
+    def on_agent_timeout(self) -> None:
+        waited_s = self.agent_timer.timer_period_ns / 1e9  # slot 0: the startup timeout
+        self.agent_timer.cancel()
+        self._set_period(self.agent_timer, self.agent_timeout_s)
+        if self.gate.setpoint_kw is not None or self.aggregate is None:
+            return
+        if self.gate.budget_kw is not None:
+            self.gate.give_up_setpoint()
+            if self.diagnostics.count("agent_setpoint_unseen"):
+                self.get_logger().warning(f"slot {self.timeslot}: the DSO's budget came but not the setpoint it "
+                                          f"projected, within {waited_s:g} s: the budget stands in for "
+                                          "it (no violation reported); further ones only counted")
+            self.allocate()
             return
         agg = self.aggregate
         hold_kw = float(np.clip(self.held_setpoint_kw, agg.feasible_low_kw, agg.feasible_high_kw))
         self.diagnostics.count("agent_silent_slots")
-        self.get_logger().warning(f"slot {self.timeslot}: agent silent for {self.agent_timeout_s} s, "
+        self.get_logger().warning(f"slot {self.timeslot}: agent silent for {waited_s:g} s, "
                                   f"holding {hold_kw:.3f} kW")
         msg = EvaSetpoint()
         msg.timeslot, msg.stamp_ns, msg.sender, msg.eva_id = self.timeslot, now_ns(), self.name, self.eva_id
         msg.power_kw = hold_kw
         msg.action = physics.power_to_action(hold_kw, agg.power_min_kw, agg.power_max_kw)
         msg.policy_version = 0
-        self.proposal_kw = hold_kw
+        self.gate.offer_setpoint(self.timeslot, hold_kw, held=True)
         self.held_log[self.timeslot] = True
         self.setpoint_pub.publish(msg)
+        if self.gate.ready:
+            self.allocate()
 
-    def allocate(self, budget_kw: float) -> None:
+    def allocate(self) -> None:
         """Start the slot's split of the projected budget: PoS rounds over topics, or locally."""
         k, agg = self.timeslot, self.aggregate
+        setpoint_kw, budget_kw, violation = self.gate.take()
         context = slot_context(self.day, self.eva_id, k, budget_kw, self.ledger)
-        proposal = self.proposal_kw if self.proposal_kw is not None else budget_kw
-        violation = abs(proposal - budget_kw) > 1e-6
         self.pending_close = (agg.power_min_kw, agg.power_max_kw, agg.feasible_low_kw, agg.feasible_high_kw,
-                              proposal, violation, agg.n_plugged, agg.n_unavailable)
-        self.setpoint_log[k], self.budget_log[k] = proposal, budget_kw
+                              setpoint_kw, violation, agg.n_plugged, agg.n_unavailable)
+        self.setpoint_log[k], self.budget_log[k] = setpoint_kw, budget_kw
         self.held_setpoint_kw = budget_kw
-        self.proposal_kw = None
         self.consensus = SlotConsensus(context)
         # A round needs a validator besides the proposer; with fewer than two eligible EVs there is
         # nothing to agree on and the allocator applies the rule every honest proposer proposes.
@@ -428,6 +455,7 @@ class PosAllocatorNode(Node):
         self.consensus = None
         # Next collection opens before the setpoints leave, so no reply can arrive unexpected.
         self.timeslot = k + 1
+        self.gate.open(k + 1)
         self.open_collection(k + 1)
         self._set_period(self.ev_timer, self.ev_timeout_s)
         self.ev_timer.reset()
@@ -440,6 +468,8 @@ class PosAllocatorNode(Node):
         msg.ev_id = typed_array("I", ev_ids[addressed])
         msg.power_kw = typed_array("d", np.where(active, power, 0.0)[addressed])
         self.ev_setpoints_pub.publish(msg)
+        if self._collected():  # every EV lost: no state to wait for, the slot closes at once
+            self.finish_collection()
 
     def describe(self) -> str:
         """The lockstep state in one line (run.py prints it on SIGUSR2, for stall reports)."""
@@ -454,7 +484,8 @@ class PosAllocatorNode(Node):
         return (f"slot {self.timeslot}; collecting slot {self.collector.timeslot} closed {self.collector.closed} "
                 f"missing {[e for e in self.collector.missing() if e not in self.lost]}; lost {sorted(self.lost)}; "
                 f"ledger {'none' if self.ledger is None else 'in'}; opened for {self.opened_for}, "
-                f"agent setpoint {self.proposal_kw}, budget done for {self.budget_done_for}; consensus {rounds}; "
+                f"setpoint {self.gate.setpoint_kw} (held {self.gate.held}), budget {self.gate.budget_kw}, allocating "
+                f"{self.gate.taken}; consensus {rounds}; "
                 f"{', '.join(timers)}")
 
     def publish_diagnostics(self, timeslot: int) -> None:

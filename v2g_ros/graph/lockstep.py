@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Hashable, Iterable
 
+from v2g_ros.core.safety import DEFAULT_TOLERANCE_KW
 from v2g_ros.graph.validation import Rejection
 
 
@@ -86,3 +87,75 @@ class Diagnostics:
     def as_lists(self) -> tuple[list[str], list[int]]:
         names = sorted(self.counters)
         return names, [int(self.counters[name]) for name in names]
+
+
+# A setpoint further than this from its projection was changed by it: a violation (the tolerance
+# of the projection itself, core safety.project_eva_power).
+VIOLATION_TOLERANCE_KW = DEFAULT_TOLERANCE_KW
+
+
+class SetpointGate:
+    """One EVA's slot k: pairs its setpoint (the agent's unprojected EvaSetpoint(k), or the
+    allocator's hold) with the DSO's projected budget for k, whichever reaches the allocator first.
+
+    The two come from different writers (the agent, the DSO), and DDS orders messages per writer
+    only: the DSO can receive the agent's setpoint, project it and have its budget reach the
+    allocator before the agent's own copy does. The allocation waits until both are in (`ready`);
+    the EVA state then reports the setpoint and a violation judged on it, never the budget in its
+    place. Each slot takes one setpoint and one budget for that timeslot: other slots are stale or
+    future, second copies duplicates.
+    """
+
+    def __init__(self):
+        self.timeslot: int | None = None
+        self.setpoint_kw: float | None = None
+        self.held = False  # the setpoint is the allocator's hold (its agent was silent)
+        self.budget_kw: float | None = None
+        self.unseen = False  # the setpoint never came (given up on): the budget stands in for it
+        self.taken = False
+
+    def open(self, timeslot: int) -> None:
+        if self.timeslot is not None and timeslot <= self.timeslot:
+            raise ValueError(f"slot {timeslot} opened after slot {self.timeslot}: timeslots only increase")
+        self.timeslot, self.setpoint_kw, self.held, self.budget_kw = timeslot, None, False, None
+        self.unseen = self.taken = False
+
+    def _check(self, timeslot: int, known: float | None) -> Rejection | None:
+        if self.timeslot is None or timeslot > self.timeslot:
+            return Rejection.FUTURE
+        if timeslot < self.timeslot:
+            return Rejection.STALE
+        return None if known is None else Rejection.DUPLICATE
+
+    def offer_setpoint(self, timeslot: int, power_kw: float, held: bool = False) -> Rejection | None:
+        """Accept (None) or reject the slot's setpoint; a rejection changes nothing."""
+        if self.unseen and timeslot == self.timeslot:
+            return Rejection.STALE  # given up on: the slot's allocation started without it
+        rejection = self._check(timeslot, self.setpoint_kw)
+        if rejection is None:
+            self.setpoint_kw, self.held = float(power_kw), held
+        return rejection
+
+    def offer_budget(self, timeslot: int, budget_kw: float) -> Rejection | None:
+        rejection = self._check(timeslot, self.budget_kw)
+        if rejection is None:
+            self.budget_kw = float(budget_kw)
+        return rejection
+
+    def give_up_setpoint(self) -> None:
+        """The budget is in but the setpoint the DSO projected never reached this node (its agent
+        died after sending it): the budget stands in for it, flagged `unseen`."""
+        if self.budget_kw is None or self.setpoint_kw is not None:
+            raise ValueError("give_up_setpoint: only when the budget is in and the setpoint is not")
+        self.setpoint_kw, self.unseen = self.budget_kw, True
+
+    @property
+    def ready(self) -> bool:
+        return not self.taken and self.setpoint_kw is not None and self.budget_kw is not None
+
+    def take(self) -> tuple[float, float, bool]:
+        """(setpoint_kw, budget_kw, violation) once ready; the slot's allocation starts."""
+        if not self.ready:
+            raise ValueError(f"slot {self.timeslot}: setpoint {self.setpoint_kw}, budget {self.budget_kw}: not ready")
+        self.taken = True
+        return self.setpoint_kw, self.budget_kw, abs(self.setpoint_kw - self.budget_kw) > VIOLATION_TOLERANCE_KW

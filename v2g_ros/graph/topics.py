@@ -8,7 +8,11 @@ QoS choices (all topics RELIABLE: a lost lockstep message would stall a slot unt
   (a recorder, docs/bags.md) does not lose a message that the next one follows closely (GridState
   OPEN, then OPEN with the budget): a reliable keep-last-1 writer would replace it before it was
   delivered. Stale copies are recognised by their timeslot, so replaying old ones is always safe.
-  10 covers the longest burst on one topic (the DSO's GridState: 2 per slot) many times over.
+  LOCKSTEP_DEPTH keeps a whole day on every lockstep topic (the busiest, the DSO's GridState, has
+  2 K + 1 messages: two per slot and the day end), so that a late joiner such as a recorder, which
+  subscribes to each topic only once it has discovered it (docs/bags.md), still gets the day from
+  slot 0: with 10 a recorder that found its topics after slot 10 of a fast day lost slots 0-9
+  (test/bag/test_bag_graph.py). Its cost is memory only (a 128-EV ledger is ~15 kB).
 - VOLATILE, keep-last ROUND_DEPTH on the PoS round topics (round, proposal, vote, commit) and
   diagnostics: each message only means something inside its round; a round that misses messages
   ends by its own timeout and the allocator retries or falls back. A writer sends at most two
@@ -25,7 +29,9 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-LOCKSTEP_DEPTH = 10
+# A day of 2 K + 1 GridStates for K up to 31 slots (the default scenario has K = 20; a longer day
+# keeps its last 64 messages per topic, and a late joiner then misses its first slots).
+LOCKSTEP_DEPTH = 64
 LOCKSTEP_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
