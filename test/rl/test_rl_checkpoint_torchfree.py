@@ -4,11 +4,13 @@ The reader must give exactly torch.load's values (dtype, shape, every element) f
 checkpoints and for freshly saved files (views with storage offsets and strides, shared storages,
 every numpy-representable dtype, big-endian storages); load_policy's actions must equal, to the
 last bit, those of the policy built from torch.load's tensors; a process where torch cannot be
-imported must still load and act; and any global outside the allowed tensor machinery is refused.
+imported must still load and act; and any global outside the allowed tensor machinery is refused,
+as are malformed tensors and records, each with the file's name.
 """
 
 from __future__ import annotations
 
+import codecs
 import collections
 import io
 import json
@@ -215,11 +217,45 @@ def test_disallowed_global_is_refused_by_name(tmp_path):
         load_policy(path)
 
 
+def test_numpy_scalar_in_metadata_is_refused_with_what_to_do(tmp_path):
+    path = tmp_path / "numpy_meta.pt"
+    torch.manual_seed(0)
+    save_policy_checkpoint(path, "macpo", 1, OBS_DIM, {}, [GaussianPolicy(OBS_DIM, 1, (4,), -0.5).state_dict()],
+                           RunningNormalizer.zeros((1, OBS_DIM)), metadata={"best_cost": np.float64(1.5)})
+    with pytest.raises(pickle.UnpicklingError, match=r"numpy_meta\.pt: refusing global numpy\..*"
+                                                     r"Re-save it with save_policy_checkpoint .*no numpy scalars"):
+        load_policy(path)
+    with pytest.raises(pickle.UnpicklingError, match=r"numpy"):  # torch's weights_only reader refuses it too
+        load_policy_checkpoint(path)
+
+
+class EncodeWith:
+    """Pickles as _codecs.encode(text, codec), the call protocol 2 writes for bytes (with 'latin1')."""
+
+    def __init__(self, text, codec: str):
+        self.text, self.codec = text, codec
+
+    def __reduce__(self):
+        return (codecs.encode, (self.text, self.codec))
+
+
+@pytest.mark.parametrize("text, codec", [("abc", "rot13"), ("abc", "utf-8"), (b"abc", "latin1")])
+def test_codecs_encode_other_than_latin1_text_is_refused(tmp_path, text, codec):
+    path = torch_zip_with_pickle(tmp_path / "codec.pt", pickle.dumps({"b": EncodeWith(text, codec)}, protocol=2))
+    with pytest.raises(pickle.UnpicklingError, match=rf"codec\.pt: refusing _codecs\.encode\(\w+, '{codec}'\)"):
+        read_torch_file(path)
+    latin1 = torch_zip_with_pickle(tmp_path / "latin1.pt", pickle.dumps({"b": EncodeWith("\x00\xff", "latin1")},
+                                                                          protocol=2))
+    assert read_torch_file(latin1) == {"b": b"\x00\xff"}
+
+
 def test_unsupported_tensor_dtype_is_refused_by_name(tmp_path):
     path = tmp_path / "bf16.pt"
     torch.save({"w": torch.ones(3, dtype=torch.bfloat16)}, path)
-    with pytest.raises(pickle.UnpicklingError, match=r"refusing global torch\.BFloat16Storage"):
+    with pytest.raises(pickle.UnpicklingError, match=r"refusing global torch\.BFloat16Storage.*"
+                                                     r"loads with load_policy_checkpoint, which needs torch"):
         read_torch_file(path)
+    assert torch.load(path, weights_only=True)["w"].dtype == torch.bfloat16  # the path the message names
 
 
 STORAGE = object()  # stands for one storage in the hand-made pickle below
@@ -241,19 +277,61 @@ class StoragePickler(pickle.Pickler):
 
 
 @pytest.mark.parametrize("offset, size, stride", [(0, (6,), (1,)), (3, (2,), (1,)), (0, (2, 2), (1, 3))])
-def test_tensor_outside_its_storage_is_refused(tmp_path, offset, size, stride):
+def tensor_file(path: Path, offset: int, size: tuple, stride: tuple, with_storage: bool = True) -> Path:
+    """A torch zip whose one tensor views a 4-element float32 storage [0, 1, 2, 3] as given."""
     buffer = io.BytesIO()
     StoragePickler(buffer, protocol=2).dump({"w": TensorCall(offset, size, stride)})
-    path = torch_zip_with_pickle(tmp_path / "broken.pt", buffer.getvalue())
-    with zipfile.ZipFile(path, "a") as archive:
-        archive.writestr("archive/data/0", np.arange(4, dtype="<f4").tobytes())
-    with pytest.raises(pickle.UnpicklingError, match=r"reaches outside its storage of 4 elements"):
-        read_torch_file(path)
-    StoragePickler(buffer := io.BytesIO(), protocol=2).dump({"w": TensorCall(1, (3,), (1,))})  # the last element
-    inside = torch_zip_with_pickle(tmp_path / "inside.pt", buffer.getvalue())
-    with zipfile.ZipFile(inside, "a") as archive:
-        archive.writestr("archive/data/0", np.arange(4, dtype="<f4").tobytes())
+    torch_zip_with_pickle(path, buffer.getvalue())
+    if with_storage:
+        with zipfile.ZipFile(path, "a") as archive:
+            archive.writestr("archive/data/0", np.arange(4, dtype="<f4").tobytes())
+    return path
+
+
+@pytest.mark.parametrize("offset, size, stride", [(0, (6,), (1,)), (3, (2,), (1,)), (0, (2, 2), (1, 3))])
+def test_tensor_outside_its_storage_is_refused(tmp_path, offset, size, stride):
+    with pytest.raises(pickle.UnpicklingError, match=r"broken\.pt: .*reaches outside its storage of 4 elements"):
+        read_torch_file(tensor_file(tmp_path / "broken.pt", offset, size, stride))
+    inside = tensor_file(tmp_path / "inside.pt", 1, (3,), (1,))  # up to the last element
     assert np.array_equal(read_torch_file(inside)["w"], np.array([1.0, 2.0, 3.0], dtype=np.float32))
+
+
+@pytest.mark.parametrize("offset, size, stride", [(0, (-1,), (1,)), (0, (0, -2), (1, 1)), (-1, (2,), (1,)),
+                                                  (0, (2,), (-1,)), (0, (2.0,), (1,))])
+def test_negative_or_non_integer_tensor_geometry_is_refused_by_file(tmp_path, offset, size, stride):
+    with pytest.raises(pickle.UnpicklingError, match=r"negative\.pt: tensor .* negative or non-integer entry"):
+        read_torch_file(tensor_file(tmp_path / "negative.pt", offset, size, stride))
+
+
+def test_huge_stride_zero_view_is_refused_before_allocating(tmp_path):
+    path = tensor_file(tmp_path / "expanded.pt", 0, (10**12,), (0,))  # 4 TB of float32 if copied
+    with pytest.raises(pickle.UnpicklingError, match=r"expanded\.pt: tensor of size \(1000000000000,\) .* "
+                                                     r"more than its storage of 4 .* 16777216"):
+        read_torch_file(path)
+    assert np.array_equal(read_torch_file(tensor_file(tmp_path / "small.pt", 2, (3, 2), (0, 1)))["w"],
+                          np.array([[2.0, 3.0]] * 3, dtype=np.float32))  # a modest overlapping view still reads
+
+
+def test_expanded_tensor_reads_exactly_as_torch_load(tmp_path):
+    path = tmp_path / "expand.pt"
+    torch.save({"w": torch.arange(3.0).expand(5, 3)}, path)  # stride (0, 1): 15 elements on a storage of 3
+    assert_same_values(torch.load(path, weights_only=True), read_torch_file(path))
+
+
+def test_missing_storage_record_is_reported_by_file_and_record(tmp_path):
+    with pytest.raises(ValueError, match=r"nodata\.pt: the pickle refers to storage '0' .* no record archive/data/0"):
+        read_torch_file(tensor_file(tmp_path / "nodata.pt", 0, (2,), (1,), with_storage=False))
+
+
+def test_missing_or_malformed_format_version_is_reported(tmp_path):
+    path = tmp_path / "noversion.pt"
+    torch.save({"format": "v2g_ros.policy"}, path)
+    for load in (load_policy, load_policy_checkpoint):
+        with pytest.raises(ValueError, match=r"noversion\.pt: key 'format_version' is missing"):
+            load(path)
+    torch.save({"format": "v2g_ros.policy", "format_version": "1"}, path)
+    with pytest.raises(ValueError, match=r"noversion\.pt: key 'format_version' is '1', expected an integer"):
+        load_policy(path)
 
 
 def test_not_a_policy_file_is_reported(tmp_path):

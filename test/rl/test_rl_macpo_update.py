@@ -1,6 +1,10 @@
 """MACPO's update: the joint ratio M handed on, the line-search acceptance rules, KL bound, the critics' thread
-and the reward critic's value normalisation."""
+(same weights as inline, always awaited, MACPO still copyable) and the reward critic's value normalisation
+(and its logged loss in return units)."""
 
+import copy
+import io
+import threading
 from concurrent.futures import Future
 
 import numpy as np
@@ -99,6 +103,12 @@ def test_update_permutes_agents_and_counts_one_case_each():
 class InlineExecutor:
     """Runs a submitted job at once in the calling thread (the critics' update without the thread)."""
 
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        return False
+
     def submit(self, job, *args):
         future = Future()
         future.set_result(job(*args))
@@ -108,7 +118,7 @@ class InlineExecutor:
 @pytest.mark.parametrize("value_normalization", [False, True])
 def test_critics_in_their_thread_give_the_same_weights_as_in_sequence(value_normalization):
     threaded, inline = make_model(value_normalization=value_normalization), make_model(value_normalization=value_normalization)
-    inline._critic_worker = InlineExecutor()
+    inline.critic_executor = InlineExecutor
     rng_threaded, rng_inline = np.random.default_rng(3), np.random.default_rng(3)
     for _ in range(4):
         batch = random_batch(np.random.default_rng(int(rng_threaded.integers(1 << 30))))
@@ -138,3 +148,80 @@ def test_value_normalization_fits_normalised_returns_and_reads_them_denormalised
     np.testing.assert_allclose(model.return_var.numpy(), seen.var(axis=0))
     assert float(model.return_count) == seen.shape[0]
     assert "return_mean" not in make_model().state_dict()  # off: the state dict of the older code
+
+
+def assert_same_state(a: MACPO, b: MACPO) -> None:
+    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        assert torch.equal(x, y), name
+    for optimizer in ("value_optimizer", "cost_optimizer"):
+        state_a, state_b = getattr(a, optimizer).state_dict()["state"], getattr(b, optimizer).state_dict()["state"]
+        assert state_a.keys() == state_b.keys()
+        for key in state_a:
+            assert all(torch.equal(torch.as_tensor(state_a[key][k]), torch.as_tensor(state_b[key][k]))
+                       for k in state_a[key]), (optimizer, key)
+
+
+@pytest.mark.parametrize("value_normalization", [False, True])
+def test_macpo_deep_copies_and_pickles_whole_and_the_copies_train_alike(value_normalization):
+    model = make_model(value_normalization=value_normalization)
+    model.update(random_batch(np.random.default_rng(5)), np.random.default_rng(6))  # Adam states exist
+    copied = copy.deepcopy(model)
+    buffer = io.BytesIO()
+    torch.save(model, buffer)
+    buffer.seek(0)
+    reloaded = torch.load(buffer, weights_only=False)
+    for other in (copied, reloaded):
+        assert_same_state(model, other)
+    batch = random_batch(np.random.default_rng(7))
+    stats = [m.update(batch, np.random.default_rng(8)) for m in (model, copied, reloaded)]
+    assert stats[0] == stats[1] == stats[2]
+    assert_same_state(model, copied)
+    assert_same_state(model, reloaded)
+
+
+def test_update_waits_for_the_critics_when_an_agent_step_raises(monkeypatch):
+    model = make_model()
+    agent_failed, critics_done = threading.Event(), threading.Event()
+    update_critics = model._update_critics
+
+    def critics_still_running_at_the_failure(*args):
+        agent_failed.wait(timeout=60)  # start only once the agent's step has raised
+        result = update_critics(*args)
+        critics_done.set()
+        return result
+
+    def failing_agent_step(*args):
+        agent_failed.set()
+        raise RuntimeError("forced failure in an agent's CPO step")
+
+    monkeypatch.setattr(model, "_update_critics", critics_still_running_at_the_failure)
+    monkeypatch.setattr(model, "_update_agent", failing_agent_step)
+    critic_before = copy.deepcopy(model.value.state_dict())
+    with pytest.raises(RuntimeError, match="forced failure"):
+        model.update(random_batch(np.random.default_rng(2)), np.random.default_rng(2))
+    assert critics_done.is_set()  # the critics' job had finished when update() raised
+    after_raise = copy.deepcopy(model.value.state_dict())
+    assert any(not torch.equal(after_raise[k], critic_before[k]) for k in after_raise)  # it did run
+    assert len(model.value_optimizer.state) == len(list(model.value.parameters()))
+
+
+@pytest.mark.parametrize("value_normalization", [False, True])
+def test_logged_value_loss_is_in_return_units(value_normalization):
+    """With one critic epoch the logged loss is that of the critic before the update: the mean squared
+    difference between its (denormalised) values and the raw GAE returns, under either setting."""
+    model = make_model(value_normalization=value_normalization, critic_epochs=1)
+    rng = np.random.default_rng(4)
+    model.update(random_batch(rng), rng)  # value normalisation: running statistics from one batch on
+    batch = random_batch(rng)
+    states = batch.states_tensor()
+    values = model.critic_values(states)[0]
+    values[-1] = 0.0  # the end of the day (bootstrap_final_value false)
+    returns = generalized_advantages(np.repeat(batch.rewards[..., None], 2, axis=-1), values, 0.99, 0.95)[1]
+    critic_before = copy.deepcopy(model.value)
+    stats = model.update(batch, rng)
+    with torch.no_grad():
+        predicted = critic_before(states[:-1].reshape(-1, 3)).double().numpy()
+    if value_normalization:  # read with the statistics the update merged this batch into
+        predicted = predicted * np.sqrt(model.return_var.numpy() + 1e-8) + model.return_mean.numpy()
+    expected = np.mean((predicted - returns.reshape(-1, 2)) ** 2)
+    np.testing.assert_allclose(stats["value_loss"], expected, rtol=1e-5)

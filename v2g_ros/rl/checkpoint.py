@@ -12,7 +12,9 @@ without importing torch (torch cost each eva_agent process ~195 MB of RSS and ~1
 torch._utils._rebuild_tensor_v2 calls on persistent storage ids, and `<archive>/data/<key>`, each
 storage's raw bytes in `<archive>/byteorder` order) with a restricted Unpickler: tensors become
 numpy arrays with the tensor's dtype, storage offset, size and stride; any global outside the
-tensor machinery, collections.OrderedDict and a few builtins is refused. Files in torch's legacy
+tensor machinery, collections.OrderedDict, a few builtins and _codecs.encode with the 'latin1' codec
+(pickled bytes) is refused, and so is a tensor with a negative size, offset or stride, one reaching
+outside its storage, or an overlapping view of more than 2^24 elements. Files in torch's legacy
 (pre-1.6, non-zip) format still load, through torch.load. Acting with either policy (MACPO or the
 PPO fleet policy of BL5, whose features come from rl.fleet) needs numpy only.
 
@@ -23,8 +25,8 @@ counter.
 
 from __future__ import annotations
 
-import codecs
 import collections
+import math
 import pickle
 import zipfile
 from dataclasses import dataclass
@@ -94,9 +96,12 @@ def _checked_policy_data(path: Path, data: Any) -> dict[str, Any]:
     if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
         raise ValueError(f"{path}: not a {POLICY_FORMAT} checkpoint (key 'format' = "
                          f"{data.get('format') if isinstance(data, dict) else type(data).__name__!r})")
-    if data["format_version"] > POLICY_FORMAT_VERSION:
-        raise ValueError(f"{path}: format_version {data['format_version']} is newer than this code reads "
-                         f"({POLICY_FORMAT_VERSION})")
+    version = data.get("format_version")
+    if not isinstance(version, int):
+        raise ValueError(f"{path}: key 'format_version' is {'missing' if version is None else repr(version)}, "
+                         f"expected an integer (save_policy_checkpoint writes {POLICY_FORMAT_VERSION})")
+    if version > POLICY_FORMAT_VERSION:
+        raise ValueError(f"{path}: format_version {version} is newer than this code reads ({POLICY_FORMAT_VERSION})")
     return data
 
 
@@ -118,8 +123,14 @@ TORCH_STORAGE_DTYPES = {
     "ComplexDoubleStorage": np.complex128, "ComplexFloatStorage": np.complex64,
 }
 # Plain Python values pickled through a global, the ones torch.load(weights_only=True) accepts:
-# protocol 2 writes bytes as _codecs.encode(text, "latin1").
+# protocol 2 writes bytes as _codecs.encode(text, "latin1"), and only with that codec.
 ALLOWED_BUILTINS = {"set": set, "complex": complex, "bytearray": bytearray}
+BYTES_CODEC = "latin1"
+# A tensor normally has at most as many elements as its storage; more means an overlapping view
+# (stride 0: torch's expand), which is legal in torch but materialised here by the copy. Policy
+# files hold none; this bounds what a crafted file can make the reader allocate (2^24 elements,
+# 128 MB of float64).
+MAX_EXPANDED_ELEMENTS = 1 << 24
 
 
 @dataclass(frozen=True)
@@ -149,11 +160,21 @@ class _TorchFreeUnpickler(pickle.Unpickler):
         if module == "builtins" and name in ALLOWED_BUILTINS:
             return ALLOWED_BUILTINS[name]
         if module == "_codecs" and name == "encode":
-            return codecs.encode
+            return self.encode_bytes
         raise pickle.UnpicklingError(
             f"{self.path}: refusing global {module}.{name} in the pickle; a policy file may hold only tensors "
             f"(torch._utils._rebuild_tensor_v2, torch.<dtype>Storage of {sorted(TORCH_STORAGE_DTYPES)}), "
-            f"collections.OrderedDict, builtins {sorted(ALLOWED_BUILTINS)}, _codecs.encode and plain Python values")
+            f"collections.OrderedDict, builtins {sorted(ALLOWED_BUILTINS)}, _codecs.encode(..., {BYTES_CODEC!r}) "
+            "and plain Python values. Re-save it with save_policy_checkpoint (plain detached tensors, no numpy "
+            "scalars or arrays in config or metadata); a file torch.load(weights_only=True) reads but this reader "
+            "does not (bfloat16 tensors) loads with load_policy_checkpoint, which needs torch")
+
+    def encode_bytes(self, text: str, codec: str, errors: str = "strict") -> bytes:
+        """_codecs.encode as protocol 2 pickles bytes; any other codec would import encodings.<codec>."""
+        if codec != BYTES_CODEC or not isinstance(text, str):
+            raise pickle.UnpicklingError(f"{self.path}: refusing _codecs.encode({type(text).__name__}, {codec!r}) in "
+                                         f"the pickle (pickled bytes are _codecs.encode(str, {BYTES_CODEC!r}) only)")
+        return text.encode(BYTES_CODEC, errors)
 
     def persistent_load(self, pid: Any) -> np.ndarray:
         if not (isinstance(pid, tuple) and len(pid) == 5 and pid[0] == "storage"
@@ -162,7 +183,12 @@ class _TorchFreeUnpickler(pickle.Unpickler):
                                          "('storage', torch.<dtype>Storage, key, location, numel)")
         _, storage_type, key, _location, numel = pid
         if key not in self.storages:
-            raw = self.archive.read(f"{self.prefix}/data/{key}")
+            record = f"{self.prefix}/data/{key}"
+            try:
+                raw = self.archive.read(record)
+            except KeyError:
+                raise ValueError(f"{self.path}: the pickle refers to storage {key!r} but the zip file has no record "
+                                 f"{record} (a truncated or hand-edited file?)") from None
             dtype = storage_type.dtype
             if len(raw) != numel * dtype.itemsize:
                 raise pickle.UnpicklingError(f"{self.path}: storage {key} holds {len(raw)} bytes, expected {numel} "
@@ -178,10 +204,18 @@ class _TorchFreeUnpickler(pickle.Unpickler):
                                          "conjugate/negative view) has no numpy equivalent")
         if len(size) != len(stride):
             raise pickle.UnpicklingError(f"{self.path}: tensor size {size} and stride {stride} differ in length")
-        if 0 in size:
+        if not all(isinstance(n, int) and n >= 0 for n in (storage_offset, *size, *stride)):
+            raise pickle.UnpicklingError(f"{self.path}: tensor (offset {storage_offset}, size {size}, stride "
+                                         f"{stride}) has a negative or non-integer entry")
+        n_elements = math.prod(size)
+        if n_elements > max(storage.size, MAX_EXPANDED_ELEMENTS):
+            raise pickle.UnpicklingError(f"{self.path}: tensor of size {size} (stride {stride}) has {n_elements} "
+                                         f"elements, more than its storage of {storage.size} and more than the "
+                                         f"{MAX_EXPANDED_ELEMENTS} this reader copies out of an overlapping view")
+        if n_elements == 0:
             return np.empty(size, dtype=storage.dtype)
         last_element = storage_offset + sum((n - 1) * step for n, step in zip(size, stride))
-        if storage_offset < 0 or min(stride, default=0) < 0 or last_element >= storage.size:
+        if last_element >= storage.size:
             raise pickle.UnpicklingError(f"{self.path}: tensor (offset {storage_offset}, size {size}, stride "
                                          f"{stride}) reaches outside its storage of {storage.size} elements")
         view = np.lib.stride_tricks.as_strided(storage[storage_offset:], shape=tuple(size),

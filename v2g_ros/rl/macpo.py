@@ -22,11 +22,13 @@ Each iteration (one episode of B parallel days, K steps), with T = K * B samples
 3. Critics: Adam (lr 5e-4, paper Sec. IV-B) on the mean squared error to the GAE returns for a
    few full-batch epochs (with value_normalization the reward critic's targets are the returns
    normalised by their running mean / std, and its outputs are denormalised in step 1), in a
-   second thread while step 2 runs.
+   second thread while step 2 runs; update() returns (or raises) only after they are done. The
+   logged value_loss is in return units squared under either setting (residuals denormalised).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -61,6 +63,10 @@ class AgentUpdate:
 class MACPO(nn.Module):
     """N per-agent Gaussian policies, a central reward critic with N heads and N cost critics."""
 
+    # The critics' thread, a new one per update (~0.1 ms against an update's ~100 ms): a factory on
+    # the class, not an executor in the instance's state, so MACPO deep-copies and pickles whole.
+    critic_executor = functools.partial(ThreadPoolExecutor, max_workers=1, thread_name_prefix="macpo-critics")
+
     def __init__(self, n_agents: int, obs_dim: int, state_dim: int, config: TrainConfig):
         super().__init__()
         self.n_agents, self.obs_dim, self.state_dim, self.config = n_agents, obs_dim, state_dim, config
@@ -79,7 +85,6 @@ class MACPO(nn.Module):
         # foreach: the same per-element Adam arithmetic as the per-tensor loop, fewer Python calls
         self.value_optimizer = torch.optim.Adam(self.value.parameters(), lr=config.critic_lr, foreach=True)
         self.cost_optimizer = torch.optim.Adam(self.cost_values.parameters(), lr=config.critic_lr, foreach=True)
-        self._critic_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="macpo-critics")
 
     @property
     def n_policies(self) -> int:
@@ -128,12 +133,26 @@ class MACPO(nn.Module):
         # The critics' regression (step 3) reads only the returns above and shares no tensor with the
         # agents' steps (step 2), so it runs in a second thread meanwhile (torch releases the GIL in
         # its kernels): the same arithmetic in the same order per thread, hence the same weights.
+        # Leaving the executor's block waits for the critics' job, also when an agent's step raises:
+        # the critics and their Adam states never change after update() has returned or raised.
         returns = returns.reshape(n_samples, self.n_agents)
+        return_scale = np.ones(self.n_agents)  # return units per critic output unit, for the logged loss
         if cfg.value_normalization:
             returns = self._merge_and_normalize_returns(returns)
-        critic_job = self._critic_worker.submit(
-            self._update_critics, states[:-1].reshape(n_samples, -1), torch.as_tensor(returns),
-            torch.as_tensor(cost_returns.reshape(n_samples, self.n_agents)))
+            statistics = self._return_statistics()
+            return_scale = np.sqrt(statistics.var + statistics.eps)  # denormalize's factor
+        with self.critic_executor() as critic_worker:
+            critic_job = critic_worker.submit(
+                self._update_critics, states[:-1].reshape(n_samples, -1), torch.as_tensor(returns),
+                torch.as_tensor(cost_returns.reshape(n_samples, self.n_agents)), torch.as_tensor(return_scale))
+            stats = self._update_agents(batch, rng, advantages, cost_advantages, constraint_values)
+        stats.update(critic_job.result())
+        return stats
+
+    def _update_agents(self, batch: EpisodeBatch, rng: np.random.Generator, advantages: np.ndarray,
+                       cost_advantages: np.ndarray, constraint_values: np.ndarray) -> dict[str, float | str]:
+        """Step 2: every agent's CPO step in a random order, the joint ratio M handed on; their log columns."""
+        n_samples = advantages.shape[0]
         order = rng.permutation(self.n_agents)
         joint_ratio = torch.ones(n_samples, dtype=torch.float64)
         stats: dict[str, float | str] = {f"n_case_{case.name.lower()}": 0.0 for case in CPOCase}
@@ -160,7 +179,6 @@ class MACPO(nn.Module):
         for agent, policy in enumerate(self.policies):
             stats[f"std_agent{agent}"] = float(policy.log_std.detach().exp().mean())  # exploration left
         stats["update_order"] = "-".join(str(int(a)) for a in order)
-        stats.update(critic_job.result())
         return stats
 
     def _update_agent(self, agent: int, obs: torch.Tensor, actions: torch.Tensor, advantages: torch.Tensor,
@@ -231,12 +249,16 @@ class MACPO(nn.Module):
             return cost_change < 0.0
         return constraint_value + cost_change <= 0.0 and reward_gain > 0.0
 
-    def _update_critics(self, states: torch.Tensor, returns: torch.Tensor,
-                        cost_returns: torch.Tensor) -> dict[str, float]:
+    def _update_critics(self, states: torch.Tensor, returns: torch.Tensor, cost_returns: torch.Tensor,
+                        return_scale: torch.Tensor) -> dict[str, float]:
+        """Step 3. The logged value_loss is in return units squared whatever value_normalization says:
+        the last epoch's residuals (critic output - target) times return_scale (N,), the std of the
+        normalisation (ones without it)."""
         states = states.float()
         returns, cost_returns = returns.float(), cost_returns.float()
         for _ in range(self.config.critic_epochs):
-            value_loss = ((self.value(states) - returns) ** 2).mean()
+            residuals = self.value(states) - returns
+            value_loss = (residuals**2).mean()
             predicted_costs = torch.cat([critic(states) for critic in self.cost_values], dim=-1)
             cost_value_loss = ((predicted_costs - cost_returns) ** 2).mean()
             self.value_optimizer.zero_grad()
@@ -246,7 +268,8 @@ class MACPO(nn.Module):
             (value_loss + cost_value_loss).backward()
             self.value_optimizer.step()
             self.cost_optimizer.step()
-        return {"value_loss": float(value_loss.detach()), "cost_value_loss": float(cost_value_loss.detach())}
+        value_loss_return_units = float(((residuals.detach().double() * return_scale) ** 2).mean())
+        return {"value_loss": value_loss_return_units, "cost_value_loss": float(cost_value_loss.detach())}
 
     # --- export -------------------------------------------------------------------------------
     def policy_state(self) -> list[dict[str, torch.Tensor]]:

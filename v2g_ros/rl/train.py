@@ -7,7 +7,8 @@ never below day_seed_offset, so evaluation seeds below it are held out.
 
 Reproducible: torch.manual_seed(seed) initialises the networks, exploration noise comes from a
 torch.Generator and the agents' update order / PPO minibatches from a numpy Generator, all seeded
-from cfg.seed and saved in the resumable checkpoints; torch runs single-threaded.
+from cfg.seed and saved in the resumable checkpoints; torch runs single-threaded in each thread (the
+critic epochs run beside the agents' CPO steps in a second thread, with the same weights as inline).
 """
 
 from __future__ import annotations
