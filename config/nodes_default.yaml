@@ -7,7 +7,10 @@
     seed: -1                # day seed; -1 = the config's seed
     day_file: ""            # the day as .npz (v2g bringup writes one); empty = build it from config and seed
     # dso_grid
-    slot_timeout_s: 40.0    # longest wait per slot phase; above ev_timeout_s + max_rounds * pos_round_timeout_s
+    # Longest wait per slot phase. The DSO and each allocator refuse to start unless it exceeds
+    # ev_timeout_s + pos.max_rounds * pos_round_timeout_s (PoS rounds over topics; ev_timeout_s alone
+    # with consensus: local or batched) and agent_timeout_s: 40 > 5 + 4 x 5 and > 10 (docs/graph.md, Lockstep).
+    slot_timeout_s: 40.0
     startup_timeout_s: 120.0  # slot 0 waits for every process to start (torch import, 100s of nodes)
     result_path: ""         # dso_grid: indices JSON; pos_allocator: the EVA's day as .npz
     day: 0

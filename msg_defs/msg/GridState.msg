@@ -18,3 +18,11 @@ float64 tariff_per_kwh         # time-of-use tariff c^k in the slot, currency pe
 float64 load_variance_kw2      # variance of the grid load so far in the day, kW^2
 float64 transformer_headroom_kw # S cos(phi) minus the load without EVs in the slot, kW (eq. 6)
 float64[] eva_power_budget_kw  # per-EVA power budget for the slot, kW, indexed by eva_id (empty: none)
+# The budget message's record of what the DSO projected, per EVA indexed by eva_id (all four arrays
+# empty when not a budget message): the EVA's single source for its EvaState, whatever order the
+# agent's setpoint and the budget reach its allocator in. (The sender array sits between the two
+# float64 arrays: rclpy's serialize_message counts 4 bytes of alignment for an empty float64[] after a length, this order
+# keeps its excess within the 7 end bytes the bag reader tolerates, v2g_ros/bag/reader.py.)
+string[] eva_setpoint_sender   # who sent it: the EVA's agent, its allocator (a hold), or "" (none came)
+float64[] eva_setpoint_kw      # the setpoint the DSO projected, kW (none came: the stand-in it used, the EVA's zero-power point)
+bool[] eva_violation           # the projection changed it (core safety.project_eva_power raw_violation, as the DSO counts it)

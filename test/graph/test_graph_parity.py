@@ -51,11 +51,13 @@ def test_graph_day_equals_in_process_day(tmp_path, policy, batched):
         np.testing.assert_allclose(graph_soc[present], env_soc[present], rtol=0, atol=1e-9)
         np.testing.assert_allclose(eva["power_kw"], expected.ev_power_kw[ids], rtol=0, atol=1e-9)
         assert not eva["fallback"].any()
-        # The EVA state's setpoint is the agent's, unprojected, whichever of it and the DSO's budget
-        # reached the allocator first: its violations are the DSO's, and no setpoint came twice.
+        # The EVA state reports what the DSO's budget message says it projected, whichever of the
+        # agent's setpoint and the budget reached the allocator first: its violations are the DSO's,
+        # slot by slot the env's CMDP cost, and no setpoint came twice.
         counters = dict(zip(eva["counter_names"], eva["counter_values"]))
         g = int(fleet.eva_index[ids[0]])
-        assert int(np.sum(np.abs(eva["setpoint_kw"] - eva["budget_kw"]) > 1e-6)) == dso["eva_violations"][g]
+        assert int(eva["violation"].sum()) == dso["eva_violations"][g]
+        np.testing.assert_array_equal(eva["violation"], expected.cost[:, g] > 0)
         assert counters["rejected_duplicate_timeslot"] == 0 and not eva["held"].any()
         if not batched:  # honest EVs: every PoS round commits at the first proposal
             assert counters["pos_rounds_rejected"] == 0 and counters["pos_votes_against"] == 0

@@ -6,13 +6,13 @@ Per slot k (docs/graph.md, "Lockstep"):
 1. collect EvState(k) of every EV (per-EV topics or one EvStateArray); an EV silent for
    ev_timeout_s is marked unavailable (it takes no part until it reports again);
 2. publish EvaState(k-1) (the outcome of slot k-1) and the ledger EvStateArray(k);
-3. when the DSO opens slot k, start agent_timeout_s; if the agent's EvaSetpoint(k) does not come,
-   publish one on its behalf (sender = this node): the last projected setpoint, which the DSO's
-   safety projection keeps feasible ("hold");
-4. once both the slot's setpoint and the DSO's projected budget for k are in, in either order
-   (lockstep.SetpointGate): allocate (core SlotContext.rule_allocation, i.e. allocate_eva_power,
-   eqs. 18-24) and publish the EV setpoints; back to 1 for k+1. The EVA state of k reports the
-   unprojected setpoint and whether the projection changed it (the violation).
+3. once the DSO has opened slot k and step 2 is done (in either order), start agent_timeout_s; if
+   the agent's EvaSetpoint(k) does not come, publish one on its behalf (sender = this node): the
+   last projected setpoint, which the DSO's safety projection keeps feasible ("hold");
+4. once the DSO's budget for k is in and step 2 is done (in either order, lockstep.SetpointGate):
+   allocate (core SlotContext.rule_allocation, i.e. allocate_eva_power, eqs. 18-24) and publish the
+   EV setpoints; back to 1 for k+1. The EVA state of k reports what the budget message says the DSO
+   projected: the setpoint (the agent's or the hold), and the DSO's violation flag for it.
 """
 
 from __future__ import annotations
@@ -29,11 +29,11 @@ from v2g_interfaces.msg import (EvaSetpoint, EvaState, EvSetpointArray, EvState,
 from v2g_ros.core.pos.consensus import NO_DIGEST, Commit, SlotConsensus, Vote, VoteReason, make_proposal
 from v2g_ros.graph import physics, topics
 from v2g_ros.graph.pos_participant import slot_context
-from v2g_ros.graph.lockstep import Diagnostics, SetpointGate, SlotCollector
+from v2g_ros.graph.lockstep import Diagnostics, SetpointGate, SlotBudget, SlotCollector
 from v2g_ros.graph.messages import (LEDGER_FIELDS, diagnostics_message, ev_state_array, ledger_arrays,
                                     ledger_of_rows, now_ns, typed_array)
 from v2g_ros.graph.validation import (EvLimits, Rejection, validate_ev_state, validate_ev_state_columns,
-                                      validate_eva_setpoint)
+                                      validate_eva_setpoint, validate_grid_budget)
 
 
 VOTE_REASON_CODES = frozenset(int(reason) for reason in VoteReason)
@@ -72,7 +72,7 @@ class PosAllocatorNode(Node):
         self.hardware_high_kw = float(fleet.p_charge_max_kw[index].sum())
         self.diagnostics = Diagnostics(["ev_timeouts", "agent_silent_slots", "slots_allocated", "pos_rounds",
                                         "pos_rounds_rejected", "pos_fallbacks", "pos_votes_ignored",
-                                        "pos_votes_against", "agent_setpoint_unseen"])
+                                        "pos_votes_against"])
         self.name = self.get_fully_qualified_name()
 
         self.timeslot = 0
@@ -84,10 +84,9 @@ class PosAllocatorNode(Node):
         self.last_state: dict[int, tuple] = {}
         self.ledger: dict[str, np.ndarray] | None = None
         self.aggregate: physics.EvaAggregate | None = None
-        self.gate = SetpointGate()  # the slot's setpoint and budget, in either arrival order
+        self.gate = SetpointGate(topics.agent_name(eva_id))  # the slot's opening, setpoint and budget
         self.gate.open(0)
         self.held_setpoint_kw = 0.0
-        self.opened_for = -1
         n_slots = day.n_slots
         self.energy_log = np.full((len(self.ev_ids), n_slots + 1), np.nan)
         self.available_log = np.zeros((len(self.ev_ids), n_slots + 1), dtype=bool)
@@ -95,10 +94,11 @@ class PosAllocatorNode(Node):
         self.eva_power_log = np.zeros(n_slots)
         self.setpoint_log = np.full(n_slots, np.nan)
         self.budget_log = np.full(n_slots, np.nan)
+        self.violation_log = np.zeros(n_slots, dtype=bool)  # the DSO's flag for the setpoint it projected
         self.pending_close: tuple | None = None
         self.rounds_log = np.zeros(n_slots, dtype=np.int64)
         self.fallback_log = np.zeros(n_slots, dtype=bool)
-        self.held_log = np.zeros(n_slots, dtype=bool)  # slots run on the held setpoint (agent silent)
+        self.held_log = np.zeros(n_slots, dtype=bool)  # slots the DSO projected this node's hold for
         self.consensus: SlotConsensus | None = None
         # Votes can overtake their proposal (different topics, no ordering between them): kept
         # until the round's proposal arrives, then counted.
@@ -150,7 +150,7 @@ class PosAllocatorNode(Node):
 
     def on_ev_state_array(self, msg: EvStateArray) -> None:
         """Batched: every entry checked as an EvState of its own (vectorised), then collected."""
-        if msg.eva_id != self.eva_id or msg.sender != f"{topics.eva_namespace(self.eva_id)}/ev_fleet":
+        if msg.eva_id != self.eva_id or msg.sender != topics.ev_fleet_name(self.eva_id):
             self.reject(Rejection.WRONG_EVA if msg.eva_id != self.eva_id else Rejection.UNKNOWN_SENDER, msg)
             return
         columns = ledger_arrays(msg)
@@ -225,6 +225,11 @@ class PosAllocatorNode(Node):
         if k >= self.day.n_slots:
             # Done, but spinning on until the DSO's day end: it still has to receive these reports.
             self.write_result()
+            return
+        # The DSO's opening or budget for k may have come first (it closed its phase without this
+        # EVA's reports): what waited for the collection goes on now.
+        if not self._try_allocate() and self.gate.opened:
+            self._start_agent_wait()
 
     def _unknown_state(self, ev_id: int) -> tuple:
         """The row of an EV that never reported: nothing stored, not plugged in, its start-of-day SOH."""
@@ -248,18 +253,18 @@ class PosAllocatorNode(Node):
 
     # ---- agent setpoint and the DSO's budget --------------------------------------------------
     def on_agent_setpoint(self, msg: EvaSetpoint) -> None:
+        """The agent's setpoint only says it is alive (no hold needed): the DSO's budget message
+        carries the setpoint it projected, whichever of the two reaches this node first."""
         if msg.sender == self.name:
             return  # our own hold setpoint coming back
         rejection = None if msg.sender == topics.agent_name(self.eva_id) else Rejection.UNKNOWN_SENDER
         rejection = rejection or validate_eva_setpoint(msg, self.eva_id, self.hardware_low_kw, self.hardware_high_kw)
-        rejection = rejection or self.gate.offer_setpoint(msg.timeslot, msg.power_kw)
+        rejection = rejection or self.gate.offer_setpoint(msg.timeslot)
         if rejection is not None:
             self.reject(rejection, msg)
             return
-        self.agent_timer.cancel()
-        self._set_period(self.agent_timer, self.agent_timeout_s)
-        if self.gate.ready:  # the DSO's budget came first
-            self.allocate()
+        if msg.timeslot == self.gate.timeslot:
+            self.agent_timer.cancel()
 
     def on_grid(self, msg: GridState) -> None:
         if msg.sender != topics.DSO_NAME:
@@ -268,47 +273,51 @@ class PosAllocatorNode(Node):
         if msg.phase == GridState.PHASE_DAY_END:
             self.finished = True
             return
-        if msg.phase != GridState.PHASE_OPEN or msg.timeslot != self.timeslot or self.ledger is None:
+        if msg.phase != GridState.PHASE_OPEN:
+            return
+        rejection = validate_grid_budget(msg, self.day.n_eva, self.eva_id,
+                                         (topics.agent_name(self.eva_id), self.name, ""),
+                                         self.hardware_low_kw, self.hardware_high_kw)
+        if rejection is not None:
+            self.reject(rejection, msg)
             return
         if len(msg.eva_power_budget_kw) == 0:
-            if self.opened_for < msg.timeslot and self.gate.setpoint_kw is None:
-                self.opened_for = msg.timeslot
-                # Slot 0 waits for the agent's process start; every later slot for its reply only.
-                self._set_period(self.agent_timer, self.startup_timeout_s if msg.timeslot == 0 else self.agent_timeout_s)
-                self.agent_timer.reset()
+            if self.gate.offer_open(msg.timeslot) and self._collection_done():
+                self._start_agent_wait()
             return
-        if len(msg.eva_power_budget_kw) <= self.eva_id:
-            self.reject(Rejection.OUT_OF_RANGE, msg)
+        g = self.eva_id
+        budget = SlotBudget(float(msg.eva_power_budget_kw[g]), float(msg.eva_setpoint_kw[g]),
+                            msg.eva_setpoint_sender[g], bool(msg.eva_violation[g]))
+        rejection = self.gate.offer_budget(msg.timeslot, budget)
+        if rejection is not None:
+            self.reject(rejection, msg)
             return
-        budget_kw = float(msg.eva_power_budget_kw[self.eva_id])
-        if not np.isfinite(budget_kw):
-            self.reject(Rejection.NON_FINITE, msg)
+        self._try_allocate()
+
+    def _collection_done(self) -> bool:
+        """The EV states of the current slot are collected: its ledger and aggregate are this slot's."""
+        return self.collector.closed and self.collector.timeslot == self.timeslot
+
+    def _try_allocate(self) -> bool:
+        """Allocate the current slot once its budget is in and its collection is done."""
+        if not (self.gate.ready and self._collection_done()):
+            return False
+        self.allocate()
+        return True
+
+    def _start_agent_wait(self) -> None:
+        """The slot is open and collected: wait for the agent's setpoint, then hold for it."""
+        if self.gate.setpoint_seen or self.gate.budget is not None:
             return
-        if self.gate.offer_budget(msg.timeslot, budget_kw) is not None:
-            return  # a second copy of the budget (transient-local history): nothing new
-        if self.gate.ready:
-            self.allocate()
-            return
-        # The DSO projected a setpoint that has not reached this node yet: it is on its way (another
-        # writer, so unordered with the budget); agent_timeout_s from now covers an agent that died
-        # right after sending it, within the DSO's slot timeout.
+        # Slot 0 waits for the agent's process start; every later slot for its reply only.
         self.agent_timer.cancel()
-        self._set_period(self.agent_timer, self.agent_timeout_s)
+        self._set_period(self.agent_timer, self.startup_timeout_s if self.timeslot == 0 else self.agent_timeout_s)
         self.agent_timer.reset()
 
     def on_agent_timeout(self) -> None:
         waited_s = self.agent_timer.timer_period_ns / 1e9  # slot 0: the startup timeout
         self.agent_timer.cancel()
-        self._set_period(self.agent_timer, self.agent_timeout_s)
-        if self.gate.setpoint_kw is not None or self.aggregate is None:
-            return
-        if self.gate.budget_kw is not None:
-            self.gate.give_up_setpoint()
-            if self.diagnostics.count("agent_setpoint_unseen"):
-                self.get_logger().warning(f"slot {self.timeslot}: the DSO's budget came but not the setpoint it "
-                                          f"projected, within {waited_s:g} s: the budget stands in for "
-                                          "it (no violation reported); further ones only counted")
-            self.allocate()
+        if self.gate.setpoint_seen or self.gate.budget is not None or not self._collection_done():
             return
         agg = self.aggregate
         hold_kw = float(np.clip(self.held_setpoint_kw, agg.feasible_low_kw, agg.feasible_high_kw))
@@ -320,21 +329,20 @@ class PosAllocatorNode(Node):
         msg.power_kw = hold_kw
         msg.action = physics.power_to_action(hold_kw, agg.power_min_kw, agg.power_max_kw)
         msg.policy_version = 0
-        self.gate.offer_setpoint(self.timeslot, hold_kw, held=True)
-        self.held_log[self.timeslot] = True
+        self.gate.hold()
         self.setpoint_pub.publish(msg)
-        if self.gate.ready:
-            self.allocate()
 
     def allocate(self) -> None:
         """Start the slot's split of the projected budget: PoS rounds over topics, or locally."""
         k, agg = self.timeslot, self.aggregate
-        setpoint_kw, budget_kw, violation = self.gate.take()
-        context = slot_context(self.day, self.eva_id, k, budget_kw, self.ledger)
+        budget = self.gate.take()
+        self.agent_timer.cancel()  # the DSO projected the slot: a hold would come too late
+        context = slot_context(self.day, self.eva_id, k, budget.budget_kw, self.ledger)
         self.pending_close = (agg.power_min_kw, agg.power_max_kw, agg.feasible_low_kw, agg.feasible_high_kw,
-                              setpoint_kw, violation, agg.n_plugged, agg.n_unavailable)
-        self.setpoint_log[k], self.budget_log[k] = setpoint_kw, budget_kw
-        self.held_setpoint_kw = budget_kw
+                              budget.setpoint_kw, budget.violation, agg.n_plugged, agg.n_unavailable)
+        self.setpoint_log[k], self.budget_log[k] = budget.setpoint_kw, budget.budget_kw
+        self.violation_log[k], self.held_log[k] = budget.violation, budget.sender == self.name
+        self.held_setpoint_kw = budget.budget_kw
         self.consensus = SlotConsensus(context)
         # A round needs a validator besides the proposer; with fewer than two eligible EVs there is
         # nothing to agree on and the allocator applies the rule every honest proposer proposes.
@@ -483,9 +491,9 @@ class PosAllocatorNode(Node):
                   if hasattr(self, name)]
         return (f"slot {self.timeslot}; collecting slot {self.collector.timeslot} closed {self.collector.closed} "
                 f"missing {[e for e in self.collector.missing() if e not in self.lost]}; lost {sorted(self.lost)}; "
-                f"ledger {'none' if self.ledger is None else 'in'}; opened for {self.opened_for}, "
-                f"setpoint {self.gate.setpoint_kw} (held {self.gate.held}), budget {self.gate.budget_kw}, allocating "
-                f"{self.gate.taken}; consensus {rounds}; "
+                f"ledger {'none' if self.ledger is None else 'in'}; opened {self.gate.opened}, "
+                f"setpoint seen {self.gate.setpoint_seen} (held {self.gate.held}), budget {self.gate.budget}, "
+                f"allocating {self.gate.taken}; consensus {rounds}; "
                 f"{', '.join(timers)}")
 
     def publish_diagnostics(self, timeslot: int) -> None:
@@ -501,6 +509,7 @@ class PosAllocatorNode(Node):
         Path(self.result_path).parent.mkdir(parents=True, exist_ok=True)
         np.savez(self.result_path, ev_ids=np.array(self.ev_ids), energy_kwh=self.energy_log,
                  available=self.available_log, power_kw=self.power_log, eva_power_kw=self.eva_power_log,
-                 setpoint_kw=self.setpoint_log, budget_kw=self.budget_log, lost=np.array(sorted(self.lost)),
+                 setpoint_kw=self.setpoint_log, budget_kw=self.budget_log, violation=self.violation_log,
+                 lost=np.array(sorted(self.lost)),
                  rounds=self.rounds_log, fallback=self.fallback_log, held=self.held_log,
                  counter_names=np.array(names), counter_values=np.array(values))

@@ -9,8 +9,11 @@ B. publish GridState(k, PHASE_OPEN) with the last 24 grid loads; wait (slot_time
    EVA's EvaSetpoint(k); project the proposals jointly onto the feasible set (core
    safety.project_eva_power: each EVA's interval from its ledger, and the shared transformer limit
    of eq. 6, which no single EVA can enforce) and publish GridState(k, PHASE_OPEN) again with
-   eva_power_budget_kw = the projected powers. A missing proposal is NaN: the projection replaces it
-   by the EVA's zero-power point and counts a violation.
+   eva_power_budget_kw = the projected powers and, per EVA, the setpoint it projected, whose it was
+   (the agent's or its allocator's hold, whichever came first) and the violation flag: the single
+   record each allocator reports in its EvaState(k). A missing proposal is NaN: the projection
+   replaces it by the EVA's zero-power point (reported as the setpoint, sender "") and counts a
+   violation.
 """
 
 from __future__ import annotations
@@ -173,8 +176,9 @@ class DsoGridNode(Node):
             self.diagnostics.count("missing_setpoints", len(self.proposals.missing()))
             self.timed_out_slots.append(k)
         proposed = np.full(n_eva, np.nan)
+        senders = [""] * n_eva
         for g, msg in self.proposals.received.items():
-            proposed[g] = msg.power_kw
+            proposed[g], senders[g] = msg.power_kw, msg.sender
         low, high = np.zeros(n_eva), np.zeros(n_eva)
         for g in range(n_eva):
             ledger = self.latest_ledger.get(g)
@@ -182,9 +186,13 @@ class DsoGridNode(Node):
                 aggregate = physics.eva_aggregate(self.day, ledger)
                 low[g], high[g] = aggregate.feasible_low_kw, aggregate.feasible_high_kw
         projection = physics.project_eva_power(self.day, k, proposed, low, high)
-        self.violations[:, k] = projection.raw_violation[0]
-        self.diagnostics.count("violations", int(projection.raw_violation[0].sum()))
-        self.publish_grid(k, GridState.PHASE_OPEN, projection.power_kw[0].tolist())
+        violation = projection.raw_violation[0]
+        self.violations[:, k] = violation
+        self.diagnostics.count("violations", int(violation.sum()))
+        # A missing proposal stands as the EVA's zero-power point, as core safety.project_eva_power has it.
+        projected = np.where(np.isfinite(proposed), proposed, np.clip(0.0, low, high))
+        self.publish_grid(k, GridState.PHASE_OPEN, projection.power_kw[0].tolist(), projected.tolist(), senders,
+                          violation.tolist())
         self.timeslot = k + 1
         self.phase = "collect"
         self.ledgers.open(k + 1)
@@ -224,7 +232,9 @@ class DsoGridNode(Node):
         exogenous = self.day.scenario.profiles.net_exogenous_kw()[k]
         return np.concatenate([realised[-(HISTORY_SLOTS - 1):], [exogenous]])
 
-    def publish_grid(self, k: int, phase: int, budget: list[float]) -> None:
+    def publish_grid(self, k: int, phase: int, budget: list[float], setpoint: list[float] = (),
+                     sender: list[str] = (), violation: list[bool] = ()) -> None:
+        """GridState(k); the per-EVA arrays are empty unless this is the slot's budget."""
         profiles, grid = self.day.scenario.profiles, self.day.scenario.grid
         slot = min(k, self.day.n_slots - 1)
         msg = GridState()
@@ -237,6 +247,7 @@ class DsoGridNode(Node):
         msg.load_variance_kw2 = float(objective.load_variance_kw2(self.grid_load_kw[:k])) if k else 0.0
         msg.transformer_headroom_kw = float(grid.transformer_limit_kw - profiles.net_exogenous_kw()[slot])
         msg.eva_power_budget_kw = budget
+        msg.eva_setpoint_kw, msg.eva_setpoint_sender, msg.eva_violation = list(setpoint), list(sender), list(violation)
         self.grid_pub.publish(msg)
 
     def publish_diagnostics(self, timeslot: int) -> None:

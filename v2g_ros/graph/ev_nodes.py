@@ -247,7 +247,7 @@ class EvFleetNode(Node):
     """Batched mode: all EVs of one EVA in one node and one message per slot each way."""
 
     def __init__(self, day: DayModel, eva_id: int, diagnostics: Diagnostics, **node_options):
-        super().__init__("ev_fleet", namespace=topics.eva_namespace(eva_id), **node_options)
+        super().__init__(topics.EV_FLEET_NODE, namespace=topics.eva_namespace(eva_id), **node_options)
         self.eva_id = eva_id
         self.battery = EvBatteries(day, day.ev_index_of_eva(eva_id))
         # Entries of a setpoint array are found by EV id: the fleet's ids sorted, with their rows.
@@ -277,17 +277,21 @@ class EvFleetNode(Node):
         if rejection is not None:
             self.diagnostics.count(rejection)
             return
-        ev_ids = np.asarray(msg.ev_id, dtype=np.int64)
+        # The first entry of an EV counts (a repeated id is not a second setpoint), as in the per-EV
+        # path (SharedSlotData.decode_setpoints).
+        all_ev_ids = np.asarray(msg.ev_id, dtype=np.int64)
+        first = np.sort(np.unique(all_ev_ids, return_index=True)[1])
+        ev_ids, power_kw = all_ev_ids[first], np.asarray(msg.power_kw, dtype=float)[first]
         position = np.minimum(np.searchsorted(self.sorted_ev_ids, ev_ids), self.sorted_ev_ids.size - 1)
         known = self.sorted_ev_ids[position] == ev_ids
         rows = self.sorted_rows[position]
-        rejections = validate_ev_setpoint_columns(msg.power_kw, known, self.battery.p_charge_hw_kw[rows],
+        rejections = validate_ev_setpoint_columns(power_kw, known, self.battery.p_charge_hw_kw[rows],
                                                   self.battery.p_discharge_hw_kw[rows])
         accepted = np.array([reason is None for reason in rejections], dtype=bool)
         for reason in set(rejections[~accepted]):
             self.diagnostics.count(reason, int(np.sum(rejections == reason)))
         power = np.zeros(self.battery.n_ev)  # an EV without a valid setpoint idles this slot
-        power[rows[accepted]] = np.asarray(msg.power_kw, dtype=float)[accepted]
+        power[rows[accepted]] = power_kw[accepted]
         self.battery.apply(power)
         self.diagnostics.count("setpoints_applied", int(accepted.sum()))
         self.publish_state()

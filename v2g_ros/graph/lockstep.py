@@ -13,8 +13,8 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Hashable, Iterable
+from dataclasses import dataclass
 
-from v2g_ros.core.safety import DEFAULT_TOLERANCE_KW
 from v2g_ros.graph.validation import Rejection
 
 
@@ -89,73 +89,127 @@ class Diagnostics:
         return names, [int(self.counters[name]) for name in names]
 
 
-# A setpoint further than this from its projection was changed by it: a violation (the tolerance
-# of the projection itself, core safety.project_eva_power).
-VIOLATION_TOLERANCE_KW = DEFAULT_TOLERANCE_KW
+@dataclass(frozen=True)
+class SlotBudget:
+    """One EVA's entries of the DSO's budget GridState(k): the single source of its EvaState(k)."""
+
+    budget_kw: float  # the projected power the allocator splits over its EVs
+    setpoint_kw: float  # the setpoint the DSO projected (its stand-in when none came)
+    sender: str  # whose setpoint it was: the agent, the allocator (a hold), "" (none came)
+    violation: bool  # the projection changed it (core safety.project_eva_power raw_violation)
 
 
 class SetpointGate:
-    """One EVA's slot k: pairs its setpoint (the agent's unprojected EvaSetpoint(k), or the
-    allocator's hold) with the DSO's projected budget for k, whichever reaches the allocator first.
+    """One EVA's slot k at its allocator: the DSO's opening, the agent's setpoint or the allocator's
+    hold, and the DSO's budget for k.
 
-    The two come from different writers (the agent, the DSO), and DDS orders messages per writer
-    only: the DSO can receive the agent's setpoint, project it and have its budget reach the
-    allocator before the agent's own copy does. The allocation waits until both are in (`ready`);
-    the EVA state then reports the setpoint and a violation judged on it, never the budget in its
-    place. Each slot takes one setpoint and one budget for that timeslot: other slots are stale or
-    future, second copies duplicates.
+    The budget alone starts the allocation and carries what the EVA state reports (SlotBudget: the
+    setpoint the DSO projected, whose it was, the DSO's violation flag), so the arrival order of the
+    agent's setpoint and the budget (two writers, which DDS does not order) changes nothing. The
+    agent's setpoint only tells the allocator its agent is alive: no hold is needed for the slot.
+
+    Timeslots are classified as SlotCollector does: a second copy of an accepted message is a
+    duplicate however late it comes, a later slot is future. An agent setpoint is accepted once per
+    slot while the slot has neither a hold nor a budget, or whenever the slot's budget says the DSO
+    projected the agent's setpoint (this copy was merely slower to reach the allocator); otherwise
+    it is stale (its slot ran on a hold or without it).
     """
 
-    def __init__(self):
+    def __init__(self, agent_name: str):
+        self.agent_name = agent_name
         self.timeslot: int | None = None
-        self.setpoint_kw: float | None = None
-        self.held = False  # the setpoint is the allocator's hold (its agent was silent)
-        self.budget_kw: float | None = None
-        self.unseen = False  # the setpoint never came (given up on): the budget stands in for it
+        self.opened = False  # the DSO's GridState(k, OPEN) without a budget came
+        self.held = False  # the allocator published a hold for the slot
+        self.budget: SlotBudget | None = None
         self.taken = False
+        self._setpoint_slots: set[int] = set()  # slots whose agent setpoint was accepted
+        self._budget_slots: set[int] = set()
+        self._projected_agent_slots: set[int] = set()  # slots whose budget projected the agent's setpoint
 
     def open(self, timeslot: int) -> None:
         if self.timeslot is not None and timeslot <= self.timeslot:
             raise ValueError(f"slot {timeslot} opened after slot {self.timeslot}: timeslots only increase")
-        self.timeslot, self.setpoint_kw, self.held, self.budget_kw = timeslot, None, False, None
-        self.unseen = self.taken = False
+        self.timeslot, self.opened, self.held, self.budget, self.taken = timeslot, False, False, None, False
 
-    def _check(self, timeslot: int, known: float | None) -> Rejection | None:
-        if self.timeslot is None or timeslot > self.timeslot:
+    def _future(self, timeslot: int) -> bool:
+        return self.timeslot is None or timeslot > self.timeslot
+
+    def offer_open(self, timeslot: int) -> bool:
+        """The DSO opened `timeslot`: True the first time for the current slot (start the agent's wait)."""
+        if timeslot != self.timeslot or self.opened:
+            return False
+        self.opened = True
+        return True
+
+    def offer_setpoint(self, timeslot: int) -> Rejection | None:
+        """Accept (None) or reject the agent's EvaSetpoint(timeslot); a rejection changes nothing."""
+        if self._future(timeslot):
             return Rejection.FUTURE
+        if timeslot in self._setpoint_slots:
+            return Rejection.DUPLICATE
+        current_and_waited_for = timeslot == self.timeslot and not self.held and self.budget is None
+        if not (current_and_waited_for or timeslot in self._projected_agent_slots):
+            return Rejection.STALE
+        self._setpoint_slots.add(timeslot)
+        return None
+
+    @property
+    def setpoint_seen(self) -> bool:
+        """The current slot has its agent's setpoint or a hold: no (further) hold is needed."""
+        return self.held or self.timeslot in self._setpoint_slots
+
+    def hold(self) -> None:
+        """The allocator published a hold for the current slot (its agent was silent)."""
+        if self.setpoint_seen or self.budget is not None:
+            raise ValueError(f"slot {self.timeslot}: a hold only while neither a setpoint nor the budget is in")
+        self.held = True
+
+    def offer_budget(self, timeslot: int, budget: SlotBudget) -> Rejection | None:
+        """Accept (None) or reject the DSO's budget for `timeslot`; a rejection changes nothing."""
+        if self._future(timeslot):
+            return Rejection.FUTURE
+        if timeslot in self._budget_slots:
+            return Rejection.DUPLICATE
         if timeslot < self.timeslot:
             return Rejection.STALE
-        return None if known is None else Rejection.DUPLICATE
-
-    def offer_setpoint(self, timeslot: int, power_kw: float, held: bool = False) -> Rejection | None:
-        """Accept (None) or reject the slot's setpoint; a rejection changes nothing."""
-        if self.unseen and timeslot == self.timeslot:
-            return Rejection.STALE  # given up on: the slot's allocation started without it
-        rejection = self._check(timeslot, self.setpoint_kw)
-        if rejection is None:
-            self.setpoint_kw, self.held = float(power_kw), held
-        return rejection
-
-    def offer_budget(self, timeslot: int, budget_kw: float) -> Rejection | None:
-        rejection = self._check(timeslot, self.budget_kw)
-        if rejection is None:
-            self.budget_kw = float(budget_kw)
-        return rejection
-
-    def give_up_setpoint(self) -> None:
-        """The budget is in but the setpoint the DSO projected never reached this node (its agent
-        died after sending it): the budget stands in for it, flagged `unseen`."""
-        if self.budget_kw is None or self.setpoint_kw is not None:
-            raise ValueError("give_up_setpoint: only when the budget is in and the setpoint is not")
-        self.setpoint_kw, self.unseen = self.budget_kw, True
+        self.budget = budget
+        self._budget_slots.add(timeslot)
+        if budget.sender == self.agent_name:
+            self._projected_agent_slots.add(timeslot)
+        return None
 
     @property
     def ready(self) -> bool:
-        return not self.taken and self.setpoint_kw is not None and self.budget_kw is not None
+        return not self.taken and self.budget is not None
 
-    def take(self) -> tuple[float, float, bool]:
-        """(setpoint_kw, budget_kw, violation) once ready; the slot's allocation starts."""
+    def take(self) -> SlotBudget:
+        """The slot's budget, once: the slot's allocation starts."""
         if not self.ready:
-            raise ValueError(f"slot {self.timeslot}: setpoint {self.setpoint_kw}, budget {self.budget_kw}: not ready")
+            raise ValueError(f"slot {self.timeslot}: budget {self.budget}, taken {self.taken}: not ready")
         self.taken = True
-        return self.setpoint_kw, self.budget_kw, abs(self.setpoint_kw - self.budget_kw) > VIOLATION_TOLERANCE_KW
+        return self.budget
+
+
+def check_timeout_nesting(slot_timeout_s: float, ev_timeout_s: float, agent_timeout_s: float,
+                          pos_round_timeout_s: float, max_rounds: int, rounds_over_topics: bool) -> None:
+    """Raise ValueError unless a healthy allocator's waits end within the DSO's phase waits, so the
+    DSO never opens or budgets a slot its allocators have not reached (docs/graph.md, "Lockstep").
+
+    The DSO's collect phase of slot k+1 starts with the budget of k: the allocator's PoS rounds of k
+    (at most max_rounds rounds of pos_round_timeout_s, none with the rule allocation) and its wait
+    for the EV states of k+1 (ev_timeout_s) must fit in slot_timeout_s. Its propose phase starts
+    with the opening of k: the allocator's hold after agent_timeout_s must fit. The agent's wait does
+    not add to the rounds: the budget alone starts the allocation (lockstep.SetpointGate).
+    """
+    rounds_s = max_rounds * pos_round_timeout_s if rounds_over_topics else 0.0
+    collect_s = ev_timeout_s + rounds_s
+    rounds = (f" + pos.max_rounds x pos_round_timeout_s = {max_rounds} x {pos_round_timeout_s:g} s"
+              if rounds_over_topics else "")
+    if not slot_timeout_s > collect_s:
+        raise ValueError(f"slot_timeout_s = {slot_timeout_s:g} s must exceed ev_timeout_s = {ev_timeout_s:g} s"
+                         f"{rounds} (= {collect_s:g} s): the DSO would close slots before a healthy allocator "
+                         "has collected them; raise slot_timeout_s or lower the others (config/nodes_default.yaml)")
+    if not slot_timeout_s > agent_timeout_s:
+        raise ValueError(f"slot_timeout_s = {slot_timeout_s:g} s must exceed agent_timeout_s = {agent_timeout_s:g} s: "
+                         "the DSO would project a slot before the allocator holds for a silent agent; raise "
+                         "slot_timeout_s or lower agent_timeout_s (config/nodes_default.yaml)")

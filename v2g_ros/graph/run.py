@@ -25,6 +25,17 @@ COMMON_PARAMETERS = (
     NodeParameter("day_file", "", "the day as .npz (physics.save_day, written by v2g bringup); empty: build it "
                                   "from config and seed"),
 )
+# The waits that must nest (lockstep.check_timeout_nesting): the DSO and every allocator declare all
+# of them and check them at start-up, each with the values it is given (one `/**` params file gives
+# every node the same).
+TIMEOUT_PARAMETERS = (
+    NodeParameter("slot_timeout_s", 40.0, "the DSO's longest wait for the EVAs' reports of one slot phase, s"),
+    NodeParameter("ev_timeout_s", 5.0, "wait for a slot's EV states before marking the silent ones unavailable, s"),
+    NodeParameter("agent_timeout_s", 10.0, "wait for the agent's setpoint before holding the last one, s"),
+    NodeParameter("pos_round_timeout_s", 5.0, "wait for a round's proposal and votes, s"),
+    NodeParameter("consensus", "topics", "PoS rounds with the EV nodes over topics, or local (rule allocation)"),
+    NodeParameter("batched", False, "talk to the EVs through EvStateArray / EvSetpointArray"),
+)
 # When set, every node process profiles its spinning (cProfile) into <dir>/<first node name>.prof:
 # how bench/bench_graph.py --profile finds where a slot's time goes (no py-spy on this machine).
 PROFILE_DIR_ENV = "V2G_GRAPH_PROFILE_DIR"
@@ -177,11 +188,19 @@ def _thread_cpu_report() -> str:
     return "\n".join(lines) + "\n"
 
 
+def check_timeouts(day, values: dict[str, Any]) -> None:
+    """The timeout nesting of the values a node was given (ValueError naming the parameters)."""
+    from v2g_ros.graph.lockstep import check_timeout_nesting
+
+    check_timeout_nesting(float(values["slot_timeout_s"]), float(values["ev_timeout_s"]),
+                          float(values["agent_timeout_s"]), float(values["pos_round_timeout_s"]),
+                          day.pos_params.max_rounds, values["consensus"] == "topics" and not values["batched"])
+
+
 def dso_grid_main(argv=None) -> int:
     from v2g_ros.graph.dso_node import DsoGridNode
 
-    parameters = (
-        NodeParameter("slot_timeout_s", 40.0, "longest wait for the EVAs' reports of one slot phase, s"),
+    parameters = TIMEOUT_PARAMETERS + (
         NodeParameter("startup_timeout_s", 120.0, "longest wait for the first reports (process start), s"),
         NodeParameter("result_path", "", "write the day's indices as JSON here (empty: do not)"),
         NodeParameter("day", 0, "index of the simulated day, carried in the messages"),
@@ -189,6 +208,7 @@ def dso_grid_main(argv=None) -> int:
     )
 
     def make(day, v, options):
+        check_timeouts(day, v)
         return [DsoGridNode(day, float(v["slot_timeout_s"]), float(v["startup_timeout_s"]), v["result_path"],
                             int(v["day"]), float(v["slot_period_s"]), **options)]
 
@@ -216,18 +236,14 @@ def eva_agent_main(argv=None) -> int:
 def pos_allocator_main(argv=None) -> int:
     from v2g_ros.graph.allocator_node import PosAllocatorNode
 
-    parameters = (
+    parameters = TIMEOUT_PARAMETERS + (
         NodeParameter("eva_id", 0, "index of the EVA"),
-        NodeParameter("batched", False, "talk to the EVs through EvStateArray / EvSetpointArray"),
-        NodeParameter("ev_timeout_s", 5.0, "wait for the EV states of a slot before marking the silent ones unavailable, s"),
-        NodeParameter("agent_timeout_s", 10.0, "wait for the agent's setpoint before holding the last one, s"),
-        NodeParameter("consensus", "topics", "PoS rounds with the EV nodes over topics, or local (rule allocation)"),
-        NodeParameter("pos_round_timeout_s", 5.0, "wait for a round's proposal and votes, s"),
         NodeParameter("startup_timeout_s", 120.0, "slot 0's waits for the EVs and the agent (process start), s"),
         NodeParameter("result_path", "", "write the EVA's day (per-EV energies and powers) as .npz here"),
     )
 
     def make(day, v, options):
+        check_timeouts(day, v)
         return [PosAllocatorNode(day, int(v["eva_id"]), bool(v["batched"]), float(v["ev_timeout_s"]),
                                  float(v["agent_timeout_s"]), v["result_path"], v["consensus"],
                                  float(v["pos_round_timeout_s"]), float(v["startup_timeout_s"]), **options)]

@@ -77,9 +77,17 @@ def allocator_name(eva_id: int) -> str:
     return f"{eva_namespace(eva_id)}/pos_allocator"
 
 
+EV_FLEET_NODE = "ev_fleet"
+
+
+def ev_fleet_name(eva_id: int) -> str:
+    """Fully qualified name of EVA eva_id's batched EV node (the only sender of its EvStateArray)."""
+    return f"{eva_namespace(eva_id)}/{EV_FLEET_NODE}"
+
+
 def ev_sender_names(eva_id: int, ev_id: int) -> tuple[str, str]:
     """Who may report EV ev_id's state: its per-EV node or its EVA's batched fleet node."""
-    return f"{eva_namespace(eva_id)}/{ev_node_name(ev_id)}", f"{eva_namespace(eva_id)}/ev_fleet"
+    return f"{eva_namespace(eva_id)}/{ev_node_name(ev_id)}", ev_fleet_name(eva_id)
 
 
 def eva_namespace(eva_id: int) -> str:

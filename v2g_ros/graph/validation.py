@@ -150,6 +150,29 @@ def validate_grid_state(msg) -> Rejection | None:
     return None
 
 
+GRID_BUDGET_ARRAYS = ("eva_power_budget_kw", "eva_setpoint_kw", "eva_setpoint_sender", "eva_violation")
+
+
+def validate_grid_budget(msg, n_eva: int, eva_id: int, setpoint_senders: Iterable[str],
+                         fleet_power_low_kw: float, fleet_power_high_kw: float) -> Rejection | None:
+    """The per-EVA arrays of a GridState OPEN reaching EVA `eva_id`'s allocator: all empty (the
+    opening) or all n_eva long (the budget), with finite powers; its own entries' powers within its
+    fleet's charger totals and the setpoint's sender one of `setpoint_senders` ("" when none came)."""
+    lengths = {len(getattr(msg, name)) for name in GRID_BUDGET_ARRAYS}
+    if lengths == {0}:
+        return None
+    if lengths != {n_eva}:
+        return Rejection.OUT_OF_RANGE
+    if not _all_finite(msg, ("eva_power_budget_kw", "eva_setpoint_kw")):
+        return Rejection.NON_FINITE
+    if msg.eva_setpoint_sender[eva_id] not in setpoint_senders:
+        return Rejection.UNKNOWN_SENDER
+    if not all(_within(value, fleet_power_low_kw, fleet_power_high_kw, ABS_TOL_KW)
+               for value in (msg.eva_power_budget_kw[eva_id], msg.eva_setpoint_kw[eva_id])):
+        return Rejection.OUT_OF_RANGE
+    return None
+
+
 def _first_rejection(checks: list[tuple[Rejection, np.ndarray]], n: int) -> np.ndarray:
     """Per entry the first Rejection whose mask is set (checks in precedence order), else None."""
     out = np.full(n, None, dtype=object)
