@@ -123,13 +123,13 @@ def run_case(name: str, phases: bool = False) -> dict:
         dso = processes[0].process
         while dso.poll() is None and time.monotonic() - started < args.day_timeout_s:
             probe.spin_once(0.2)
-            pids = [p.process.pid for p in processes]
-            peak_rss_kb = max(peak_rss_kb, sum(_memory_kb(pid, "status", "VmRSS:") for pid in pids))
+            rss_kb = {p.name: _memory_kb(p.process.pid, "status", "VmRSS:") for p in processes}
+            peak_rss_kb = max(peak_rss_kb, sum(rss_kb.values()))
             # PSS shares each shared page (libraries) among its users: the graph's real footprint.
-            peak_pss_kb = max(peak_pss_kb, sum(_memory_kb(pid, "smaps_rollup", "Pss:") for pid in pids))
+            peak_pss_kb = max(peak_pss_kb, sum(_memory_kb(p.process.pid, "smaps_rollup", "Pss:") for p in processes))
             for p in processes:  # the last figures before a process exits: where CPU and memory went
                 cpu_s[p.name] = max(cpu_s.get(p.name, 0.0), _cpu_s(p.process.pid))
-                rss_mb[p.name] = max(rss_mb.get(p.name, 0.0), _memory_kb(p.process.pid, "status", "VmRSS:") / 1024.0)
+                rss_mb[p.name] = max(rss_mb.get(p.name, 0.0), rss_kb[p.name] / 1024.0)
             if probe.open_slot >= 0:  # CPU when each slot is first seen open (after start-up's work)
                 cpu_at_open_s.setdefault(probe.open_slot, sum(cpu_s.values()))
             failed = [p.name for p in processes if p.process.poll() not in (None, 0)]

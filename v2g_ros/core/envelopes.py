@@ -40,12 +40,10 @@ def ev_power_bounds_kw(
     EVs not plugged in get [0, 0]. Where the envelope cannot be met even at the power limits the
     interval collapses to the limit closest to it (low == high), so callers always get low <= high.
     """
-    low = np.maximum(_power_for_energy_change(e_min_next_kwh - energy_kwh, eta_charge, eta_discharge, dt_h), -p_discharge_max_kw)
-    high = np.minimum(_power_for_energy_change(e_max_next_kwh - energy_kwh, eta_charge, eta_discharge, dt_h), p_charge_max_kw)
-    low = np.minimum(low, p_charge_max_kw)
-    high = np.maximum(high, low)
-    low = np.where(plugged, low, 0.0)
-    high = np.where(plugged, high, 0.0)
+    envelope_next_kwh = np.stack(np.broadcast_arrays(np.asarray(e_min_next_kwh, dtype=float),
+                                                     np.asarray(e_max_next_kwh, dtype=float)))
+    low, high, _, _ = ev_power_intervals_kw(energy_kwh, envelope_next_kwh, p_charge_max_kw, p_discharge_max_kw,
+                                            plugged, eta_charge, eta_discharge, dt_h)
     return low, high
 
 
@@ -60,7 +58,8 @@ def ev_power_intervals_kw(
     dt_h: float,
 ) -> np.ndarray:
     """(4, ..., N): ev_power_bounds_kw's [low, high] with the given power limits and, rows 2-3, with
-    infinite ones (the power of the full envelope headroom), bit for bit as two calls would give;
+    infinite ones (the power of the full envelope headroom), bit for bit as two calls would give (the
+    single implementation of the per-EV bounds: ev_power_bounds_kw returns rows 0-1);
     envelope_next_kwh is (2, ..., N) = (e_min_next, e_max_next). One pass shares the energy-to-power
     conversion: the PoS allocator and the env need both intervals every slot."""
     envelope_next_kwh, energy_kwh = np.asarray(envelope_next_kwh, dtype=float), np.asarray(energy_kwh, dtype=float)
@@ -74,7 +73,7 @@ def ev_power_intervals_kw(
         shape = np.broadcast_shapes(shape, np.shape(p_charge_max_kw), np.shape(p_discharge_max_kw))
         to_min, to_max = np.broadcast_to(to_min, shape), np.broadcast_to(to_max, shape)
     intervals = np.empty((4,) + shape)
-    low, high, envelope_low, envelope_high = intervals
+    low, high, envelope_low, envelope_high = (intervals[row, ...] for row in range(4))  # views, also when 0-d
     np.maximum(to_min, np.negative(p_discharge_max_kw), out=low)
     np.minimum(low, p_charge_max_kw, out=low)
     np.minimum(to_max, p_charge_max_kw, out=high)

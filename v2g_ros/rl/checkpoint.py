@@ -65,12 +65,6 @@ def _normalizer_tensors(normalizer: RunningNormalizer) -> dict[str, Any]:
             "count": state["count"], "clip": state["clip"]}
 
 
-def _normalizer_from_arrays(state: dict[str, Any]) -> RunningNormalizer:
-    """The normaliser of a checkpoint's obs_normalizer entry (numpy arrays or torch tensors)."""
-    return RunningNormalizer.from_state_dict({"mean": np.asarray(state["mean"]), "var": np.asarray(state["var"]),
-                                              "count": state["count"], "clip": state["clip"]})
-
-
 def save_policy_checkpoint(path: str | Path, algo: str, n_agents: int, obs_dim: int, config: dict[str, Any],
                            policies: list[dict[str, torch.Tensor]], obs_normalizer: RunningNormalizer,
                            metadata: dict[str, Any] | None = None) -> Path:
@@ -281,7 +275,7 @@ class LoadedPolicy:
         self.obs_dim: int = data["obs_dim"]
         self.config: dict[str, Any] = data["config"]
         self.metadata: dict[str, Any] = data.get("metadata", {})
-        self.normalizer = _normalizer_from_arrays(data["obs_normalizer"])
+        self.normalizer = RunningNormalizer.from_state_dict(data["obs_normalizer"])  # arrays or tensors
         self.policies = [NumpyMLPPolicy.from_state_dict(state) for state in data["policies"]]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:

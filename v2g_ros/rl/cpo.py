@@ -112,30 +112,19 @@ def conjugate_gradient(
         norm = float(residual_sq.clamp(min=0.0).max().sqrt())
         return CGResult(solution, iterations, norm, finite and bool(torch.isfinite(x).all()) and math.isfinite(norm))
 
-    all_active = bool(active.all())
-    while iterations < n_iterations and (all_active or bool(active.any())):
+    while iterations < n_iterations and bool(active.any()):
         h_direction = product(direction)
         curvature = (direction * h_direction).sum(0)
         if bool((active & ~(torch.isfinite(curvature) & (curvature > 0.0))).any()):
             return result(finite=False)
-        if all_active:  # the masked update below with every mask true, in fewer operations
-            alpha = residual_sq / curvature
-            x = x + alpha * direction
-            residual = residual - alpha * h_direction
-            new_residual_sq = (residual * residual).sum(0)
-            direction = residual + (new_residual_sq / residual_sq) * direction
-            residual_sq = new_residual_sq
-            active = residual_sq >= residual_tol
-        else:
-            alpha = torch.where(active, residual_sq / torch.where(active, curvature, 1.0), 0.0)
-            x = x + alpha * direction
-            residual = residual - alpha * h_direction
-            new_residual_sq = (residual * residual).sum(0)
-            beta = torch.where(active, new_residual_sq / torch.where(active, residual_sq, 1.0), 0.0)
-            direction = torch.where(active, residual + beta * direction, direction)
-            residual_sq = torch.where(active, new_residual_sq, residual_sq)
-            active = active & (residual_sq >= residual_tol)
-        all_active = bool(active.all())
+        alpha = torch.where(active, residual_sq / torch.where(active, curvature, 1.0), 0.0)
+        x = x + alpha * direction
+        residual = residual - alpha * h_direction
+        new_residual_sq = (residual * residual).sum(0)
+        beta = torch.where(active, new_residual_sq / torch.where(active, residual_sq, 1.0), 0.0)
+        direction = torch.where(active, residual + beta * direction, direction)
+        residual_sq = torch.where(active, new_residual_sq, residual_sq)
+        active = active & (residual_sq >= residual_tol)
         iterations += 1
     return result(finite=True)
 

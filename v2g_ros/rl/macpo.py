@@ -138,8 +138,7 @@ class MACPO(nn.Module):
         returns = returns.reshape(n_samples, self.n_agents)
         return_scale = np.ones(self.n_agents)  # return units per critic output unit, for the logged loss
         if cfg.value_normalization:
-            returns = self._merge_and_normalize_returns(returns)
-            statistics = self._return_statistics()
+            returns, statistics = self._merge_and_normalize_returns(returns)
             return_scale = np.sqrt(statistics.var + statistics.eps)  # denormalize's factor
         with self.critic_executor() as critic_worker:
             critic_job = critic_worker.submit(
@@ -232,14 +231,15 @@ class MACPO(nn.Module):
                                  clip=math.inf)
 
     @torch.no_grad()
-    def _merge_and_normalize_returns(self, returns: np.ndarray) -> np.ndarray:
-        """Add the batch's reward returns (n_samples, N) to the running statistics; return them normalised."""
+    def _merge_and_normalize_returns(self, returns: np.ndarray) -> tuple[np.ndarray, RunningNormalizer]:
+        """Add the batch's reward returns (n_samples, N) to the running statistics; return them normalised
+        and the updated statistics."""
         statistics = self._return_statistics()
         statistics.update(returns)
         self.return_mean.copy_(torch.as_tensor(statistics.mean))
         self.return_var.copy_(torch.as_tensor(statistics.var))
         self.return_count.fill_(statistics.count)
-        return statistics.normalize(returns)
+        return statistics.normalize(returns), statistics
 
     def _acceptable(self, case: CPOCase, constraint_value: float, kl: float, reward_gain: float,
                     cost_change: float) -> bool:
