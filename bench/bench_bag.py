@@ -79,10 +79,10 @@ def publish(mode: str) -> None:
             grid.publish(msgs.GridState(timeslot=k))
             for i, (eva_setpoint, states, setpoints, eva_state) in enumerate(per_eva):
                 eva_setpoint.publish(msgs.EvaSetpoint(timeslot=k, eva_id=i))
-                states.publish(msgs.EvStateArray(timeslot=k, eva_id=i, states=[
-                    msgs.EvState(ev_id=n, timeslot=k, soc=0.5) for n in range(EVS_PER_EVA)]))
-                setpoints.publish(msgs.EvSetpointArray(timeslot=k, eva_id=i, setpoints=[
-                    msgs.EvSetpoint(ev_id=n, timeslot=k) for n in range(EVS_PER_EVA)]))
+                states.publish(msgs.EvStateArray(timeslot=k, eva_id=i, ev_id=list(range(EVS_PER_EVA)),
+                                                 soc=[0.5] * EVS_PER_EVA))
+                setpoints.publish(msgs.EvSetpointArray(timeslot=k, eva_id=i, ev_id=list(range(EVS_PER_EVA)),
+                                                       power_kw=[0.0] * EVS_PER_EVA))
                 eva_state.publish(msgs.EvaState(timeslot=k, eva_id=i))
             count += 1 + 4 * N_EVA
             time.sleep(max(0.0, start + (k + 1) * SLOT_PERIOD_S - time.monotonic()))

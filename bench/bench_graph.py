@@ -35,6 +35,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from v2g_ros.commands import bringup  # noqa: E402
+from v2g_ros.graph.run import cpu_seconds  # noqa: E402
 
 CASES = {  # name: (EVs per EVA, batched, extra node parameters)
     "509": ((128, 127, 127, 127), False, {}),
@@ -60,10 +61,9 @@ def _memory_kb(pid: int, file: str, key: str) -> int:
 def _cpu_s(pid: int) -> float:
     """User + system CPU seconds of a process so far (/proc/<pid>/stat); 0 once gone."""
     try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return cpu_seconds(Path(f"/proc/{pid}/stat"))
     except (FileNotFoundError, ProcessLookupError):
         return 0.0
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _config(directory: Path, eva_sizes: tuple[int, ...]) -> Path:

@@ -41,6 +41,7 @@ class Projection:
     """Result for B days x G EVAs of one slot."""
 
     power_kw: np.ndarray  # (B, G) projected EVA powers
+    judged_kw: np.ndarray  # (B, G) the proposals as judged: a non-finite one stands as the zero-power point
     cost: np.ndarray  # (B, G) float, 1.0 where the proposal violated a constraint
     raw_violation: np.ndarray  # (B, G) bool, the same as cost
     outside_eva_interval: np.ndarray  # (B, G) bool: non-finite or outside [low_g, high_g] (eqs. 5, 7, envelopes)
@@ -92,6 +93,7 @@ def project_eva_power(
     violation = outside | cut
     return Projection(
         power_kw=power,
+        judged_kw=candidate,
         cost=violation.astype(float),
         raw_violation=violation,
         outside_eva_interval=outside,

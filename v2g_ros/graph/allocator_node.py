@@ -30,7 +30,7 @@ from v2g_ros.core.pos.consensus import NO_DIGEST, Commit, SlotConsensus, Vote, V
 from v2g_ros.graph import physics, topics
 from v2g_ros.graph.pos_participant import slot_context
 from v2g_ros.graph.lockstep import Diagnostics, SetpointGate, SlotBudget, SlotCollector
-from v2g_ros.graph.messages import (LEDGER_FIELDS, diagnostics_message, ev_state_array, ledger_arrays,
+from v2g_ros.graph.messages import (LEDGER_FIELDS, diagnostics_message, ev_state_array, find_sorted_ids, ledger_arrays,
                                     ledger_of_rows, now_ns, typed_array)
 from v2g_ros.graph.validation import (EvLimits, Rejection, validate_ev_state, validate_ev_state_columns,
                                       validate_eva_setpoint, validate_grid_budget)
@@ -155,8 +155,7 @@ class PosAllocatorNode(Node):
             return
         columns = ledger_arrays(msg)
         ev_ids = columns["ev_id"]
-        position = np.minimum(np.searchsorted(self.sorted_ev_ids, ev_ids), self.sorted_ev_ids.size - 1)
-        known = self.sorted_ev_ids[position] == ev_ids
+        position, known = find_sorted_ids(self.sorted_ev_ids, ev_ids)
         rejections = validate_ev_state_columns(columns, known, self.sorted_capacity_kwh[position],
                                                self.sorted_p_charge_kw[position], self.sorted_p_discharge_kw[position])
         rows = zip(*(columns[name].tolist() for name in LEDGER_FIELDS))

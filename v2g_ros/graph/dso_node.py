@@ -189,10 +189,9 @@ class DsoGridNode(Node):
         violation = projection.raw_violation[0]
         self.violations[:, k] = violation
         self.diagnostics.count("violations", int(violation.sum()))
-        # A missing proposal stands as the EVA's zero-power point, as core safety.project_eva_power has it.
-        projected = np.where(np.isfinite(proposed), proposed, np.clip(0.0, low, high))
-        self.publish_grid(k, GridState.PHASE_OPEN, projection.power_kw[0].tolist(), projected.tolist(), senders,
-                          violation.tolist())
+        # A missing proposal stands as the EVA's zero-power point (core safety.project_eva_power).
+        self.publish_grid(k, GridState.PHASE_OPEN, projection.power_kw[0].tolist(),
+                          projection.judged_kw[0].tolist(), senders, violation.tolist())
         self.timeslot = k + 1
         self.phase = "collect"
         self.ledgers.open(k + 1)

@@ -24,7 +24,8 @@ from v2g_interfaces.msg import (EvSetpointArray, EvState, EvStateArray, GridStat
 from v2g_ros.graph import topics
 from v2g_ros.graph.ev_logic import EvBatteries
 from v2g_ros.graph.lockstep import Diagnostics
-from v2g_ros.graph.messages import diagnostics_message, ev_state_array, ev_state_messages, ledger_arrays, now_ns
+from v2g_ros.graph.messages import (diagnostics_message, ev_state_array, ev_state_messages, find_sorted_ids,
+                                    ledger_arrays, now_ns)
 from v2g_ros.graph.pos_participant import Call, PosParticipant, SlotContextCache, VoteOut
 from v2g_ros.graph.physics import DayModel
 from v2g_ros.graph.validation import EvLimits, Rejection, validate_ev_setpoint, validate_ev_setpoint_columns
@@ -282,8 +283,7 @@ class EvFleetNode(Node):
         all_ev_ids = np.asarray(msg.ev_id, dtype=np.int64)
         first = np.sort(np.unique(all_ev_ids, return_index=True)[1])
         ev_ids, power_kw = all_ev_ids[first], np.asarray(msg.power_kw, dtype=float)[first]
-        position = np.minimum(np.searchsorted(self.sorted_ev_ids, ev_ids), self.sorted_ev_ids.size - 1)
-        known = self.sorted_ev_ids[position] == ev_ids
+        position, known = find_sorted_ids(self.sorted_ev_ids, ev_ids)
         rows = self.sorted_rows[position]
         rejections = validate_ev_setpoint_columns(power_kw, known, self.battery.p_charge_hw_kw[rows],
                                                   self.battery.p_discharge_hw_kw[rows])

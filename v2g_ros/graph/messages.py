@@ -64,6 +64,13 @@ def typed_array(code: str, values) -> array.array:
     return out
 
 
+def find_sorted_ids(sorted_ids: np.ndarray, ev_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(position, known): where each of ev_ids sits in the ascending sorted_ids (a valid index even
+    for an unknown id) and whether it is there."""
+    position = np.minimum(np.searchsorted(sorted_ids, ev_ids), sorted_ids.size - 1)
+    return position, sorted_ids[position] == ev_ids
+
+
 def ledger_of_rows(rows) -> dict[str, np.ndarray]:
     """Column arrays of per-EV rows of LEDGER_FIELDS values (in the given order)."""
     columns = list(zip(*rows)) or [()] * len(LEDGER_FIELDS)

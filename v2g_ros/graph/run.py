@@ -175,16 +175,21 @@ def _main(argv, description: str, prog: str, parameters: Sequence[NodeParameter]
         profiler.dump_stats(stats_path)
 
 
+def cpu_seconds(stat_path: Path) -> float:
+    """User + system CPU seconds of a process or thread from its /proc/.../stat file (OSError if gone)."""
+    fields = stat_path.read_text().rsplit(")", 1)[1].split()  # the name in parentheses may hold spaces
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _thread_cpu_report() -> str:
     """One line per thread of this process: name and user + system CPU seconds (/proc)."""
     lines = []
     for task in sorted(Path("/proc/self/task").iterdir()):
         try:
             name = (task / "comm").read_text().strip()
-            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            lines.append(f"{name} {cpu_seconds(task / 'stat'):.2f}")
         except OSError:
             continue
-        lines.append(f"{name} {(int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK'):.2f}")
     return "\n".join(lines) + "\n"
 
 

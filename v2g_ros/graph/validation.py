@@ -97,7 +97,7 @@ def validate_ev_state(msg, eva_id: int, fleet: Mapping[int, EvLimits]) -> Reject
 
 
 def validate_ev_setpoint(msg, ev_id: int, eva_id: int, limits: EvLimits) -> Rejection | None:
-    """A setpoint (an EvSetpoint, or one EV's entry of an EvSetpointArray) reaching EV `ev_id`:
+    """A setpoint (one EV's entry of an EvSetpointArray) reaching EV `ev_id`:
     out-of-range means beyond the charger, not the SOP."""
     if msg.eva_id != eva_id:
         return Rejection.WRONG_EVA
