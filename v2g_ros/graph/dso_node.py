@@ -71,6 +71,7 @@ class DsoGridNode(Node):
         lock = topics.LOCKSTEP_QOS
         self.grid_pub = self.create_publisher(GridState, topics.GRID_STATE, lock)
         self.indices_pub = self.create_publisher(DsoIndices, topics.DSO_INDICES, lock)
+        self.day_end_publishers = (self.indices_pub,)  # graph.run keeps spinning until these are acknowledged
         self.diag_pub = self.create_publisher(NodeDiagnostics, topics.DIAGNOSTICS, topics.ROUND_QOS)
         reader = topics.LOCKSTEP_READER_QOS
         for g in range(n_eva):

@@ -39,8 +39,10 @@ TIMEOUT_PARAMETERS = (
 # When set, every node process profiles its spinning (cProfile) into <dir>/<first node name>.prof:
 # how bench/bench_graph.py --profile finds where a slot's time goes (no py-spy on this machine).
 PROFILE_DIR_ENV = "V2G_GRAPH_PROFILE_DIR"
-# Seconds the DSO keeps spinning after the day so its last messages reach every subscriber.
+# Seconds a process keeps spinning after the day so its last messages reach every subscriber: at
+# least the first, longer (up to the second) while a node's day-end messages are unacknowledged.
 FLUSH_AFTER_DAY_S = 1.0
+FLUSH_MAX_AFTER_DAY_S = 10.0
 DONE_CHECK_S = 0.05
 
 
@@ -74,6 +76,16 @@ def _dump_node_states(nodes: list) -> None:
             print(f"state {node.get_fully_qualified_name()}: {describe()}", flush=True)
 
 
+def _day_end_delivered(nodes: list) -> bool:
+    """Whether every matched subscriber acknowledged the messages of the publishers a node lists in
+    day_end_publishers (the DSO's indices: a recorder or user that is slow to take them still gets
+    them before the DSO's writer goes away)."""
+    from rclpy.duration import Duration
+
+    return all(publisher.wait_for_all_acked(Duration(seconds=0))
+               for node in nodes for publisher in getattr(node, "day_end_publishers", ()))
+
+
 def _spin(nodes: list, done: Callable[[], bool], context, on_done: Callable[[], None] | None = None) -> int:
     """Spin until done() (then flush briefly) or a signal; destroy the nodes and shut down.
     on_done runs once when done() first holds (the profile's thread report, while DDS still runs)."""
@@ -104,8 +116,10 @@ def _spin(nodes: list, done: Callable[[], bool], context, on_done: Callable[[], 
                     finished_at = now
                     if on_done is not None:
                         on_done()
-            if finished_at is not None and time.monotonic() - finished_at > FLUSH_AFTER_DAY_S:
-                break
+            if finished_at is not None:
+                flushed_s = time.monotonic() - finished_at
+                if flushed_s > FLUSH_MAX_AFTER_DAY_S or (flushed_s > FLUSH_AFTER_DAY_S and _day_end_delivered(nodes)):
+                    break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
