@@ -3,6 +3,8 @@ participant (honest, Byzantine, tampered digest), checked against hand-computed 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -77,6 +79,49 @@ def test_ev_clips_its_setpoint_to_its_own_sop_and_idles_when_unplugged(day):
     idle = EvBatteries(day, np.array([late]))
     before = idle.energy_kwh.copy()
     assert idle.apply(np.array([4.0]))[0] == 0.0 and np.array_equal(idle.energy_kwh, before)
+
+
+def _ev_at_soc(day, soc):
+    """An EV plugged in at slot 4 with its energy set to ``soc`` of its capacity before slot 4's limits."""
+    n = _plugged_at(day, 4)
+    ev = EvBatteries(day, np.array([n]))
+    for _ in range(4):
+        ev.apply(np.zeros(1))
+    ev.energy_kwh = np.array([soc * ev.capacity_kwh[0]])
+    return ev
+
+
+def test_ev_charging_at_its_sop_limit_stops_at_soc_max(day):
+    ev = _ev_at_soc(day, 0.80)
+    charge_kw, _ = ev.power_limits_kw()
+    q_kwh = ev.capacity_kwh[0]
+    # the SOP limit alone would overshoot: (0.80 Q + eta_ch p dt) / Q > 0.90 (0.90102 on the default fleet)
+    assert (0.80 * q_kwh + 0.95 * charge_kw[0]) / q_kwh > 0.9 + 1e-4
+    applied = ev.apply(charge_kw.copy())
+    assert applied[0] == pytest.approx((0.9 - 0.8) * q_kwh / 0.95, rel=1e-12)  # (soc_max Q - e) / (eta_ch dt)
+    assert abs(ev.energy_kwh[0] / q_kwh - 0.9) <= 1e-12
+    assert ev.report().soc[0] <= 0.9 + 1e-12
+
+
+def test_ev_discharging_at_its_sop_limit_stops_at_soc_min(day):
+    # On the default cells the discharge SOP stays inside soc_min (the terminal voltage is below U_oc);
+    # a pack rated at 2.5 V per cell, below its open-circuit voltage, would deliver more than the headroom.
+    low_rated = dataclasses.replace(day, battery_params=dataclasses.replace(day.battery_params,
+                                                                            cell_nominal_voltage_v=2.5))
+    ev = _ev_at_soc(low_rated, 0.22)
+    _, discharge_kw = ev.power_limits_kw()
+    q_kwh = ev.capacity_kwh[0]
+    assert (0.22 * q_kwh - discharge_kw[0] / 0.95) / q_kwh < 0.2 - 1e-3  # the SOP limit alone goes below soc_min
+    applied = ev.apply(-discharge_kw)
+    assert applied[0] == pytest.approx(-(0.22 - 0.2) * q_kwh * 0.95, rel=1e-12)  # (e - soc_min Q) eta_dis / dt
+    assert abs(ev.energy_kwh[0] / q_kwh - 0.2) <= 1e-12
+
+
+def test_ev_above_soc_max_may_idle_or_discharge_but_not_charge(day):
+    ev = _ev_at_soc(day, 0.95)
+    assert ev.apply(np.array([3.0]))[0] == 0.0
+    ev = _ev_at_soc(day, 0.95)
+    assert ev.apply(np.array([-2.0]))[0] == -2.0
 
 
 def test_ev_reports_soh_after_the_day_from_the_core_aging_model(day):

@@ -4,7 +4,10 @@ An EvBatteries object holds the state of the EVs one process simulates (one per 
 all EVs of an EVA in batched mode) and steps them slot by slot with the core models only:
 - energy by energy counting with efficiency (core battery.apply_power_kwh; DEVELOPERS.md convention),
 - SOP limits for the slot (core physics.slot_power_limits_kw: battery SOP of Appendix B capped by
-  the charger), which the EV applies to its setpoint itself (eq. 24's clip, done by the EV),
+  the charger), which the EV applies to its setpoint itself (eq. 24's clip, done by the EV), together
+  with the energy headroom to [soc_min Q, soc_max Q] (core envelopes.ev_power_bounds_kw): the SOP's
+  SOC limit counts cell ampere-hours, the energy counts kWh through the efficiency, and at the SOP
+  limit alone an EV at SOC 0.80 would end above soc_max 0.90,
 - energy envelope e_min/e_max at the next boundary (core envelopes.energy_envelopes_kwh),
 - SOH after the day (core battery.age_over_trajectory on the day's SOC trajectory),
 - PoS stake locked at arrival (core PosParams.stake_fraction).
@@ -61,6 +64,8 @@ class EvBatteries:
         self.departure_slot = fleet.departure_slot[self.index]
         self.e_min_kwh = day.e_min_kwh[self.index]
         self.e_max_kwh = day.e_max_kwh[self.index]
+        self.soc_min_kwh = fleet.soc_min[self.index] * self.capacity_kwh
+        self.soc_max_kwh = fleet.soc_max[self.index] * self.capacity_kwh
         n_slots = day.n_slots
         self.timeslot = 0
         self._limits_slot = -1  # the slot whose SOP limits _limits holds (the energy changes only between slots)
@@ -126,14 +131,19 @@ class EvBatteries:
         )
 
     def apply(self, power_kw: np.ndarray) -> np.ndarray:
-        """Apply the current slot's setpoints (N,), clipped to the EV's own SOP; advance one slot.
+        """Apply the current slot's setpoints (N,), clipped to the EV's own SOP and to the energy
+        headroom that keeps its SOC within [soc_min, soc_max]; advance one slot.
 
         Returns the power actually applied. An EV that is not plugged in applies 0 kW.
         """
         if self.day_over:
             raise RuntimeError(f"apply: the day of {self.day.n_slots} slots is over")
         charge, discharge = self.power_limits_kw()
-        applied = np.clip(np.asarray(power_kw, dtype=float), -discharge, charge)
+        low, high = physics.ev_power_bounds_kw(self.day, self.energy_kwh, self.soc_min_kwh, self.soc_max_kwh,
+                                               charge, discharge, self.plugged())
+        # 0 stays allowed: an EV outside [soc_min, soc_max] (arrived above soc_max) may idle or move
+        # towards the range, never away from it; the bounds would otherwise force it to move
+        applied = np.clip(np.asarray(power_kw, dtype=float), np.minimum(low, 0.0), np.maximum(high, 0.0))
         k = self.timeslot
         self.energy_kwh = physics.next_energy_kwh(self.day, self.energy_kwh, applied)
         self.applied_power_kw = applied
