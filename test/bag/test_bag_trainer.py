@@ -103,3 +103,66 @@ def test_bag_trainer_release_is_a_loadable_checkpoint(tmp_path):
     path.write_bytes(release.weights)
     actions = load_policy(path)(np.zeros((N_AGENTS, OBS_DIM)))
     assert actions.shape == (N_AGENTS,) and np.all(np.abs(actions) <= 1.0)
+
+
+class WriteMarkerOnLoad:
+    """Unpickling this runs code (builtins.exec writes a marker file): a forged PolicyUpdate payload."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (exec, (f"open({str(self.marker)!r}, 'w').write('code ran')",))
+
+
+def test_bag_trainer_pickle_payload_is_refused_without_running(tmp_path):
+    import hashlib
+    import io
+    import pickle
+
+    trainer = TopicTrainer(small_config(), N_AGENTS, OBS_DIM, STATE_DIM, K, GRAPHS)
+    valid = torch.load(io.BytesIO(trainer.release().weights), weights_only=True)
+    marker = tmp_path / "marker"
+    for place in ("metadata", "policy"):  # code beside valid tensors, and in place of a tensor
+        forged = dict(valid, metadata={"version": 1, "x": WriteMarkerOnLoad(marker)}) if place == "metadata" else \
+            dict(valid, policies=[{**valid["policies"][0], "log_std": WriteMarkerOnLoad(marker)}, valid["policies"][1]])
+        buffer = io.BytesIO()
+        torch.save(forged, buffer)
+        payload = buffer.getvalue()  # the sender computes the hash, so it matches
+        with pytest.raises(pickle.UnpicklingError, match=r"^PolicyUpdate weights: refusing global builtins\.exec"):
+            load_release(payload, hashlib.sha256(payload).hexdigest())
+        assert not marker.exists()
+
+
+def test_bag_trainer_released_policy_acts_as_the_trainer_to_the_last_bit():
+    from v2g_ros.bag.rollout import ExplorationPolicy
+
+    trainer = TopicTrainer(small_config(), N_AGENTS, OBS_DIM, STATE_DIM, K, GRAPHS)
+    for t in rollout_transitions(random_days(seed=8), version=0):
+        trainer.add(t)
+    release = trainer.release()
+    received = load_release(release.weights, release.sha256)
+    direct = {"algo": "macpo", "n_agents": N_AGENTS, "obs_dim": OBS_DIM, "config": trainer.cfg.to_dict(),
+              "policies": trainer.algorithm.policy_state(), "obs_normalizer": trainer.obs_normalizer.state_dict(),
+              "metadata": {"version": trainer.version}}
+    for sent, got in zip(direct["policies"], received["policies"]):
+        assert sent.keys() == got.keys() and all(torch.equal(sent[k], got[k]) for k in sent)
+    raw_obs = np.random.default_rng(5).normal(10.0, 3.0, size=(K, OBS_DIM)).astype(np.float32)
+    for agent in range(N_AGENTS):
+        over_topic, in_trainer = ExplorationPolicy(received, agent), ExplorationPolicy(direct, agent)
+        over_topic.start_day(seed=7, day=1, n_slots=K)
+        in_trainer.start_day(seed=7, day=1, n_slots=K)
+        for obs in raw_obs:
+            sampled = np.array(over_topic.act(obs))
+            assert sampled.view(np.uint64).tolist() == np.array(in_trainer.act(obs)).view(np.uint64).tolist()
+
+
+def test_bag_trainer_payload_for_another_observation_is_refused():
+    from v2g_ros.bag.rollout import ExplorationPolicy
+
+    trainer = TopicTrainer(small_config(), N_AGENTS, 30, STATE_DIM, K, GRAPHS)
+    release = trainer.release()
+    with pytest.raises(ValueError, match=r"obs_dim 30: an agent observes 28 features"):
+        ExplorationPolicy(load_release(release.weights, release.sha256), 0)
+    with pytest.raises(ValueError, match=r"PolicyUpdate weights: key 'obs_dim' = 30, this policy needs 28"):
+        load_release(release.weights, release.sha256, obs_dim=OBS_DIM)

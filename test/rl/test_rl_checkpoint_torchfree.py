@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 import torch
 
-from v2g_ros.rl.checkpoint import (LoadedPolicy, load_policy, load_policy_checkpoint, read_policy_file,
+from v2g_ros.rl.checkpoint import (CheckpointError, LoadedPolicy, load_policy, load_policy_checkpoint, read_policy_file,
                                    read_torch_file, save_policy_checkpoint)
 from v2g_ros.rl.networks import GaussianPolicy
 from v2g_ros.rl.normalizer import RunningNormalizer
@@ -225,7 +225,7 @@ def test_numpy_scalar_in_metadata_is_refused_with_what_to_do(tmp_path):
     with pytest.raises(pickle.UnpicklingError, match=r"numpy_meta\.pt: refusing global numpy\..*"
                                                      r"Re-save it with save_policy_checkpoint .*no numpy scalars"):
         load_policy(path)
-    with pytest.raises(pickle.UnpicklingError, match=r"numpy"):  # torch's weights_only reader refuses it too
+    with pytest.raises(CheckpointError, match=r"numpy_meta\.pt: refused, .*numpy"):  # torch's weights_only reader too
         load_policy_checkpoint(path)
 
 

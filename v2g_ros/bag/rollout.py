@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from v2g_ros.core import objective
-from v2g_ros.core.env import HISTORY_SLOTS  # loads in GridState.grid_load_history_kw
+from v2g_ros.core.env import HISTORY_SLOTS, OBS_DIM  # HISTORY_SLOTS: loads in GridState.grid_load_history_kw
 from v2g_ros.graph import physics
 
 REALISED_PREVIOUS = HISTORY_SLOTS - 2  # index of P^{k-1} in the window of slot k (the last entry is exogenous)
@@ -53,6 +53,8 @@ class ExplorationPolicy:
         if not 0 <= graph_index < n_graphs:
             raise ValueError(f"graph_index {graph_index} outside 0..{n_graphs - 1} (n_graphs)")
         self.n_agents, self.obs_dim = int(checkpoint["n_agents"]), int(checkpoint["obs_dim"])
+        if self.obs_dim != OBS_DIM:
+            raise ValueError(f"PolicyUpdate checkpoint obs_dim {self.obs_dim}: an agent observes {OBS_DIM} features")
         if not 0 <= agent_id < self.n_agents:
             raise ValueError(f"agent {agent_id} outside the checkpoint's {self.n_agents} agents")
         self.agent_id, self.n_graphs, self.graph_index = agent_id, n_graphs, graph_index

@@ -12,8 +12,10 @@ normalisers first take the slot's raw observations and global states, then norma
 final global state with the statistics after the last slot), so after the day they hold what the
 in-process normalisers hold. It then publishes policy version v + 1: the bytes of a
 v2g_ros.rl.checkpoint policy file (weights, config, observation normaliser, version in its
-metadata) with their SHA-256. Agents verify the hash and swap to the new version at their next day
-boundary; each transition reports the version that acted.
+metadata) with their SHA-256. Agents verify the hash (integrity only: the sender computes it), read
+the payload as tensors only (load_release: a pickle naming anything but the tensor machinery is
+refused before it runs, every tensor's name, shape and dtype checked against the policy) and swap
+to the new version at their next day boundary; each transition reports the version that acted.
 
 With one graph (B = 1) the agents reproduce the in-process rollout exactly (v2g_ros.bag.rollout:
 each agent updates its own row of the version's observation normaliser slot by slot, which is what
@@ -29,7 +31,6 @@ the same weights (tested).
 from __future__ import annotations
 
 import hashlib
-import io
 import math
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -38,7 +39,7 @@ import numpy as np
 import torch
 
 from v2g_ros.rl.buffer import EpisodeBatch
-from v2g_ros.rl.checkpoint import POLICY_FORMAT, save_policy_checkpoint
+from v2g_ros.rl.checkpoint import POLICY_FORMAT, read_policy_bytes, save_policy_checkpoint
 from v2g_ros.rl.config import TrainConfig
 from v2g_ros.rl.macpo import MACPO
 from v2g_ros.rl.normalizer import RunningNormalizer
@@ -242,8 +243,18 @@ class TopicTrainer:
         return PolicyRelease(self.version, weights, hashlib.sha256(weights).hexdigest())
 
 
-def load_release(weights: bytes, sha256: str) -> dict:
-    """What an agent does with a PolicyUpdate: check the hash, then read the checkpoint dict."""
+def load_release(weights: bytes, sha256: str, n_agents: int | None = None, obs_dim: int | None = None) -> dict:
+    """What an agent does with a PolicyUpdate: check the hash, read the payload as tensors only, check them.
+
+    The SHA-256 comes from the sender: it detects a damaged payload, not a forged one. A forged one is
+    made harmless by the reader: v2g_ros.rl.checkpoint.read_policy_bytes, whose restricted unpickler
+    refuses any global outside the tensor machinery before anything in the pickle runs, then checks
+    every tensor's name, shape and dtype against the policy (check_policy_tensors; n_agents and obs_dim
+    where the caller knows them). Returns the checkpoint dict with the policies' tensors as torch
+    tensors, ready for load_state_dict; a refused payload raises ValueError with a one-line reason.
+    """
     if hashlib.sha256(weights).hexdigest() != sha256:
         raise ValueError("PolicyUpdate weights do not match their sha256; update rejected")
-    return torch.load(io.BytesIO(weights), weights_only=False)
+    data = read_policy_bytes(bytes(weights), "PolicyUpdate weights", n_agents, obs_dim)
+    data["policies"] = [{name: torch.from_numpy(array) for name, array in state.items()} for state in data["policies"]]
+    return data

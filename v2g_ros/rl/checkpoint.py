@@ -14,24 +14,35 @@ storage's raw bytes in `<archive>/byteorder` order) with a restricted Unpickler:
 numpy arrays with the tensor's dtype, storage offset, size and stride; any global outside the
 tensor machinery, collections.OrderedDict, a few builtins and _codecs.encode with the 'latin1' codec
 (pickled bytes) is refused, and so is a tensor with a negative size, offset or stride, one reaching
-outside its storage, or an overlapping view of more than 2^24 elements. Files in torch's legacy
-(pre-1.6, non-zip) format still load, through torch.load. Acting with either policy (MACPO or the
-PPO fleet policy of BL5, whose features come from rl.fleet) needs numpy only.
+outside its storage, an overlapping view of more than 2^24 elements, or a compressed zip record
+(torch.save stores records uncompressed; a compressed one could inflate without bound). Files in
+torch's legacy (pre-1.6, non-zip) format still load, through torch.load(weights_only=True). Acting
+with either policy (MACPO or the PPO fleet policy of BL5, whose features come from rl.fleet) needs
+numpy only. `read_policy_bytes` reads the same bytes from memory: the payload of a PolicyUpdate.
 
-Training state (every N episodes, for --resume): the algorithm's whole state_dict (policies and
-critics), optimiser states, both normalisers, the numpy and torch RNG states and the episode
-counter.
+Every reader then checks the tensors against the policy they describe before any is used
+(`check_policy_tensors`): each state dict has exactly the names and shapes of GaussianPolicy for
+obs_dim and config.hidden_sizes (`policy_layout`), float32, the normaliser float64 of shape
+(n_policies, obs_dim), all finite, and n_agents / obs_dim equal the caller's where it gives them.
+
+Training state (for --resume, written by `v2g train` at a wall-time interval and at the end): the
+algorithm's whole state_dict (policies and critics), optimiser states, both normalisers, the numpy
+and torch RNG states and the episode counter, tensors and plain values only, read back with
+torch.load(weights_only=True). Both files are written atomically (`save_atomically`).
 """
 
 from __future__ import annotations
 
 import collections
+import io
 import math
+import os
 import pickle
+import secrets
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
@@ -44,6 +55,10 @@ if TYPE_CHECKING:  # torch is imported where a function needs it: reading a poli
 POLICY_FORMAT = "v2g_ros.policy"
 POLICY_FORMAT_VERSION = 1
 TRAINING_STATE_FORMAT = "v2g_ros.training_state"
+
+
+class CheckpointError(ValueError):
+    """A policy file or training state that cannot be used; the message (one line) names the file and why."""
 
 
 def package_version() -> str:
@@ -68,17 +83,12 @@ def _normalizer_tensors(normalizer: RunningNormalizer) -> dict[str, Any]:
 def save_policy_checkpoint(path: str | Path, algo: str, n_agents: int, obs_dim: int, config: dict[str, Any],
                            policies: list[dict[str, torch.Tensor]], obs_normalizer: RunningNormalizer,
                            metadata: dict[str, Any] | None = None) -> Path:
-    import torch
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({
+    return save_atomically({
         "format": POLICY_FORMAT, "format_version": POLICY_FORMAT_VERSION, "package_version": package_version(),
         "algo": algo, "n_agents": int(n_agents), "obs_dim": int(obs_dim), "config": config,
         "policies": [{k: v.detach().clone() for k, v in p.items()} for p in policies],
         "obs_normalizer": _normalizer_tensors(obs_normalizer), "metadata": metadata or {},
-    }, path)
-    return path
+    }, Path(path))
 
 
 def _require_policy_file(path: Path) -> None:
@@ -86,7 +96,8 @@ def _require_policy_file(path: Path) -> None:
         raise FileNotFoundError(f"policy checkpoint {path} does not exist (train one with `v2g train`)")
 
 
-def _checked_policy_data(path: Path, data: Any) -> dict[str, Any]:
+def _checked_policy_data(path: Path | str, data: Any, n_agents: int | None = None,
+                         obs_dim: int | None = None) -> dict[str, Any]:
     if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
         raise ValueError(f"{path}: not a {POLICY_FORMAT} checkpoint (key 'format' = "
                          f"{data.get('format') if isinstance(data, dict) else type(data).__name__!r})")
@@ -96,16 +107,113 @@ def _checked_policy_data(path: Path, data: Any) -> dict[str, Any]:
                          f"expected an integer (save_policy_checkpoint writes {POLICY_FORMAT_VERSION})")
     if version > POLICY_FORMAT_VERSION:
         raise ValueError(f"{path}: format_version {version} is newer than this code reads ({POLICY_FORMAT_VERSION})")
+    check_policy_tensors(path, data, n_agents, obs_dim)
     return data
 
 
-def load_policy_checkpoint(path: str | Path) -> dict[str, Any]:
-    """The checkpoint dict with torch tensors (training and the trainer node)."""
-    import torch
+# The dtypes a policy file holds: GaussianPolicy's parameters (torch's default float32) and
+# RunningNormalizer's statistics (float64). A float64 payload would be cast silently by
+# load_state_dict and act differently; it is refused instead.
+POLICY_PARAMETER_DTYPE = "float32"
+NORMALIZER_DTYPE = "float64"
+NORMALIZER_KEYS = ("mean", "var", "count", "clip")
 
+
+def policy_layout(obs_dim: int, hidden_sizes: Sequence[int]) -> dict[str, tuple[int, ...]]:
+    """Name -> shape of the state dict of rl.networks.GaussianPolicy(obs_dim, 1, hidden_sizes): the
+    learnable log std, and the mean MLP's Linear layers at the even indices of mean_net (a ReLU between
+    two of them)."""
+    widths = [int(obs_dim), *(int(h) for h in hidden_sizes), 1]
+    layout: dict[str, tuple[int, ...]] = {"log_std": (1,)}
+    for layer, (n_in, n_out) in enumerate(zip(widths[:-1], widths[1:])):
+        layout[f"mean_net.{2 * layer}.weight"] = (n_out, n_in)
+        layout[f"mean_net.{2 * layer}.bias"] = (n_out,)
+    return layout
+
+
+def _check_tensor(source: Path | str, key: str, value: Any, shape: tuple[int, ...], dtype: str) -> None:
+    """``value`` is a numpy array or a torch tensor of exactly ``shape`` and ``dtype``, all finite."""
+    if isinstance(value, np.ndarray):
+        found = value.dtype.name
+    elif type(value).__module__ == "torch" and type(value).__name__ == "Tensor":  # torch is not imported here
+        found = str(value.dtype).removeprefix("torch.")
+    else:
+        raise ValueError(f"{source}: {key} is a {type(value).__name__}, expected a {dtype} tensor of shape {shape}")
+    if found != dtype or tuple(value.shape) != shape:
+        raise ValueError(f"{source}: {key} is {found} of shape {tuple(value.shape)}, expected {dtype} of shape {shape}")
+    if not np.all(np.isfinite(np.asarray(value))):
+        raise ValueError(f"{source}: {key} holds values that are not finite")
+
+
+def _positive_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value > 0
+
+
+def check_policy_tensors(source: Path | str, data: dict[str, Any], n_agents: int | None = None,
+                         obs_dim: int | None = None) -> None:
+    """Refuse a policy checkpoint dict unless its policies and observation normaliser have exactly the
+    names, shapes and dtypes of the policy its algo, n_agents, obs_dim and config.hidden_sizes describe
+    (and the caller's n_agents and obs_dim, where given), with finite values: checked before any tensor
+    is used. One line names the source, the key, what it holds and what was expected."""
+    algo = data.get("algo")
+    if algo not in ("macpo", "ppo"):
+        raise ValueError(f"{source}: key 'algo' = {algo!r}, expected 'macpo' or 'ppo'")
+    for key, needed in (("n_agents", n_agents), ("obs_dim", obs_dim)):
+        value = data.get(key)
+        if not _positive_int(value):
+            raise ValueError(f"{source}: key {key!r} = {value!r}, expected a positive integer")
+        if needed is not None and value != needed:
+            raise ValueError(f"{source}: key {key!r} = {value}, this policy needs {needed}")
+    config = data.get("config")
+    hidden_sizes = config.get("hidden_sizes") if isinstance(config, dict) else None
+    if not (isinstance(hidden_sizes, (list, tuple)) and hidden_sizes and all(map(_positive_int, hidden_sizes))):
+        raise ValueError(f"{source}: key 'config.hidden_sizes' = {hidden_sizes!r}, expected a non-empty list of "
+                         "positive integers")
+    n_policies = data["n_agents"] if algo == "macpo" else 1  # PPO (BL5): one fleet policy
+    policies = data.get("policies")
+    if not isinstance(policies, list) or len(policies) != n_policies:
+        found = f"{len(policies)} entries" if isinstance(policies, list) else type(policies).__name__
+        raise ValueError(f"{source}: key 'policies' holds {found}, expected a list of {n_policies} state dicts")
+    layout = policy_layout(data["obs_dim"], hidden_sizes)
+    for i, state in enumerate(policies):
+        if not isinstance(state, dict) or set(state) != set(layout):
+            found = sorted(map(str, state)) if isinstance(state, dict) else type(state).__name__
+            raise ValueError(f"{source}: policies[{i}] holds {found}, expected exactly {sorted(layout)}")
+        for name, shape in layout.items():
+            _check_tensor(source, f"policies[{i}][{name!r}]", state[name], shape, POLICY_PARAMETER_DTYPE)
+    normalizer = data.get("obs_normalizer")
+    if not isinstance(normalizer, dict) or set(normalizer) != set(NORMALIZER_KEYS):
+        found = sorted(map(str, normalizer)) if isinstance(normalizer, dict) else type(normalizer).__name__
+        raise ValueError(f"{source}: key 'obs_normalizer' holds {found}, expected exactly {list(NORMALIZER_KEYS)}")
+    for name in ("mean", "var"):
+        _check_tensor(source, f"obs_normalizer[{name!r}]", normalizer[name], (n_policies, data["obs_dim"]),
+                      NORMALIZER_DTYPE)
+    for name in ("count", "clip"):
+        value = normalizer[name]
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value >= 0):
+            raise ValueError(f"{source}: obs_normalizer[{name!r}] = {value!r}, expected a finite number >= 0")
+
+
+def load_policy_checkpoint(path: str | Path, n_agents: int | None = None, obs_dim: int | None = None) -> dict[str, Any]:
+    """The checkpoint dict with torch tensors (training and the trainer node), read by torch's
+    weights_only unpickler (tensors and plain values; any other global is refused before it runs)."""
     path = Path(path)
     _require_policy_file(path)
-    return _checked_policy_data(path, torch.load(path, map_location="cpu", weights_only=True))
+    return _checked_policy_data(path, _torch_load_tensors(path, "a policy file"), n_agents, obs_dim)
+
+
+def _torch_load_tensors(path: Path, what: str) -> Any:
+    """torch.load(weights_only=True): a file naming any global outside torch's tensors and plain values
+    is refused before it runs; CheckpointError with the reason on one line (torch's spans many lines
+    and suggests weights_only=False)."""
+    import torch
+
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        text = str(error) or type(error).__name__
+        reason = text.split("WeightsUnpickler error: ", 1)[-1].split(". ", 1)[0].splitlines()[0]
+        raise CheckpointError(f"{path}: refused, {what} holds only tensors and plain values ({reason})") from None
 
 
 # torch's storage classes as pickled by torch.save (torch.<Name>Storage) -> the numpy dtype of their
@@ -138,7 +246,7 @@ class _StorageType:
 class _TorchFreeUnpickler(pickle.Unpickler):
     """Unpickles torch.save's data.pkl with numpy arrays for tensors; refuses every other global."""
 
-    def __init__(self, file, path: Path, archive: zipfile.ZipFile, prefix: str, byteorder: str):
+    def __init__(self, file, path: str, archive: zipfile.ZipFile, prefix: str, byteorder: str):
         super().__init__(file)
         self.path, self.archive, self.prefix, self.byteorder = path, archive, prefix, byteorder
         self.storages: dict[str, np.ndarray] = {}  # key -> flat array; tensors may share a storage
@@ -221,26 +329,53 @@ def read_torch_file(path: str | Path) -> Any:
     """The object torch.save wrote to ``path`` (zip format), tensors as numpy arrays, without torch."""
     path = Path(path)
     with zipfile.ZipFile(path) as archive:
-        pickles = [name for name in archive.namelist() if name.count("/") == 1 and name.endswith("/data.pkl")]
-        if len(pickles) != 1:
-            raise ValueError(f"{path}: not a torch.save zip file (expected one <archive>/data.pkl, found {pickles})")
-        prefix = pickles[0].split("/")[0]
-        names = set(archive.namelist())
-        byteorder = (archive.read(f"{prefix}/byteorder").decode().strip() if f"{prefix}/byteorder" in names
-                     else "little")  # no byteorder record (older torch): little-endian, torch.load's default
-        if byteorder not in ("little", "big"):
-            raise ValueError(f"{path}: {prefix}/byteorder is {byteorder!r}, expected 'little' or 'big'")
-        with archive.open(pickles[0]) as pickled:
-            return _TorchFreeUnpickler(pickled, path, archive, prefix, byteorder).load()
+        return _read_torch_archive(archive, str(path))
 
 
-def read_policy_file(path: str | Path) -> dict[str, Any]:
+def read_torch_bytes(data: bytes, source: str) -> Any:
+    """read_torch_file of bytes in memory (a PolicyUpdate payload); ``source`` names them in errors."""
+    try:
+        archive = zipfile.ZipFile(io.BytesIO(data))
+    except zipfile.BadZipFile:
+        raise ValueError(f"{source}: not a torch.save zip file ({len(data)} bytes that are no zip archive)") from None
+    with archive:
+        return _read_torch_archive(archive, source)
+
+
+def _read_torch_archive(archive: zipfile.ZipFile, source: str) -> Any:
+    # torch.save writes every record uncompressed: a compressed one could inflate without bound
+    # (a zip bomb), while stored records hold at most the archive's own size
+    compressed = [info.filename for info in archive.infolist() if info.compress_type != zipfile.ZIP_STORED]
+    if compressed:
+        raise ValueError(f"{source}: record {compressed[0]} is compressed; torch.save stores every record "
+                         "uncompressed and this reader reads no other")
+    pickles = [name for name in archive.namelist() if name.count("/") == 1 and name.endswith("/data.pkl")]
+    if len(pickles) != 1:
+        raise ValueError(f"{source}: not a torch.save zip file (expected one <archive>/data.pkl, found {pickles})")
+    prefix = pickles[0].split("/")[0]
+    names = set(archive.namelist())
+    byteorder = (archive.read(f"{prefix}/byteorder").decode().strip() if f"{prefix}/byteorder" in names
+                 else "little")  # no byteorder record (older torch): little-endian, torch.load's default
+    if byteorder not in ("little", "big"):
+        raise ValueError(f"{source}: {prefix}/byteorder is {byteorder!r}, expected 'little' or 'big'")
+    with archive.open(pickles[0]) as pickled:
+        return _TorchFreeUnpickler(pickled, source, archive, prefix, byteorder).load()
+
+
+def read_policy_file(path: str | Path, n_agents: int | None = None, obs_dim: int | None = None) -> dict[str, Any]:
     """The checkpoint dict with numpy arrays for the tensors; torch is imported only for legacy files."""
     path = Path(path)
     _require_policy_file(path)
     if zipfile.is_zipfile(path):
-        return _checked_policy_data(path, read_torch_file(path))
-    return load_policy_checkpoint(path)  # torch's pre-1.6 format: only torch.load reads it
+        return _checked_policy_data(path, read_torch_file(path), n_agents, obs_dim)
+    return load_policy_checkpoint(path, n_agents, obs_dim)  # torch's pre-1.6 format: only torch.load reads it
+
+
+def read_policy_bytes(data: bytes, source: str, n_agents: int | None = None, obs_dim: int | None = None
+                      ) -> dict[str, Any]:
+    """read_policy_file of a policy file's bytes (a PolicyUpdate payload), numpy arrays for the tensors:
+    the restricted reader refuses any global outside the tensor machinery before anything runs."""
+    return _checked_policy_data(source, read_torch_bytes(data, source), n_agents, obs_dim)
 
 
 @dataclass(frozen=True)
@@ -290,36 +425,66 @@ class LoadedPolicy:
         return np.stack([policy(normalized[..., i, :]) for i, policy in enumerate(self.policies)], axis=-1)
 
 
-def load_policy(path: str | Path) -> LoadedPolicy:
+def load_policy(path: str | Path, n_agents: int | None = None, obs_dim: int | None = None) -> LoadedPolicy:
     """The deterministic (mean-action) policy of a checkpoint, read and evaluated without torch."""
-    return LoadedPolicy(read_policy_file(path))
+    return LoadedPolicy(read_policy_file(path, n_agents, obs_dim))
 
 
 def save_training_state(path: str | Path, algorithm: torch.nn.Module, optimizers: dict[str, torch.optim.Optimizer],
                         obs_normalizer: RunningNormalizer, state_normalizer: RunningNormalizer,
                         rng: np.random.Generator, generator: torch.Generator, episode: int,
                         config: dict[str, Any]) -> Path:
+    """Everything `v2g train --resume` needs, as tensors and plain values (read back with weights_only)."""
     import torch
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save({
+    return save_atomically({
         "format": TRAINING_STATE_FORMAT, "episode": int(episode), "config": config,
         "algorithm": algorithm.state_dict(),
         "optimizers": {name: opt.state_dict() for name, opt in optimizers.items()},
-        "obs_normalizer": obs_normalizer.state_dict(), "state_normalizer": state_normalizer.state_dict(),
+        "obs_normalizer": _normalizer_tensors(obs_normalizer), "state_normalizer": _normalizer_tensors(state_normalizer),
         "numpy_rng": rng.bit_generator.state, "torch_generator": generator.get_state(),
         "torch_global_rng": torch.get_rng_state(),
-    }, tmp)
-    tmp.replace(path)  # atomic: an interrupted save never leaves a half-written checkpoint
-    return path
+    }, Path(path))
 
 
 def load_training_state(path: str | Path) -> dict[str, Any]:
+    """The dict save_training_state wrote, read by torch's weights_only unpickler: tensors and plain
+    values only, so a crafted file cannot run code; CheckpointError (one line) for a missing, refused
+    or foreign file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no training state there")
+    try:
+        data = _torch_load_tensors(path, "a training state")
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError) as error:
+        raise CheckpointError(f"{path}: not a readable training state ({type(error).__name__}: "
+                              f"{str(error).splitlines()[0] if str(error) else 'no detail'})") from None
+    if not isinstance(data, dict) or data.get("format") != TRAINING_STATE_FORMAT:
+        raise CheckpointError(f"{path}: not a {TRAINING_STATE_FORMAT} file")
+    return data
+
+
+def save_atomically(obj: Any, path: Path) -> Path:
+    """torch.save ``obj`` to ``path`` so that a crash at any moment leaves the previous file or the new
+    one, never a part: write a temporary file in the same directory, fsync it, os.replace it over
+    ``path`` (atomic on POSIX), then fsync the directory so that the rename survives a power loss."""
     import torch
 
-    data = torch.load(Path(path), map_location="cpu", weights_only=False)
-    if not isinstance(data, dict) or data.get("format") != TRAINING_STATE_FORMAT:
-        raise ValueError(f"{path}: not a {TRAINING_STATE_FORMAT} file")
-    return data
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+    descriptor = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies
+    try:
+        with os.fdopen(descriptor, "wb") as handle:
+            torch.save(obj, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+    directory = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(directory)
+    finally:
+        os.close(directory)
+    return path
