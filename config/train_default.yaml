@@ -71,5 +71,8 @@ ppo_target_kl: 0.01
 # 337.3 after 2000 episodes and 359.7 after 3500 (it degrades); with MACPO's floor (-3) 339.6 after 3500.
 ppo_min_log_std: null
 
-checkpoint_every: 500   # episodes between resumable checkpoints (training_state.pt)
+# Wall time in seconds between resumable training states (training_state.pt, written atomically
+# after the episode in which the interval ran out, and after the last episode): a killed run loses
+# at most about this much work (the default 3500 episodes took 13.5 min here, ~0.23 s each).
+checkpoint_every_s: 120
 day_seed_offset: 1000000

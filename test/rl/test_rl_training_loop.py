@@ -1,8 +1,15 @@
-"""Training loop on the toy env: seeding, resume, checkpoints and load_policy, learning progress."""
+"""Training loop on the toy env: seeding, resume (also after a SIGKILL), checkpoints and load_policy,
+learning progress, the `v2g train --resume` errors."""
 
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -10,8 +17,8 @@ import pytest
 import torch
 from rl_toy_env import ToyVecEnv
 
-from v2g_ros.rl.checkpoint import load_policy, load_policy_checkpoint
-from v2g_ros.rl.config import TrainConfig
+from v2g_ros.rl.checkpoint import load_policy, load_policy_checkpoint, load_training_state
+from v2g_ros.rl.config import TrainConfig, TrainConfigError, load_train_config, train_config_from_dict
 from v2g_ros.rl.cpo import CPOCase
 from v2g_ros.rl.macpo import MACPO
 from v2g_ros.rl.fleet import fleet_observation
@@ -23,7 +30,7 @@ def toy_factory(cfg: TrainConfig) -> ToyVecEnv:
 
 
 def small_config(**overrides) -> TrainConfig:
-    base = dict(episodes=6, n_parallel_days=2, hidden_sizes=(8,), checkpoint_every=3, critic_epochs=2,
+    base = dict(episodes=6, n_parallel_days=2, hidden_sizes=(8,), critic_epochs=2,
                 ppo_epochs=2, ppo_minibatches=2)
     base.update(overrides)
     return TrainConfig(**base)
@@ -127,8 +134,7 @@ def test_load_policy_rejects_wrong_shapes_and_files(tmp_path):
 
 
 def test_macpo_improves_the_toy_reward_and_logs_cases(tmp_path):
-    result = train(TrainConfig(episodes=60, n_parallel_days=8, hidden_sizes=(16,), checkpoint_every=60,
-                               max_kl=0.05), tmp_path / "learn", env_factory=toy_factory, progress=False,
+    result = train(TrainConfig(episodes=60, n_parallel_days=8, hidden_sizes=(16,), max_kl=0.05), tmp_path / "learn", env_factory=toy_factory, progress=False,
                    make_figures=True)
     means = result.summary["window_means"]["reward"]
     assert means["last"] > 0.6 * means["first"]  # tracking error at least 40 % smaller (rewards < 0)
@@ -150,3 +156,154 @@ def test_resume_at_the_saved_episode_only_exports(tmp_path):
     assert all(torch.equal(x, y) for x, y in zip(policy_tensors(half.policy_path),
                                                  policy_tensors(exported.policy_path)))
     assert len((exported.out_dir / "train_log.csv").read_text().splitlines()) == 4  # header + 3 episodes
+
+
+KILLED_RUN = """
+import json, sys, threading
+sys.path.insert(0, {test_dir!r})
+from rl_toy_env import ToyVecEnv
+from v2g_ros.rl.config import train_config_from_dict
+from v2g_ros.rl.train import train
+
+
+class BlocksAtSeed(ToyVecEnv):
+    \"\"\"The toy env; its reset for day seed {block_seed} says so in a file, then waits to be killed.\"\"\"
+
+    def reset(self, seed=None):
+        if seed == {block_seed}:
+            open({marker!r}, "w").close()
+            threading.Event().wait()
+        return super().reset(seed=seed)
+
+
+train(train_config_from_dict(json.loads({config!r})), {out!r}, progress=False, make_figures=False,
+      env_factory=lambda cfg: BlocksAtSeed(n_days=cfg.n_parallel_days, n_agents=2, n_steps=5))
+"""
+
+
+def wait_for(path: Path, process: subprocess.Popen) -> None:
+    deadline = time.monotonic() + 600  # a guard against a hung test, not a speed requirement
+    while not path.exists():
+        assert process.poll() is None, f"the training process ended early ({process.returncode})"
+        assert time.monotonic() < deadline, f"{path} never appeared"
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("algo", ["macpo", "ppo"])
+def test_a_run_killed_after_a_save_resumes_bit_identical(tmp_path, algo):
+    cfg = small_config(algo=algo, checkpoint_every_s=1e-9)  # a state after every episode
+    killed_at = 4  # the process blocks in the rollout of episode 4 and is SIGKILLed there
+    marker, out = tmp_path / "blocked", tmp_path / "killed"
+    script = KILLED_RUN.format(test_dir=str(Path(__file__).parent), block_seed=cfg.day_seed(killed_at),
+                               marker=str(marker), config=json.dumps(cfg.to_dict()), out=str(out))
+    process = subprocess.Popen([sys.executable, "-c", script])
+    try:
+        wait_for(marker, process)
+    finally:
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+    assert process.returncode == -signal.SIGKILL
+    assert load_training_state(out / "training_state.pt")["episode"] == killed_at
+    resumed = train(cfg, out, env_factory=toy_factory, progress=False, make_figures=False,
+                    resume=out / "training_state.pt")
+    straight = train(cfg, tmp_path / "straight", env_factory=toy_factory, progress=False, make_figures=False)
+    assert resumed.episodes == straight.episodes == 6
+    assert all(torch.equal(x, y) for x, y in zip(policy_tensors(straight.policy_path),
+                                                 policy_tensors(resumed.policy_path)))
+    end_resumed = load_training_state(out / "training_state.pt")
+    end_straight = load_training_state(tmp_path / "straight" / "training_state.pt")
+    assert end_resumed["algorithm"].keys() == end_straight["algorithm"].keys()
+    assert all(torch.equal(end_resumed["algorithm"][k], end_straight["algorithm"][k]) for k in end_straight["algorithm"])
+    assert torch.equal(end_resumed["torch_generator"], end_straight["torch_generator"])
+    assert end_resumed["numpy_rng"] == end_straight["numpy_rng"]
+    strip = lambda line: line.rsplit(",", 2)[0]  # drop the timing columns (rollout_s, update_s)
+    assert ([strip(x) for x in (out / "train_log.csv").read_text().splitlines()]
+            == [strip(x) for x in (tmp_path / "straight" / "train_log.csv").read_text().splitlines()])
+
+
+KILLED_SAVE = """
+import os, signal, sys
+import torch
+from v2g_ros.rl.checkpoint import save_atomically
+
+real_save = torch.save
+
+
+def save_then_die(obj, handle, *args, **kwargs):
+    handle.write(b"PK half a file")
+    handle.flush()
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+torch.save = save_then_die
+save_atomically({{"episode": 7}}, __import__("pathlib").Path({path!r}))
+"""
+
+
+def test_a_process_killed_while_saving_leaves_the_previous_state(tmp_path):
+    half = run(tmp_path, "half", episodes=3)
+    path = half.out_dir / "training_state.pt"
+    before = path.read_bytes()
+    process = subprocess.run([sys.executable, "-c", KILLED_SAVE.format(path=str(path))])
+    assert process.returncode == -signal.SIGKILL
+    assert path.read_bytes() == before and load_training_state(path)["episode"] == 3
+    resumed = train(small_config(), half.out_dir, env_factory=toy_factory, progress=False, make_figures=False,
+                    resume=path)  # the temporary file the killed save left beside it does not matter
+    assert resumed.episodes == 6
+
+
+def test_training_state_is_saved_by_wall_time_and_at_the_end(tmp_path, monkeypatch):
+    import v2g_ros.rl.train as train_module
+
+    saved = []
+    real = train_module.save_training_state
+    monkeypatch.setattr(train_module, "save_training_state",
+                        lambda path, *args: saved.append(args[-2]) or real(path, *args))
+    clock = iter(np.arange(0.0, 1000.0, 50.0))  # each reading of train's clock 50 s after the previous one
+    monkeypatch.setattr(train_module, "time", SimpleNamespace(perf_counter=time.perf_counter,
+                                                              monotonic=lambda: float(next(clock))))
+    run(tmp_path, "timed", checkpoint_every_s=120.0)
+    # start 0; episode 1 ends at 50 s, 2 at 100 s, 3 at 150 s -> saved (clock 200); 4: 250, 5: 300,
+    # 6: 350 s -> 150 s after the save, but the end saves anyway
+    assert saved == [3, 6]
+
+
+def test_v2g_train_resume_without_a_state_says_so_in_one_line(tmp_path, capsys):
+    import argparse
+
+    from v2g_ros.commands import train as command
+
+    parser = argparse.ArgumentParser()
+    command.add_arguments(parser)
+    missing = tmp_path / "runs" / "training_state.pt"
+    assert command.run(parser.parse_args(["--resume", str(missing), "--out", str(tmp_path / "out")])) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and f"--resume {missing}: no training state there" in error
+    assert "leave --resume out to start from episode 0" in error and not (tmp_path / "out").exists()
+
+
+def test_v2g_train_refuses_a_foreign_resume_file_in_one_line(tmp_path, capsys):
+    import argparse
+
+    from v2g_ros.commands import train as command
+
+    parser = argparse.ArgumentParser()
+    command.add_arguments(parser)
+    foreign = tmp_path / "training_state.pt"
+    torch.save({"format": "something.else"}, foreign)
+    assert command.run(parser.parse_args(["--resume", str(foreign), "--out", str(tmp_path / "out"),
+                                          "--no-progress", "--no-figures"])) == 2
+    error = capsys.readouterr().err
+    assert error == f"v2g train: --resume {foreign}: not a v2g_ros.training_state file\n"
+
+
+@pytest.mark.parametrize("value", [0, -5, float("inf"), float("nan"), "often"])
+def test_checkpoint_interval_must_be_a_positive_finite_number(value):
+    with pytest.raises(TrainConfigError, match=r"key 'checkpoint_every_s' = .*must be a positive finite number"):
+        train_config_from_dict({"checkpoint_every_s": value})
+
+
+def test_checkpoint_interval_default_is_the_yaml_one():
+    assert load_train_config().checkpoint_every_s == TrainConfig().checkpoint_every_s == 120.0
+    with pytest.raises(TrainConfigError, match=r"key 'checkpoint_every' = 500: unknown key"):
+        train_config_from_dict({"checkpoint_every": 500})

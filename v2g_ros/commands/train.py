@@ -1,7 +1,7 @@
 """Train the EVA agents by MACPO (or the BL5 single-agent PPO baseline) on the V2G environment.
 
-Writes into --out: train_log.csv (one row per episode), training_state.pt (resumable, every
-checkpoint_every episodes), policy.pt (the checkpoint eva_agent and `v2g evaluate` load) with
+Writes into --out: train_log.csv (one row per episode), training_state.pt (resumable, written
+atomically every checkpoint_every_s seconds of wall time and at the end), policy.pt (the checkpoint eva_agent and `v2g evaluate` load) with
 policy.json (command, seed, version, training-curve numbers), training_curve.png and
 learning_diagnostics.png. Defaults come from config/train_default.yaml (the paper's budget).
 """
@@ -13,6 +13,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from v2g_ros.rl.checkpoint import CheckpointError
 from v2g_ros.rl.config import ALGORITHMS, TrainConfigError, load_train_config
 
 
@@ -41,10 +42,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"v2g train: {error}", file=sys.stderr)
         return 2
     out = args.out or f"runs/train_{cfg.algo}_seed{cfg.seed}"
+    if args.resume is not None and not Path(args.resume).is_file():
+        print(f"v2g train: --resume {args.resume}: no training state there; a run writes "
+              f"<out>/training_state.pt every checkpoint_every_s = {cfg.checkpoint_every_s:g} s and at its end: "
+              "point --resume at one, or leave --resume out to start from episode 0", file=sys.stderr)
+        return 2
     program = "v2g" if Path(sys.argv[0]).name == "v2g" else "python -m v2g_ros.commands.train"
     command = " ".join([program] + [shlex.quote(a) for a in sys.argv[1:]])
-    result = train(cfg, out, resume=args.resume, progress=not args.no_progress, make_figures=not args.no_figures,
-                   command=command)
+    try:
+        result = train(cfg, out, resume=args.resume, progress=not args.no_progress,
+                       make_figures=not args.no_figures, command=command)
+    except CheckpointError as error:  # a refused, foreign or differently configured training state
+        print(f"v2g train: --resume {error}", file=sys.stderr)
+        return 2
     means = result.summary["window_means"]
     print(f"trained {cfg.algo} for {result.episodes} episodes in {result.wall_s:.1f} s "
           f"(peak RSS {result.peak_rss_mb:.0f} MB) -> {result.policy_path}")

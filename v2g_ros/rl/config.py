@@ -7,6 +7,7 @@ source in the YAML's comments and docs/training.md.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,7 +52,7 @@ class TrainConfig:
     ppo_max_grad_norm: float = 0.5
     ppo_target_kl: float = 0.01
     ppo_min_log_std: float | None = None  # floor of BL5's log std (None: unbounded)
-    checkpoint_every: int = 500
+    checkpoint_every_s: float = 120.0  # wall time between resumable training states (and one at the end)
     day_seed_offset: int = 1_000_000
 
     def day_seed(self, episode: int) -> int:
@@ -65,8 +66,11 @@ class TrainConfig:
 
 
 _POSITIVE_INT = ("episodes", "n_parallel_days", "cg_iterations", "line_search_steps", "critic_epochs",
-                 "ppo_epochs", "ppo_minibatches", "checkpoint_every", "day_seed_offset")
-_POSITIVE_FLOAT = ("obs_clip", "max_kl", "critic_lr", "ppo_lr", "ppo_clip", "ppo_max_grad_norm", "ppo_target_kl")
+                 "ppo_epochs", "ppo_minibatches", "day_seed_offset")
+_POSITIVE_FLOAT = ("obs_clip", "max_kl", "critic_lr", "ppo_lr", "ppo_clip", "ppo_max_grad_norm", "ppo_target_kl",
+                   "checkpoint_every_s")
+# Keys that change neither the trajectory nor the weights: a resumed run may set them anew.
+RESUMABLE_CHANGES = ("episodes", "checkpoint_every_s")
 _UNIT_INTERVAL = ("gamma", "gae_lambda", "line_search_backtrack")
 
 
@@ -89,8 +93,8 @@ def train_config_from_dict(data: dict[str, Any], source: str = "<dict>") -> Trai
         if key in values and (not isinstance(values[key], int) or isinstance(values[key], bool) or values[key] <= 0):
             _fail(source, key, values[key], "must be a positive integer")
     for key in _POSITIVE_FLOAT:
-        if key in values and (not isinstance(values[key], (int, float)) or values[key] <= 0):
-            _fail(source, key, values[key], "must be a positive number")
+        if key in values and (not isinstance(values[key], (int, float)) or not 0 < values[key] < math.inf):
+            _fail(source, key, values[key], "must be a positive finite number")
         elif key in values:
             values[key] = float(values[key])
     for key in _UNIT_INTERVAL:

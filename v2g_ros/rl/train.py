@@ -27,9 +27,9 @@ import numpy as np
 import torch
 
 from v2g_ros.rl.buffer import EpisodeBatch, EpisodeBuffer
-from v2g_ros.rl.checkpoint import (load_training_state, package_version, save_policy_checkpoint,
+from v2g_ros.rl.checkpoint import (CheckpointError, load_training_state, package_version, save_policy_checkpoint,
                                    save_training_state)
-from v2g_ros.rl.config import TrainConfig
+from v2g_ros.rl.config import RESUMABLE_CHANGES, TrainConfig
 from v2g_ros.rl.macpo import MACPO
 from v2g_ros.rl.normalizer import RunningNormalizer
 from v2g_ros.rl.ppo import PPO
@@ -195,6 +195,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
         from tqdm import tqdm
 
         bar = tqdm(total=cfg.episodes, initial=state.episode, desc=f"train {cfg.algo}", unit="ep", file=sys.stderr)
+    last_saved = time.monotonic()
     try:
         while state.episode < cfg.episodes:
             episode_started = time.perf_counter()
@@ -209,10 +210,12 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
             handle.flush()  # the log is readable while training runs
             rows.append(row)
             state.episode += 1
-            if state.episode % cfg.checkpoint_every == 0 or state.episode == cfg.episodes:
+            # only between episodes: mid-episode the normalisers and RNGs hold part of a rollout
+            if state.episode == cfg.episodes or time.monotonic() - last_saved >= cfg.checkpoint_every_s:
                 save_training_state(out_dir / TRAINING_STATE_NAME, algorithm, optimizers_of(algorithm),
                                     state.obs_normalizer, state.state_normalizer, state.rng, state.generator,
                                     state.episode, cfg.to_dict())
+                last_saved = time.monotonic()
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(reward=f"{metrics['reward']:.3f}", cost=f"{metrics['cost']:.3f}",
@@ -246,13 +249,14 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
 
 def _restore(state: TrainingState, path: Path, cfg: TrainConfig) -> None:
     data = load_training_state(path)
-    # keys newer than the saved state take their defaults, which reproduce the older code's behaviour
-    saved = {k: v for k, v in {**TrainConfig().to_dict(), **data["config"]}.items() if k != "episodes"}
-    current = {k: v for k, v in cfg.to_dict().items() if k != "episodes"}
+    # keys newer than the saved state take their defaults, which reproduce the older code's behaviour;
+    # and a key this version no longer reads is left out of the comparison
+    current = {k: v for k, v in cfg.to_dict().items() if k not in RESUMABLE_CHANGES}
+    saved = {k: v for k, v in {**TrainConfig().to_dict(), **data["config"]}.items() if k in current}
     if saved != current:
         changed = sorted(k for k in current if saved.get(k) != current[k])
-        raise ValueError(f"{path}: cannot resume with a different config (changed keys: {', '.join(changed)}); "
-                         "only 'episodes' may differ")
+        raise CheckpointError(f"{path}: cannot resume with a different config (changed keys: {', '.join(changed)}); "
+                              f"only {' and '.join(repr(k) for k in RESUMABLE_CHANGES)} may differ")
     state.algorithm.load_state_dict(data["algorithm"])
     for name, optimizer in optimizers_of(state.algorithm).items():
         optimizer.load_state_dict(data["optimizers"][name])
