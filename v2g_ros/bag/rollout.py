@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from v2g_ros.core import objective
-from v2g_ros.core.env import HISTORY_SLOTS, OBS_DIM  # HISTORY_SLOTS: loads in GridState.grid_load_history_kw
+from v2g_ros.core.env import HISTORY_SLOTS  # loads in GridState.grid_load_history_kw
 from v2g_ros.graph import physics
 
 REALISED_PREVIOUS = HISTORY_SLOTS - 2  # index of P^{k-1} in the window of slot k (the last entry is exogenous)
@@ -44,6 +44,7 @@ class ExplorationPolicy:
     def __init__(self, checkpoint: dict, agent_id: int, n_graphs: int = 1, graph_index: int = 0):
         import torch
 
+        from v2g_ros.core.env import OBS_DIM
         from v2g_ros.rl.networks import GaussianPolicy
         from v2g_ros.rl.normalizer import RunningNormalizer
 

@@ -4,13 +4,13 @@ An EvBatteries object holds the state of the EVs one process simulates (one per 
 all EVs of an EVA in batched mode) and steps them slot by slot with the core models only:
 - energy by energy counting with efficiency (core battery.apply_power_kwh; DEVELOPERS.md convention),
 - SOP limits for the slot (core physics.slot_power_limits_kw: battery SOP of Appendix B capped by
-  the charger), which the EV applies to its setpoint itself (eq. 24's clip, done by the EV), together
-  with the energy headroom to [soc_min Q, soc_max Q] (core envelopes.ev_power_bounds_kw): the SOP's
-  SOC limit counts cell ampere-hours, the energy counts kWh through the efficiency, and at the SOP
-  limit alone an EV at SOC 0.80 would end above soc_max 0.90,
+  the charger), which the EV applies to its setpoint itself (eq. 24's clip, done by the EV),
 - energy envelope e_min/e_max at the next boundary (core envelopes.energy_envelopes_kwh),
 - SOH after the day (core battery.age_over_trajectory on the day's SOC trajectory),
-- PoS stake locked at arrival (core PosParams.stake_fraction).
+- PoS stake locked at arrival (core PosParams.stake_fraction),
+- the energy headroom to [soc_min Q, soc_max Q] (core envelopes.ev_power_bounds_kw), which the
+  setpoint's clip also applies: the SOP's SOC limit counts cell ampere-hours while the energy counts
+  kWh through the efficiency, so at its SOP limit alone an EV at SOC 0.80 would end above soc_max 0.90.
 Slot convention (core scenario.py): the state reported for timeslot k is the energy at boundary k;
 plugged_in means arrival_slot <= k < departure_slot. Before arrival an EV reports its arrival
 values with plugged_in False; after departure its last energy.
@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from v2g_ros.core.envelopes import ev_power_bounds_kw
 from v2g_ros.graph import physics
 
 
@@ -139,8 +140,9 @@ class EvBatteries:
         if self.day_over:
             raise RuntimeError(f"apply: the day of {self.day.n_slots} slots is over")
         charge, discharge = self.power_limits_kw()
-        low, high = physics.ev_power_bounds_kw(self.day, self.energy_kwh, self.soc_min_kwh, self.soc_max_kwh,
-                                               charge, discharge, self.plugged())
+        scenario = self.day.scenario
+        low, high = ev_power_bounds_kw(self.energy_kwh, self.soc_min_kwh, self.soc_max_kwh, charge, discharge,
+                                       self.plugged(), scenario.eta_charge, scenario.eta_discharge, self.day.dt_h)
         # 0 stays allowed: an EV outside [soc_min, soc_max] (arrived above soc_max) may idle or move
         # towards the range, never away from it; the bounds would otherwise force it to move
         applied = np.clip(np.asarray(power_kw, dtype=float), np.minimum(low, 0.0), np.maximum(high, 0.0))

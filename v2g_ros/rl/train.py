@@ -249,10 +249,11 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
 
 def _restore(state: TrainingState, path: Path, cfg: TrainConfig) -> None:
     data = load_training_state(path)
-    # keys newer than the saved state take their defaults, which reproduce the older code's behaviour;
-    # and a key this version no longer reads is left out of the comparison
+    missing = sorted(set(cfg.to_dict()) - set(data["config"]))
+    if missing:  # a default would stand in for a setting the saved run may not have had
+        raise CheckpointError(f"{path}: the saved config has no {', '.join(missing)}; cannot resume, start a new run")
+    saved = {k: v for k, v in data["config"].items() if k not in RESUMABLE_CHANGES}
     current = {k: v for k, v in cfg.to_dict().items() if k not in RESUMABLE_CHANGES}
-    saved = {k: v for k, v in {**TrainConfig().to_dict(), **data["config"]}.items() if k in current}
     if saved != current:
         changed = sorted(k for k in current if saved.get(k) != current[k])
         raise CheckpointError(f"{path}: cannot resume with a different config (changed keys: {', '.join(changed)}); "
