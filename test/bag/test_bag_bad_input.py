@@ -12,7 +12,7 @@ import pytest
 
 pytest.importorskip("v2g_interfaces.msg", reason="v2g_interfaces is not built (scripts/bootstrap)")
 
-from bag_test_support import write_sample_bag  # noqa: E402
+from bag_test_support import sample_messages, write_sample_bag  # noqa: E402
 
 from v2g_ros.bag.reader import open_bag  # noqa: E402
 from v2g_ros.bag.recovery import reindex  # noqa: E402
@@ -164,3 +164,138 @@ def test_bag_bringup_record_refuses_an_existing_bag_before_starting_anything(cap
     err = capsys.readouterr().err
     assert f"--record {existing}: exists; the recorder never overwrites a bag" in err and "Traceback" not in err
     assert not (tmp_path / "logs" / "recorder.log").exists()  # no process was started
+
+
+def chunk_layout(mcap_path):
+    """Per chunk of an intact bag, in file order: (chunk start, message index offsets, messages per topic)."""
+    from mcap.reader import make_reader
+    from mcap.stream_reader import StreamReader, breakup_chunk
+    from mcap.records import Chunk, Message
+
+    with open(mcap_path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    topics = {cid: channel.topic for cid, channel in summary.channels.items()}
+    chunks = sorted(summary.chunk_indexes, key=lambda index: index.chunk_start_offset)
+    with open(mcap_path, "rb") as stream:
+        records = [r for r in StreamReader(stream, emit_chunks=True).records if isinstance(r, Chunk)]
+    layout = []
+    for index, chunk in zip(chunks, records):
+        counts: dict[str, int] = {}
+        for record in breakup_chunk(chunk):
+            if isinstance(record, Message):
+                counts[topics[record.channel_id]] = counts.get(topics[record.channel_id], 0) + 1
+        layout.append((index.chunk_start_offset, sorted(index.message_index_offsets.values()), counts))
+    return layout
+
+
+def damage_bag(bag_dir):
+    """A 400-slot bag (800 messages, uncompressed 16 KiB chunks) damaged in three known places:
+    chunk 1's first message index record gets an impossible length, chunk 4's content a wrong
+    byte (its CRC fails), chunk 6 loses its opcode. Returns (layout, the two lost chunks)."""
+    write_sample_bag(bag_dir, n_slots=400, chunk_size_bytes=16 * 1024, compression="none")
+    mcap = next(bag_dir.glob("*.mcap"))
+    layout = chunk_layout(mcap)
+    data = bytearray(mcap.read_bytes())
+    data[layout[1][1][0] + 1 : layout[1][1][0] + 9] = b"\xff" * 8
+    middle = (layout[4][0] + layout[5][0]) // 2
+    data[middle] ^= 0xFF
+    data[layout[6][0]] = 0x00
+    mcap.write_bytes(bytes(data))
+    return layout, (4, 6)
+
+
+def expected_counts(layout, lost, last_chunk=None):
+    kept = [counts for i, (_, _, counts) in enumerate(layout[:last_chunk]) if i not in lost]
+    return {topic: sum(c.get(topic, 0) for c in kept) for topic in ("/grid/state", "/eva_1/ev_states")}
+
+
+def test_bag_scan_resyncs_after_damaged_records_and_counts_exactly(tmp_path, capsys):
+    bag_dir = tmp_path / "damaged"
+    layout, lost = damage_bag(bag_dir)
+    assert len(layout) > 8
+    expected = expected_counts(layout, lost)
+    report = open_bag(bag_dir, require_complete=False).report
+    assert {t: report.message_counts[c] for c, t in ((c, ch.topic) for c, ch in report.channels.items())} == expected
+    assert report.message_count == sum(expected.values()) < 800
+    assert report.intact_chunks == len(layout) - 2 and report.chunk_count == len(layout)
+    assert [entry.split(" (")[0] for entry in report.damaged_chunks] == [
+        f"chunk at byte {layout[i][0]}" for i in lost]
+    assert len(report.damaged_records) == 2 and report.footer_seen and not report.complete
+    assert f"in {len(layout) - 2} intact chunks" in report.recoverable()
+    err = expect_failure(capsys, "info", str(bag_dir))
+    assert "damaged: 2 chunks lost" in err and f"{sum(expected.values())} messages on 2 topics" in err
+    result = reindex(bag_dir)
+    assert result.rewritten and result.message_count == sum(expected.values())
+    assert open_bag(bag_dir).report.message_count == sum(expected.values())
+
+
+def test_bag_scan_resyncs_without_summary(tmp_path):
+    """A killed recorder leaves no summary: resync finds the next chunk by its framing alone."""
+    bag_dir = tmp_path / "killed"
+    layout, lost = damage_bag(bag_dir)
+    mcap = next(bag_dir.glob("*.mcap"))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: layout[8][0] + 100])  # cut inside chunk 8
+    (bag_dir / "metadata.yaml").unlink()
+    report = open_bag(bag_dir, require_complete=False).report
+    expected = expected_counts(layout, lost, last_chunk=8)
+    assert report.message_count == sum(expected.values())
+    assert report.intact_chunks == 6 and len(report.damaged_chunks) == 2
+    assert report.truncated_at == layout[8][0] and not report.footer_seen
+
+
+def test_bag_unparsable_schema_is_named_with_file_and_topic(tmp_path, capsys):
+    from rclpy.serialization import serialize_message
+
+    from v2g_ros.bag.writer import BagWriter, TopicSpec
+
+    bag_dir = tmp_path / "bad_schema"
+    with BagWriter(bag_dir) as writer:
+        writer.add_topic(TopicSpec("/grid/state", "v2g_interfaces/msg/GridState", type_hash="RIHS01_" + "0" * 64),
+                         schema_text="int32 timeslot\nfloat64[ grid_load_history_kw\n")
+        writer.write("/grid/state", serialize_message(sample_messages(1)[0][2]), log_time_ns=10)
+    assert run_cli("info", str(bag_dir)) == 0  # listing needs no decoding
+    capsys.readouterr()
+    for argv in (("export", str(bag_dir), "--topic", "/grid/state", "-o", str(tmp_path / "o.csv")),
+                 ("replay", str(bag_dir), "--lockstep", "--wait-for", "/grid/state")):
+        err = expect_failure(capsys, *argv)
+        assert len(err.strip().splitlines()) == 1
+        assert ("bad_schema_0.mcap: topic /grid/state: the stored schema of v2g_interfaces/msg/GridState does not "
+                "parse as a ROS 2 message definition (cannot parse at character") in err
+        assert "float64[ grid_load_history_kw" in err
+
+
+def mismatched_bag(bag_dir):
+    """/grid/state as GridState: 5 real messages, one cut short and one written with another
+    definition of GridState (what a bag of an older interface version holds)."""
+    from rclpy.serialization import serialize_message
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from v2g_ros.bag.writer import BagWriter, TopicSpec
+
+    old_text = "int32 timeslot\nstring note\n"
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(old_text, "old_msgs/msg/GridState"))
+    old = store.serialize_cdr(store.types["old_msgs/msg/GridState"](timeslot=7, note="x" * 40), "old_msgs/msg/GridState")
+    grids = [m for topic, _, m in sample_messages(5) if topic == "/grid/state"]
+    payloads = [serialize_message(m) for m in grids]
+    payloads.insert(2, payloads[0][:30])
+    payloads.append(bytes(old))
+    with BagWriter(bag_dir) as writer:
+        writer.add_topic(TopicSpec("/grid/state", "v2g_interfaces/msg/GridState"))
+        for i, data in enumerate(payloads):
+            writer.write("/grid/state", data, log_time_ns=1_000 + i)
+    return len(payloads)
+
+
+def test_bag_replay_refuses_messages_that_do_not_decode_as_the_installed_type(tmp_path, capsys):
+    bag_dir = tmp_path / "mismatch"
+    total = mismatched_bag(bag_dir)
+    err = expect_failure(capsys, "replay", str(bag_dir))
+    assert "mismatch_0.mcap: messages that do not decode as the installed type: topic /grid/state: 2 of 7" in err
+    assert "first at log time 1002 ns" in err and "--skip-undecodable" in err
+    from v2g_ros.bag.player import PlaySettings, playable_items
+
+    items, skipped = playable_items(open_bag(bag_dir), PlaySettings(skip_undecodable=True))
+    assert skipped == {"/grid/state": 2} and len(items) == total - 2
+    assert [item.log_time_ns for item in items] == [1000, 1001, 1003, 1004, 1005]

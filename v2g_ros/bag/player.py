@@ -55,6 +55,7 @@ class PlaySettings:
     match_timeout_s: float = 30.0
     min_subscribers: int = 0  # wait until every replayed topic has this many matched subscribers
     ignored_fields: tuple[str, ...] = DEFAULT_IGNORED_FIELDS
+    skip_undecodable: bool = False  # skip (and count) messages the installed types cannot decode, else refuse
 
 
 def parse_remaps(pairs: list[str]) -> dict[str, str]:
@@ -123,6 +124,7 @@ class LockstepStep:
 @dataclass
 class PlayReport:
     published: int = 0
+    skipped_undecodable: dict[str, int] = field(default_factory=dict)  # recorded topic -> messages skipped
     loops: int = 0
     timing_errors_s: list[float] = field(default_factory=list)
     steps: list[LockstepStep] = field(default_factory=list)
@@ -148,18 +150,70 @@ def publishable_classes(bag: Bag, items: list[PlayItem]) -> dict:
     return classes
 
 
+def installed_typestore(bag: Bag, type_names: set[str]):
+    """A rosbags typestore of the installed definitions (this workspace's .msg files) of the types
+    to publish: what the graph's subscribers will deserialize the bytes with."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from v2g_ros.bag.schema import DefinitionNotFoundError, MessageDefinitionLibrary
+
+    library = MessageDefinitionLibrary()
+    store = get_typestore(Stores.EMPTY)
+    for type_name in sorted(type_names):
+        try:
+            store.register(get_types_from_msg(library.full_text(type_name), type_name))
+        except DefinitionNotFoundError as error:
+            raise BagError(f"{bag.location.mcap_path}: {error}; cannot check the messages before publishing") from None
+    return store
+
+
+def decodable_items(bag: Bag, items: list[PlayItem], skip: bool) -> tuple[list[PlayItem], dict[str, int]]:
+    """The items whose bytes decode as the installed message type, and per recorded topic how many
+    do not. A bag recorded with another version of a type (or damaged bytes) would otherwise reach
+    the subscribers as garbage; unless ``skip``, any such message refuses the replay."""
+    store = installed_typestore(bag, {item.type_name for item in items})
+    kept, skipped, first_reason = [], {}, {}
+    for item in items:
+        try:
+            decode_cdr(store, item.data, item.type_name)
+        except BagError as error:
+            skipped[item.recorded_topic] = skipped.get(item.recorded_topic, 0) + 1
+            first_reason.setdefault(item.recorded_topic, (item.log_time_ns, str(error)))
+            continue
+        kept.append(item)
+    if skipped and not skip:
+        totals = {}
+        for item in items:
+            totals[item.recorded_topic] = totals.get(item.recorded_topic, 0) + 1
+        detail = "; ".join(f"topic {topic}: {count} of {totals[topic]} (first at log time {first_reason[topic][0]} ns: "
+                           f"{first_reason[topic][1]})" for topic, count in sorted(skipped.items()))
+        raise BagError(f"{bag.location.mcap_path}: messages that do not decode as the installed type: {detail}; "
+                       "the bag was recorded with another definition of the type or is damaged. Exclude the topic "
+                       "(--exclude) or skip those messages (--skip-undecodable)")
+    return kept, skipped
+
+
+def playable_items(bag: Bag, settings: PlaySettings) -> tuple[list[PlayItem], dict[str, int]]:
+    """select_items, checked: every type installed and every message decodable as it (or skipped)."""
+    items = select_items(bag, settings)
+    publishable_classes(bag, items)
+    return decodable_items(bag, items, settings.skip_undecodable)
+
+
 class BagPlayer:
     """Publishes a bag's messages from one rclpy node (timed or lockstep)."""
 
-    def __init__(self, node, executor, bag: Bag, settings: PlaySettings):
+    def __init__(self, node, executor, bag: Bag, settings: PlaySettings,
+                 checked: tuple[list[PlayItem], dict[str, int]] | None = None):
         self.node = node
         self.executor = executor
         self.bag = bag
         self.settings = settings
-        self.items = select_items(bag, settings)
+        self.items, self.skipped_undecodable = checked or playable_items(bag, settings)
         classes = publishable_classes(bag, self.items)
         qos_by_topic = {t.name: t.offered_qos_profiles for t in bag.topics}
-        self.typestore = bag.typestore()
+        # The bag's own schemas decode the recorded outputs a lockstep replay compares with.
+        self.typestore = bag.typestore() if settings.wait_for else None
         self.publishers = {}
         for item in self.items:
             if item.recorded_topic in settings.wait_for or item.topic in self.publishers:
@@ -248,7 +302,7 @@ class BagPlayer:
 
     def play(self) -> PlayReport:
         """Lockstep once, or timed once (again and again with --loop, until Ctrl-C)."""
-        report = PlayReport()
+        report = PlayReport(skipped_undecodable=dict(self.skipped_undecodable))
         self.wait_for_matches()
         if self.settings.wait_for:
             self.play_lockstep(report)
@@ -278,13 +332,15 @@ def run_player(bag: Bag, settings: PlaySettings, ros_args: list[str] | None = No
 
     if settings.loop and settings.wait_for:
         raise ValueError("--loop and lockstep (--wait-for) exclude each other: a lockstep replay is one pass")
-    publishable_classes(bag, select_items(bag, settings))  # fail before any ROS set-up
+    checked = playable_items(bag, settings)  # fail before any ROS set-up
+    if settings.wait_for:
+        bag.typestore()
     rclpy.init(args=ros_args)
     node = rclpy.create_node(node_name, start_parameter_services=False)
     executor = EventsExecutor()
     executor.add_node(node)
     try:
-        return BagPlayer(node, executor, bag, settings).play()
+        return BagPlayer(node, executor, bag, settings, checked).play()
     finally:
         executor.shutdown()
         node.destroy_node()

@@ -1,8 +1,9 @@
 """Opening, checking and decoding rosbag2 MCAP bags (ours or anyone's), with diagnoses a user
 can act on.
 
-Every bag is first scanned record by record with mcap's StreamReader (chunks decompressed and
-CRC-checked one at a time, so one damaged chunk does not hide the others): that yields the true
+Every bag is first scanned record by record with mcap's record classes (chunks decompressed and
+CRC-checked one at a time; after an unreadable record the scan resumes at the next chunk, so one
+damaged record does not hide the records after it): that yields the true
 per-topic counts and time range, and tells a complete bag (footer, summary) from a truncated one
 (recorder killed, copy cut short), a corrupt one (bad chunk CRC or undecodable chunk), a foreign
 MCAP (profile not ``ros2``, encodings not cdr / ros2msg) and a file that is not MCAP at all.
@@ -13,16 +14,21 @@ metadata.yaml (the tests check both readers agree).
 
 from __future__ import annotations
 
+import io
+import mmap
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
-from mcap.exceptions import EndOfFile, McapError
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import (Attachment, AttachmentIndex, Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message,
+                          MessageIndex, Metadata, MetadataIndex, Schema, Statistics, SummaryOffset)
+from mcap.stream_reader import breakup_chunk
 
 from v2g_ros.bag.writer import METADATA_FILE, ROS2_PROFILE
 
@@ -57,9 +63,10 @@ class ScanReport:
     message_counts: dict[int, int] = field(default_factory=dict)
     start_ns: int | None = None
     end_ns: int | None = None
-    chunk_count: int = 0
-    damaged_chunks: list[str] = field(default_factory=list)  # "offset N: reason"
-    truncated_at: int | None = None  # byte offset where the record stream breaks off
+    intact_chunks: int = 0  # chunks whose CRC and compression check out
+    damaged_chunks: list[str] = field(default_factory=list)  # one "chunk at byte N (reason)" per lost chunk
+    damaged_records: list[str] = field(default_factory=list)  # unreadable stretches skipped to the next record
+    truncated_at: int | None = None  # byte offset of the record the end of the file cuts off
     footer_seen: bool = False
     metadata_records: dict[str, dict] = field(default_factory=dict)
 
@@ -68,8 +75,13 @@ class ScanReport:
         return sum(self.message_counts.values())
 
     @property
+    def chunk_count(self) -> int:
+        """Chunks found: intact and damaged (a chunk the end of the file cuts off is the truncation)."""
+        return self.intact_chunks + len(self.damaged_chunks)
+
+    @property
     def complete(self) -> bool:
-        return self.footer_seen and not self.damaged_chunks and self.truncated_at is None
+        return self.footer_seen and not self.damaged_chunks and not self.damaged_records and self.truncated_at is None
 
     def recoverable(self) -> str:
         span = ""
@@ -77,7 +89,7 @@ class ScanReport:
             span = f" between log times {self.start_ns} and {self.end_ns} ns"
         return (
             f"{self.message_count} messages on {len([c for c in self.message_counts if self.message_counts[c]])}"
-            f" topics in {self.chunk_count - len(self.damaged_chunks)} intact chunks are readable{span}"
+            f" topics in {self.intact_chunks} intact chunks are readable{span}"
         )
 
 
@@ -128,7 +140,14 @@ def locate(path: str | Path) -> BagLocation:
 
 
 def scan(mcap_path: Path, keep_messages: bool = False) -> tuple[ScanReport, list[Message]]:
-    """One pass over the file; never raises on damage, records it in the report instead."""
+    """One pass over the file; never raises on damage, records it in the report instead.
+
+    Records are framed by opcode and length. A record that does not parse (a bad length, an
+    unknown opcode, content cut short) costs only the bytes up to the next point where records
+    are known to start again: the next chunk offset of the summary's chunk index (when the footer
+    and summary are intact), the summary itself, or the next bytes that frame a well-formed chunk
+    record. So a damaged message index loses no message, and a damaged chunk only its own.
+    """
     report = ScanReport(mcap_path)
     messages: list[Message] = []
     with open(mcap_path, "rb") as stream:
@@ -139,27 +158,149 @@ def scan(mcap_path: Path, keep_messages: bool = False) -> tuple[ScanReport, list
                                "rosbag2's mcap storage (convert with `ros2 bag convert` or rosbags-convert)")
             raise BagError(f"{mcap_path}: not an MCAP file (first bytes {magic!r}, expected {MCAP_MAGIC!r}); "
                            "nothing here can be read as a bag")
-        stream.seek(0)
-        reader = StreamReader(stream, emit_chunks=True, record_size_limit=2**31)
-        position = 0
-        try:
-            for record in reader.records:
-                position = stream.tell()
-                inner = [record]
-                if isinstance(record, Chunk):
-                    report.chunk_count += 1
-                    try:
-                        inner = breakup_chunk(record, validate_crc=True)
-                    except Exception as error:  # bad CRC, bad compression, or bytes cut short
-                        report.damaged_chunks.append(f"chunk {report.chunk_count} ({type(error).__name__}: {error})")
-                        continue
-                for item in inner:
-                    _account(report, item, messages if keep_messages else None)
-        except (McapError, struct.error, ValueError, UnicodeDecodeError, MemoryError) as error:
-            report.truncated_at = position
-            if not isinstance(error, EndOfFile):
-                report.damaged_chunks.append(f"record stream breaks at byte {position} ({type(error).__name__})")
+        with mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            _scan_records(data, report, messages if keep_messages else None)
     return report, messages
+
+
+_RECORD_CLASSES = {
+    Opcode.ATTACHMENT: Attachment, Opcode.ATTACHMENT_INDEX: AttachmentIndex, Opcode.CHANNEL: Channel,
+    Opcode.CHUNK: Chunk, Opcode.CHUNK_INDEX: ChunkIndex, Opcode.DATA_END: DataEnd, Opcode.FOOTER: Footer,
+    Opcode.HEADER: Header, Opcode.MESSAGE: Message, Opcode.MESSAGE_INDEX: MessageIndex, Opcode.METADATA: Metadata,
+    Opcode.METADATA_INDEX: MetadataIndex, Opcode.SCHEMA: Schema, Opcode.STATISTICS: Statistics,
+    Opcode.SUMMARY_OFFSET: SummaryOffset,
+}
+_RECORD_PREFIX_BYTES = 9  # opcode (1) + content length (8)
+_FOOTER_BYTES = _RECORD_PREFIX_BYTES + 20
+_CHUNK_FIXED_BYTES = 8 + 8 + 8 + 4 + 4 + 8  # times, uncompressed size and CRC, two length prefixes
+_CHUNK_COMPRESSIONS = ("", "zstd", "lz4")
+USER_OPCODE_START = 0x80
+
+
+class _Unreadable(Exception):
+    """A record whose framing or content is not MCAP; ``cut_short`` when the file ends inside it."""
+
+    def __init__(self, reason: str, cut_short: bool = False):
+        super().__init__(reason)
+        self.cut_short = cut_short
+
+
+def _read_record(data, offset: int):
+    """(record, offset after it) of the record at ``offset``; _Unreadable when it is not one."""
+    if offset + _RECORD_PREFIX_BYTES > len(data):
+        raise _Unreadable("the file ends inside a record header", cut_short=True)
+    opcode = data[offset]
+    (length,) = struct.unpack_from("<Q", data, offset + 1)
+    end = offset + _RECORD_PREFIX_BYTES + length
+    record_class = _RECORD_CLASSES.get(opcode)
+    if record_class is None:
+        if opcode >= USER_OPCODE_START and end <= len(data):
+            return None, end  # the MCAP spec's user-defined records: skipped
+        raise _Unreadable(f"unknown opcode 0x{opcode:02x}")
+    if end > len(data):
+        raise _Unreadable(f"{record_class.__name__} of {length} bytes runs past the end of the file", cut_short=True)
+    content = ReadDataStream(io.BytesIO(data[offset + _RECORD_PREFIX_BYTES:end]))
+    try:
+        record = record_class.read(content, length) if record_class is Message else record_class.read(content)
+    except (McapError, struct.error, ValueError, UnicodeDecodeError) as error:
+        raise _Unreadable(f"{record_class.__name__} does not parse ({type(error).__name__})") from None
+    if content.count > length:
+        raise _Unreadable(f"{record_class.__name__} content overruns its length")
+    return record, end
+
+
+def _frames_chunk(data, offset: int, check_opcode: bool = True) -> bool:
+    """Whether the bytes at ``offset`` frame a chunk record: opcode, and lengths that add up."""
+    if (check_opcode and data[offset] != Opcode.CHUNK) or offset + _RECORD_PREFIX_BYTES + _CHUNK_FIXED_BYTES > len(data):
+        return False
+    (length,) = struct.unpack_from("<Q", data, offset + 1)
+    start_ns, end_ns = struct.unpack_from("<QQ", data, offset + _RECORD_PREFIX_BYTES)
+    compression_at = offset + _RECORD_PREFIX_BYTES + 28
+    (compression_length,) = struct.unpack_from("<I", data, compression_at)
+    if compression_length > 4 or start_ns > end_ns:
+        return False
+    compression = bytes(data[compression_at + 4:compression_at + 4 + compression_length])
+    if compression.decode("ascii", "replace") not in _CHUNK_COMPRESSIONS:
+        return False
+    (records_length,) = struct.unpack_from("<Q", data, compression_at + 4 + compression_length)
+    return length == _CHUNK_FIXED_BYTES + compression_length + records_length and \
+        offset + _RECORD_PREFIX_BYTES + length <= len(data)
+
+
+def _summary_chunk_offsets(data) -> tuple[list[int], int | None]:
+    """(chunk offsets of the summary's chunk index, summary start) from an intact footer and
+    summary; ([], None) when the file has none that reads."""
+    footer_at = len(data) - len(MCAP_MAGIC) - _FOOTER_BYTES
+    if footer_at < len(MCAP_MAGIC) or data[len(data) - len(MCAP_MAGIC):] != MCAP_MAGIC:
+        return [], None
+    try:
+        footer, _ = _read_record(data, footer_at)
+    except _Unreadable:
+        return [], None
+    if not isinstance(footer, Footer) or not len(MCAP_MAGIC) <= footer.summary_start < footer_at:
+        return [], None
+    chunk_offsets, offset = [], footer.summary_start
+    while offset < footer_at:
+        try:
+            record, offset = _read_record(data, offset)
+        except _Unreadable:
+            break
+        if isinstance(record, ChunkIndex) and len(MCAP_MAGIC) <= record.chunk_start_offset < footer.summary_start:
+            chunk_offsets.append(record.chunk_start_offset)
+    return sorted(set(chunk_offsets)), footer.summary_start
+
+
+def _next_restart(data, offset: int, known_starts: list[int]) -> int | None:
+    """The first offset after ``offset`` where records start again: a known start (summary) or
+    the next bytes that frame a chunk, whichever comes first; None when there is none."""
+    known = next((p for p in known_starts if p > offset), None)
+    search_end = len(data) if known is None else known
+    candidate = data.find(bytes([Opcode.CHUNK]), offset + 1, search_end)
+    while candidate != -1:
+        if _frames_chunk(data, candidate):
+            return candidate
+        candidate = data.find(bytes([Opcode.CHUNK]), candidate + 1, search_end)
+    return known
+
+
+def _scan_records(data, report: ScanReport, messages: list | None) -> None:
+    summary_chunks, summary_start = _summary_chunk_offsets(data)
+    known_starts = summary_chunks + ([summary_start] if summary_start is not None else [])
+    offset = len(MCAP_MAGIC)
+    while offset < len(data):
+        try:
+            record, next_offset = _read_record(data, offset)
+        except _Unreadable as error:
+            resume = _next_restart(data, offset, known_starts)
+            if resume is None and error.cut_short:
+                report.truncated_at = offset
+                return
+            end = len(data) if resume is None else resume
+            lost = [p for p in summary_chunks if offset <= p < end]
+            if not summary_chunks and (data[offset] == Opcode.CHUNK or _frames_chunk(data, offset, check_opcode=False)):
+                lost = [offset]  # a chunk whose opcode or framing is damaged
+            report.damaged_chunks.extend(f"chunk at byte {p} (unreadable record framing)" for p in lost)
+            report.damaged_records.append(f"bytes {offset}-{end} ({error})")
+            if resume is None:
+                return
+            offset = resume
+            continue
+        if isinstance(record, Chunk):
+            try:
+                inner = breakup_chunk(record, validate_crc=True)
+            except Exception as error:  # bad CRC, bad compression, or records cut short inside
+                report.damaged_chunks.append(f"chunk at byte {offset} ({type(error).__name__}: {error})")
+                inner = None
+            if inner is not None:
+                report.intact_chunks += 1
+                for item in inner:
+                    _account(report, item, messages)
+        else:
+            _account(report, record, messages)
+        offset = next_offset
+        if isinstance(record, Footer):
+            report.footer_seen = data[offset:offset + len(MCAP_MAGIC)] == MCAP_MAGIC
+            return
 
 
 def _account(report: ScanReport, record, messages: list | None) -> None:
@@ -178,8 +319,6 @@ def _account(report: ScanReport, record, messages: list | None) -> None:
             messages.append(record)
     elif isinstance(record, Metadata):
         report.metadata_records[record.name] = dict(record.metadata)
-    elif isinstance(record, Footer):
-        report.footer_seen = True
 
 
 def foreign_reasons(report: ScanReport) -> list[str]:
@@ -223,12 +362,22 @@ class Bag:
 
     def typestore(self):
         """A rosbags typestore holding every type whose schema is stored in the bag."""
-        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+        from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 
         store = get_typestore(Stores.EMPTY)
-        for schema in self.report.schemas.values():
-            if schema.encoding == "ros2msg":
+        for schema_id, schema in sorted(self.report.schemas.items()):
+            if schema.encoding != "ros2msg":
+                continue
+            try:
                 store.register(get_types_from_msg(schema.data.decode("utf-8"), schema.name))
+            except (TypesysError, UnicodeDecodeError) as error:
+                topics = sorted(c.topic for c in self.report.channels.values() if c.schema_id == schema_id)
+                reason = _parse_error_reason(error)
+                raise BagError(
+                    f"{self.location.mcap_path}: topic {', '.join(topics) or '(none)'}: the stored schema of "
+                    f"{schema.name} does not parse as a ROS 2 message definition ({reason}); exclude the topic "
+                    "(--exclude / --topics) or export the others"
+                ) from None
         return store
 
     def iter_raw(self, topics: list[str] | None = None, start_ns: int | None = None,
@@ -245,6 +394,14 @@ class Bag:
                 raise BagError(f"{self.location.mcap_path}: reading failed ({type(error).__name__}: {error})") from None
 
 
+def _parse_error_reason(error: Exception) -> str:
+    """One line from rosbags' parse error ("Could not parse:", the text, the position, the rest)."""
+    lines = str(error).strip().splitlines()
+    if len(lines) >= 4 and lines[0].startswith("Could not parse"):
+        return f"cannot parse at character {lines[2]}: {lines[3]!r}"
+    return lines[0] if lines else type(error).__name__
+
+
 def open_bag(path: str | Path, require_complete: bool = True) -> Bag:
     """Locate, scan and check a bag; raise BagError naming what is wrong and what can be recovered."""
     location = locate(path)
@@ -259,8 +416,9 @@ def open_bag(path: str | Path, require_complete: bool = True) -> Bag:
     warnings = []
     if not report.complete:
         problems = []
-        if report.damaged_chunks:
-            problems.append("damaged: " + "; ".join(report.damaged_chunks))
+        if report.damaged_chunks or report.damaged_records:
+            problems.append(f"damaged: {len(report.damaged_chunks)} chunks lost ("
+                            + "; ".join(report.damaged_chunks + [f"skipped {r}" for r in report.damaged_records]) + ")")
         if not report.footer_seen:
             problems.append("the file ends without the MCAP footer and summary (truncated: the recorder was killed"
                             " or the copy was cut short)")
@@ -290,11 +448,13 @@ def decode_cdr(typestore, data: bytes, type_name: str):
     """Decode one CDR message with a rosbags typestore, tolerating Fast CDR's end padding."""
     if len(data) < 4 or bytes(data[:2]) not in (b"\x00\x00", b"\x00\x01"):
         raise BagError(f"{type_name}: not a CDR payload (encapsulation {bytes(data[:4])!r})")
+    from rosbags.serde import SerdeError
+
     msgdef = typestore.get_msgdef(type_name)
     decode = msgdef.deserialize_cdr_le if data[1] else msgdef.deserialize_cdr_be
     try:
         message, end = decode(memoryview(data)[4:], 0, msgdef.cls, typestore)
-    except (struct.error, UnicodeDecodeError, ValueError, IndexError) as error:
+    except (SerdeError, struct.error, UnicodeDecodeError, ValueError, IndexError) as error:
         raise BagError(f"{type_name}: payload does not decode with the stored schema ({error})") from None
     if len(data) - 4 - end > MAX_CDR_TRAILING_PADDING:
         raise BagError(f"{type_name}: {len(data) - 4 - end} bytes after the last field; schema and data disagree")

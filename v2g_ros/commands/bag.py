@@ -61,6 +61,9 @@ def add_replay_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
                         help="start only when every replayed topic has N matched subscribers (default: those "
                              "already discovered)")
+    parser.add_argument("--skip-undecodable", action="store_true",
+                        help="skip (and count) messages that do not decode as the installed type instead of refusing "
+                             "the replay")
     parser.add_argument("--report-csv", type=Path, default=None,
                         help="lockstep: write recorded vs live outputs per slot to this CSV")
 
@@ -145,8 +148,12 @@ def replay(args) -> int:
         rate=args.rate, start_s=args.start_s, end_s=args.end_s, topics=tuple(args.topics),
         exclude=tuple(args.exclude), remaps=parse_remaps(args.remap), loop=args.loop,
         wait_for=tuple(args.wait_for), slot_timeout_s=args.slot_timeout_s, min_subscribers=args.wait_subscribers,
+        skip_undecodable=args.skip_undecodable,
     )
     report = run_player(open_bag(args.bag), settings, ros_args=getattr(args, "ros_args", None))
+    for topic, count in sorted(report.skipped_undecodable.items()):
+        print(f"v2g bag replay: skipped {count} messages of {topic} that do not decode as the installed type",
+              file=sys.stderr)
     if not settings.wait_for:
         worst_ms = max((abs(e) for e in report.timing_errors_s), default=0.0) * 1e3
         print(f"published {report.published} messages in {report.loops} pass(es); worst timing error {worst_ms:.2f} ms")
