@@ -65,8 +65,41 @@ def test_nan_is_reported_with_row_column_and_value(tmp_path):
 def test_negative_generation_is_rejected(tmp_path):
     frame = _frame(_hours())
     frame.loc[5, "pv_kw"] = -3.0
-    with pytest.raises(ValueError, match=r"row 6 .*column 'pv_kw': value '-3.0' must be >= 0"):
+    with pytest.raises(ValueError, match=r"row 6 .*column 'pv_kw': value '-3.0' must lie in the plausible range \[0, 1e\+06\]"):
         load_profiles_csv(_write(tmp_path, frame), TIME)
+
+
+@pytest.mark.parametrize("column, row, value, rule", [
+    ("base_load_kw", 30, -5000.0, r"\[0, 1e\+06\] \(a household to a 1 GW substation\)"),
+    ("base_load_kw", 30, 1e300, r"\[0, 1e\+06\]"),
+    ("wind_kw", 2, 2e6, r"\[0, 1e\+06\]"),
+    ("tariff_per_kwh", 26, -99.0, r"\[-10, 100\] \(currency units per kWh, negative day-ahead prices allowed\)"),
+    ("tariff_per_kwh", 26, 250.0, r"\[-10, 100\]"),
+])
+def test_implausible_loads_and_prices_are_rejected(tmp_path, column, row, value, rule):
+    frame = _frame(_hours())
+    frame.loc[row, column] = value
+    with pytest.raises(ValueError, match=rf"row {row + 1} .*column '{column}': value .* must lie in the plausible range {rule}"):
+        load_profiles_csv(_write(tmp_path, frame), TIME)
+
+
+def test_negative_day_ahead_prices_and_a_full_feeder_load_are_accepted(tmp_path):
+    frame = _frame(_hours())
+    frame.loc[26, "tariff_per_kwh"] = -0.5  # the EPEX floor, -500 EUR/MWh
+    frame.loc[27, "tariff_per_kwh"] = 4.0  # the EPEX cap, +4000 EUR/MWh
+    frame.loc[28, "base_load_kw"] = 0.95 * 3200.0
+    profiles = load_profiles_csv(_write(tmp_path, frame), TIME)
+    assert profiles.tariff_per_kwh[2:4].tolist() == [-0.5, 4.0] and profiles.base_load_kw[4] == 3040.0
+
+
+def test_binary_file_is_refused_in_one_line(tmp_path):
+    path = tmp_path / "profiles.csv"
+    path.write_bytes(b"time,base_load_kw\n\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR")
+    with pytest.raises(ValueError, match=r"profiles.csv: not a text file \(NUL byte at offset 26\); the profile CSV must be UTF-8 text"):
+        load_profiles_csv(path, TIME)
+    path.write_bytes(b"time,base_load_kw\n\xff\xfe")
+    with pytest.raises(ValueError, match=r"not a text file \(byte 0xff at offset 18 is not UTF-8\)"):
+        load_profiles_csv(path, TIME)
 
 
 def test_missing_tariff_in_a_day_row_is_rejected(tmp_path):

@@ -109,9 +109,11 @@ class BatteryParams:
                     converted[key] = int(value)
                 else:
                     converted[key] = float(value)
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 raise ValueError(f"{source}: key '{key}' = {value!r} must be a number"
                                  f"{' list' if isinstance(default, tuple) else ''}") from None
+            if not np.all(np.isfinite(converted[key])):
+                raise ValueError(f"{source}: key '{key}' = {value!r} must be finite (no NaN or inf)")
         params = cls(**converted)
         params.validate(source)
         return params

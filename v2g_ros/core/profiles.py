@@ -22,6 +22,7 @@ the 24 slots before slot 0 of base - pv - wind.
 from __future__ import annotations
 
 import functools
+import io
 import math
 import re
 import warnings
@@ -32,6 +33,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from v2g_ros.core.config import FEEDER_POWER_KW_RANGE, TARIFF_PER_KWH_RANGE, read_text_file
 from v2g_ros.core.scenario import Profiles, TimeAxis
 
 QUARTERS_PER_HOUR = 4
@@ -122,12 +124,18 @@ class ProfileSpec:
             pd.Timestamp("2010-01-01", tz=self.timezone)
         except Exception:
             fail("timezone", "must be an IANA time zone name such as Etc/GMT-1")
+        for key in (f.name for f in fields(self)):
+            if isinstance(getattr(self, key), float) and not math.isfinite(getattr(self, key)):
+                fail(key, "must be finite (no NaN or inf)")
         for key in ("feeder_peak_kw", "wind_hub_height_m", "pv_dc_ac_ratio", "pv_inverter_efficiency"):
             if not getattr(self, key) > 0:
                 fail(key, "must be > 0")
         for key in ("pv_kwp", "wind_n_turbines", "pv_losses_pct", "wind_hellman_exponent"):
             if not getattr(self, key) >= 0:
                 fail(key, "must be >= 0")
+        for key in ("feeder_peak_kw", "pv_kwp"):  # kW and kWp of one feeder
+            if not FEEDER_POWER_KW_RANGE.contains(getattr(self, key)):
+                fail(key, FEEDER_POWER_KW_RANGE.rule())
         if not 0 <= self.pv_tilt_deg <= 90:
             fail("pv_tilt_deg", "must lie in [0, 90]")
         if not 0 <= self.pv_azimuth_deg < 360:
@@ -159,9 +167,10 @@ def _validate_tariff(periods: tuple[tuple[float, float, float], ...], source: st
     quarter_hours = np.arange(0, 24, 1 / QUARTERS_PER_HOUR)
     cover = np.zeros_like(quarter_hours)
     for start, end, price in periods:
-        if not (0 <= start < 24 and 0 < end <= 24 and start != end and math.isfinite(price)):
+        if not (0 <= start < 24 and 0 < end <= 24 and start != end and TARIFF_PER_KWH_RANGE.contains(price)):
             raise ValueError(f"{source}: tariff period {[start, end, price]} must have 0 <= start_hour < 24, "
-                             f"0 < end_hour <= 24, start != end and a finite price")
+                             f"0 < end_hour <= 24, start != end and a price that "
+                             f"{TARIFF_PER_KWH_RANGE.rule().removeprefix('must ')}")
         cover += _in_period(quarter_hours, start, end)
     if np.any(cover != 1):
         hour = float(quarter_hours[np.argmax(cover != 1)])
@@ -378,9 +387,10 @@ def load_profiles_csv(path: str | Path, time: TimeAxis) -> Profiles:
     and rule; row numbers count data rows from 1 (file line = row + 1).
     """
     path = Path(path)
+    text = read_text_file(path, "profile CSV", ValueError)
     try:
-        table = pd.read_csv(path, dtype=str, keep_default_na=False)
-    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as error:
+        table = pd.read_csv(io.StringIO(text), dtype=str, keep_default_na=False)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError) as error:
         raise ValueError(f"{path}: cannot read profile CSV: {error}") from None
     table.columns = [column.strip() for column in table.columns]
     missing = [column for column in CSV_COLUMNS if column not in table.columns]
@@ -403,8 +413,9 @@ def load_profiles_csv(path: str | Path, time: TimeAxis) -> Profiles:
                 continue
             if not np.isfinite(parsed[row]):
                 fail(row, column, cells.iloc[row], "must be a finite number")
-            if column in ("pv_kw", "wind_kw") and parsed[row] < 0:
-                fail(row, column, cells.iloc[row], "must be >= 0 (generation)")
+            plausible = TARIFF_PER_KWH_RANGE if column == "tariff_per_kwh" else FEEDER_POWER_KW_RANGE
+            if not plausible.contains(parsed[row]):  # loads and generation >= 0: each has its own column
+                fail(row, column, cells.iloc[row], plausible.rule())
         numbers[column] = parsed
 
     expected_hours = (time.start_hour + (np.arange(expected_rows) - HISTORY_SLOTS) * time.slot_hours) % 24

@@ -197,6 +197,9 @@ def _hours_since_start(values, column: str, path, time: TimeAxis, day_start):
     return ((stamps - day_start) / pd.Timedelta(hours=1)).to_numpy(dtype=float)
 
 
+UINT32_MAX = 2**32 - 1
+
+
 def load_sessions_csv(path, config) -> Fleet:
     """Read EV sessions from a CSV (docs/data_formats.md), validating every row against config.
 
@@ -207,13 +210,17 @@ def load_sessions_csv(path, config) -> Fleet:
     """
     import pandas as pd
 
-    from v2g_ros.core.config import ConfigError
+    import io
+
+    from v2g_ros.core.config import (EV_CAPACITY_KWH_RANGE, EV_POWER_KW_RANGE, N_EV_RANGE, ConfigError,
+                                     read_text_file)
 
     time = config.time
+    text = read_text_file(path, "sessions CSV")
     try:
-        table = pd.read_csv(path, dtype=str, skipinitialspace=True)
-    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as error:
-        raise ConfigError(f"{path}: cannot read the sessions CSV: {error}") from error
+        table = pd.read_csv(io.StringIO(text), dtype=str, skipinitialspace=True)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError) as error:
+        raise ConfigError(f"{path}: cannot read the sessions CSV: {error}") from None
     missing = [c for c in SESSION_COLUMNS if c not in table.columns]
     if missing:
         raise ConfigError(f"{path}: columns {missing} missing (required: {', '.join(SESSION_COLUMNS)})")
@@ -222,6 +229,8 @@ def load_sessions_csv(path, config) -> Fleet:
         raise ConfigError(f"{path}: unknown columns {unknown} (allowed: {', '.join(SESSION_COLUMNS)})")
     if table.empty:
         raise ConfigError(f"{path}: no sessions (the CSV has a header but no rows)")
+    if len(table) > N_EV_RANGE.high:
+        raise ConfigError(f"{path}: {len(table)} sessions: the fleet {N_EV_RANGE.rule()}")
 
     def numbers(column: str) -> np.ndarray:
         values = pd.to_numeric(table[column], errors="coerce").to_numpy(dtype=float)
@@ -239,20 +248,27 @@ def load_sessions_csv(path, config) -> Fleet:
 
     ev_id, eva = numbers("ev_id"), numbers("eva")
     check(ev_id != np.round(ev_id), "ev_id", ev_id, "must be an integer")
+    # The graph carries EV ids as uint32 (EvState.ev_id, EvStateArray.ev_id).
+    check((ev_id < 0) | (ev_id > UINT32_MAX), "ev_id", ev_id, f"must lie in [0, {UINT32_MAX}] (a uint32 in the graph)")
     duplicated = pd.Series(ev_id).duplicated().to_numpy()
     check(duplicated, "ev_id", ev_id, "duplicate EV id")
     check((eva != np.round(eva)) | (eva < 0) | (eva >= config.n_eva), "eva", eva,
           f"EV assigned to a missing EVA: must be an integer in [0, {config.n_eva})")
     soc_arrival, soc_departure = numbers("soc_arrival"), numbers("soc_departure")
     soc_min, soc_max = config.fleet.soc_min, config.fleet.soc_max
-    check((soc_arrival < 0) | (soc_arrival > 1), "soc_arrival", soc_arrival, "must be a fraction in [0, 1]")
+    # Refused rather than clamped: clamping would silently discard the energy above soc_max.
+    check((soc_arrival < 0) | (soc_arrival > soc_max), "soc_arrival", soc_arrival,
+          f"must be in [0, fleet.soc_max = {soc_max}] (an EV above the SOC window cannot be scheduled inside it)")
     check((soc_departure < 0) | (soc_departure > soc_max), "soc_departure", soc_departure,
           f"must be in [0, fleet.soc_max = {soc_max}]")
     capacity = numbers("capacity_kwh")
     check(capacity <= 0, "capacity_kwh", capacity, "must be > 0")
+    check(~EV_CAPACITY_KWH_RANGE.contains(capacity), "capacity_kwh", capacity, EV_CAPACITY_KWH_RANGE.rule())
     p_charge, p_discharge = numbers("p_charge_max_kw"), numbers("p_discharge_max_kw")
     check(p_charge < 0, "p_charge_max_kw", p_charge, "must be >= 0")
     check(p_discharge < 0, "p_discharge_max_kw", p_discharge, "must be >= 0 (a discharge limit is given as a positive number)")
+    check(~EV_POWER_KW_RANGE.contains(p_charge), "p_charge_max_kw", p_charge, EV_POWER_KW_RANGE.rule())
+    check(~EV_POWER_KW_RANGE.contains(p_discharge), "p_discharge_max_kw", p_discharge, EV_POWER_KW_RANGE.rule())
 
     day_start = None
     if pd.to_numeric(table["arrival"], errors="coerce").isna().any():

@@ -7,11 +7,12 @@ source in the YAML's comments and docs/training.md.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
+from v2g_ros.core.config import load_yaml_file
 
 DEFAULT_TRAIN_CONFIG_NAME = "train_default.yaml"
 ALGORITHMS = ("macpo", "ppo")
@@ -74,16 +75,29 @@ def _fail(source: str, key: str, value: Any, rule: str) -> None:
     raise TrainConfigError(f"{source}: key '{key}' = {value!r}: {rule}")
 
 
+# Plausible upper bounds (docs/training.md): far above any run of this project, low enough that a
+# typo fails on load instead of allocating networks or buffers that exhaust memory.
+_MAX_INT = {"episodes": 10_000_000, "n_parallel_days": 1_000, "cg_iterations": 1_000, "line_search_steps": 1_000,
+            "critic_epochs": 1_000, "ppo_epochs": 1_000, "ppo_minibatches": 10_000}
+MAX_HIDDEN_SIZE = 4_096
+
+
 def train_config_from_dict(data: dict[str, Any], source: str = "<dict>") -> TrainConfig:
     fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
     for key in data:
         if key not in fields:
             _fail(source, key, data[key], f"unknown key; allowed: {', '.join(sorted(fields))}")
+        value = data[key]
+        if isinstance(value, float) and not math.isfinite(value):
+            _fail(source, key, value, "must be finite (no NaN or inf)")
+        if key in _MAX_INT and isinstance(value, int) and value > _MAX_INT[key]:
+            _fail(source, key, value, f"must be <= {_MAX_INT[key]} (plausible upper bound)")
     values = dict(data)
     if "hidden_sizes" in values:
         sizes = values["hidden_sizes"]
-        if not isinstance(sizes, (list, tuple)) or not sizes or not all(isinstance(h, int) and h > 0 for h in sizes):
-            _fail(source, "hidden_sizes", sizes, "must be a non-empty list of positive integers")
+        if not isinstance(sizes, (list, tuple)) or not sizes or \
+                not all(isinstance(h, int) and 0 < h <= MAX_HIDDEN_SIZE for h in sizes):
+            _fail(source, "hidden_sizes", sizes, f"must be a non-empty list of integers in [1, {MAX_HIDDEN_SIZE}]")
         values["hidden_sizes"] = tuple(sizes)
     for key in _POSITIVE_INT:
         if key in values and (not isinstance(values[key], int) or isinstance(values[key], bool) or values[key] <= 0):
@@ -145,8 +159,7 @@ def default_train_config_path() -> Path:
 def load_train_config(path: str | Path | None = None, **overrides: Any) -> TrainConfig:
     """Read the YAML (default config/train_default.yaml) and apply non-None overrides."""
     path = Path(path) if path is not None else default_train_config_path()
-    with open(path) as handle:
-        data = yaml.safe_load(handle) or {}
+    data = load_yaml_file(path, TrainConfigError) or {}
     if not isinstance(data, dict):
         raise TrainConfigError(f"{path}: top level must be a mapping of keys to values, got {type(data).__name__}")
     data.update({k: v for k, v in overrides.items() if v is not None})

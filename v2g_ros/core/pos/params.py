@@ -8,7 +8,18 @@ the `pos:` mapping of a scenario config (unknown keys and broken rules fail nami
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
+
+from v2g_ros.core.config import N_EV_RANGE
+
+# Plausible upper bounds (docs/data_formats.md, "Plausible ranges"): the tolerances are
+# floating-point and metering slack, far below a charger's kW; a slot affords a handful of rounds;
+# a committee is at most the largest plausible fleet.
+MAX_FLOAT_TOLERANCE_KW = 1.0
+MAX_DEVIATION_TOLERANCE_KW = 100.0
+MAX_ROUNDS = 100
+MAX_COMMITTEE_SIZE = int(N_EV_RANGE.high)
 
 
 @dataclass(frozen=True)
@@ -60,12 +71,14 @@ class PosParams:
             raise ValueError(f"pos.quorum_fraction = {self.quorum_fraction!r}: must lie in [0.5, 1)")
         if not 0.0 <= self.soh_end_of_life_pct < 100.0:
             raise ValueError(f"pos.soh_end_of_life_pct = {self.soh_end_of_life_pct!r}: must lie in [0, 100)")
-        if self.committee_size < 0 or self.max_rounds < 1:
-            raise ValueError(f"pos.committee_size = {self.committee_size!r} must be >= 0 and "
-                             f"pos.max_rounds = {self.max_rounds!r} must be >= 1")
+        if not 0 <= self.committee_size <= MAX_COMMITTEE_SIZE:
+            raise ValueError(f"pos.committee_size = {self.committee_size!r}: must lie in [0, {MAX_COMMITTEE_SIZE}]")
+        if not 1 <= self.max_rounds <= MAX_ROUNDS:
+            raise ValueError(f"pos.max_rounds = {self.max_rounds!r}: must lie in [1, {MAX_ROUNDS}]")
         for name in ("sum_tolerance_kw", "bound_tolerance_kw", "rule_tolerance_kw", "deviation_tolerance_kw"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"pos.{name} = {getattr(self, name)!r}: must be >= 0")
+            high = MAX_DEVIATION_TOLERANCE_KW if name == "deviation_tolerance_kw" else MAX_FLOAT_TOLERANCE_KW
+            if not 0 <= getattr(self, name) <= high:  # NaN fails too
+                raise ValueError(f"pos.{name} = {getattr(self, name)!r}: must lie in [0, {high:g}] kW")
 
     @classmethod
     def from_dict(cls, values: dict | None) -> "PosParams":
@@ -77,6 +90,8 @@ class PosParams:
         converted = {}
         for name, value in values.items():
             kind = int if name in ("committee_size", "max_rounds") else float
+            if isinstance(value, (int, float)) and not isinstance(value, bool) and not math.isfinite(value):
+                raise ValueError(f"pos.{name} = {value!r}: must be finite (no NaN or inf)")
             if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and value != int(value)):
                 raise ValueError(f"pos.{name} = {value!r}: must be a {kind.__name__}")
             converted[name] = kind(value)
