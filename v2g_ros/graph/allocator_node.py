@@ -133,6 +133,10 @@ class PosAllocatorNode(Node):
         self.ev_timer = self.create_timer(startup_timeout_s, self.on_ev_timeout)
         self.agent_timer = self.create_timer(startup_timeout_s, self.on_agent_timeout)
         self.agent_timer.cancel()
+        # An EVA without EVs has no report to wait for: slot 0's collection is complete now (later
+        # slots close at once in apply_commit), instead of after the startup timeout.
+        if self._collected():
+            self.finish_collection()
 
     @staticmethod
     def _set_period(timer, seconds: float) -> None:
