@@ -299,3 +299,33 @@ def test_bag_replay_refuses_messages_that_do_not_decode_as_the_installed_type(tm
     items, skipped = playable_items(open_bag(bag_dir), PlaySettings(skip_undecodable=True))
     assert skipped == {"/grid/state": 2} and len(items) == total - 2
     assert [item.log_time_ns for item in items] == [1000, 1001, 1003, 1004, 1005]
+
+
+def test_bag_messages_whose_channel_record_was_lost_are_counted_apart(tmp_path, capsys):
+    """The writer puts schema and channel records in the chunk of their first message: a damaged
+    first chunk of a killed recording takes them along, and the later messages name unknown channels."""
+    bag_dir = tmp_path / "orphans"
+    write_sample_bag(bag_dir, n_slots=400, chunk_size_bytes=16 * 1024, compression="none")
+    mcap = bag_dir / "orphans_0.mcap"
+    layout = chunk_layout(mcap)
+    data = bytearray(mcap.read_bytes())
+    data[layout[0][0] + 200] ^= 0xFF
+    mcap.write_bytes(bytes(data[: layout[8][0] + 100]))
+    (bag_dir / "metadata.yaml").unlink()
+    orphans = sum(sum(counts.values()) for _, _, counts in layout[1:8])
+    err = expect_failure(capsys, "info", str(bag_dir))
+    assert (f"Recoverable: 0 messages on 0 topics in 7 intact chunks are readable between log times "
+            f"{1_000_000_000 + 1_000_000 * sum(layout[0][2].values())}") in err
+    assert f"{orphans} more messages are on channels whose channel record was lost with the damage" in err
+    before = mcap.read_bytes()
+    err = expect_failure(capsys, "reindex", str(bag_dir))
+    assert f"the channel records of all {orphans} readable messages were lost" in err
+    assert mcap.read_bytes() == before and not (bag_dir / "orphans_0.mcap.orig").exists()
+
+
+def test_bag_export_names_file_topic_and_message_that_does_not_decode(tmp_path, capsys):
+    bag_dir = tmp_path / "mismatch"
+    mismatched_bag(bag_dir)
+    err = expect_failure(capsys, "export", str(bag_dir), "--topic", "/grid/state", "-o", str(tmp_path / "g.csv"))
+    assert "mismatch_0.mcap: topic /grid/state, message at log time 1002 ns: v2g_interfaces/msg/GridState: payload" in err
+    assert not (tmp_path / "g.csv").exists()

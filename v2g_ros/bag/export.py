@@ -53,7 +53,12 @@ def export_topic_csv(bag: Bag, topic: str, output: Path, arrays: str = "json") -
     rows, columns = [], {"log_time_ns": None, "publish_time_ns": None}
     for _, type_name, message in bag.iter_raw([topic]):
         row = {"log_time_ns": message.log_time, "publish_time_ns": message.publish_time}
-        row.update(flatten(decode_cdr(typestore, message.data, type_name), arrays))
+        try:
+            decoded = decode_cdr(typestore, message.data, type_name)
+        except BagError as error:
+            raise BagError(f"{bag.location.mcap_path}: topic {topic}, message at log time {message.log_time} ns: "
+                           f"{error}") from None
+        row.update(flatten(decoded, arrays))
         columns.update(dict.fromkeys(row))
         rows.append(row)
     output.parent.mkdir(parents=True, exist_ok=True)

@@ -83,14 +83,21 @@ class ScanReport:
     def complete(self) -> bool:
         return self.footer_seen and not self.damaged_chunks and not self.damaged_records and self.truncated_at is None
 
+    @property
+    def orphan_message_count(self) -> int:
+        """Messages on channel ids whose channel record was lost with the damage: not recoverable."""
+        return sum(n for channel_id, n in self.message_counts.items() if channel_id not in self.channels)
+
     def recoverable(self) -> str:
         span = ""
         if self.start_ns is not None:
             span = f" between log times {self.start_ns} and {self.end_ns} ns"
-        return (
-            f"{self.message_count} messages on {len([c for c in self.message_counts if self.message_counts[c]])}"
-            f" topics in {self.intact_chunks} intact chunks are readable{span}"
-        )
+        topics = len([c for c, n in self.message_counts.items() if n and c in self.channels])
+        orphans = self.orphan_message_count
+        lost = (f"; {orphans} more messages are on channels whose channel record was lost with the damage and "
+                "cannot be recovered") if orphans else ""
+        return (f"{self.message_count - orphans} messages on {topics} topics in {self.intact_chunks} intact chunks "
+                f"are readable{span}{lost}")
 
 
 @dataclass

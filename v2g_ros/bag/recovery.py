@@ -1,8 +1,9 @@
 """``v2g bag reindex``: make a killed or damaged recording a complete bag again.
 
 rosbag2's own ``ros2 bag reindex`` rebuilds metadata.yaml; for MCAP a killed recorder also leaves
-no summary or index, so this rewrites the file: every record the scan (reader.scan) could read
-(schemas and channels kept verbatim, the messages of every intact chunk) goes into a fresh MCAP
+no summary or index, so this rewrites the file: every record the scan (reader.scan, which resumes
+after a damaged record at the next chunk) could read (schemas and channels kept verbatim, the
+messages of every intact chunk) goes into a fresh MCAP
 with summary and index through the normal writer, then metadata.yaml is written. The damaged
 original is kept beside it as ``<name>.mcap.orig`` (nothing is deleted).
 """
@@ -47,7 +48,14 @@ def reindex(path: str | Path) -> ReindexResult:
             int(location.metadata.get("message_count", -1)) == report.message_count:
         return ReindexResult(bag_dir, location.mcap_path, None, report.message_count,
                              len(report.channels), [], rewritten=False)
+    if report.orphan_message_count and report.orphan_message_count == report.message_count:
+        raise BagError(f"{location.mcap_path}: the channel records of all {report.message_count} readable messages were "
+                       "lost with the damage; nothing is recoverable, the file is left as it is")
     target = bag_dir / mcap_file_name(bag_dir)
+    unschemed = sorted(c.topic for c in report.channels.values() if c.schema_id not in report.schemas)
+    if unschemed:
+        raise BagError(f"{location.mcap_path}: topic {', '.join(unschemed)}: its schema record is lost in the damage; "
+                       "without a schema the messages cannot be rewritten as a rosbag2 bag")
     writer = BagWriter(tmp_dir, file_name=target.name).open()
     for channel_id, channel in sorted(report.channels.items()):
         schema = report.schemas[channel.schema_id]
@@ -59,8 +67,9 @@ def reindex(path: str | Path) -> ReindexResult:
         )
     by_channel = {cid: channel.topic for cid, channel in report.channels.items()}
     for message in sorted(messages, key=lambda m: m.log_time):
-        writer.write(by_channel[message.channel_id], message.data, message.log_time, message.publish_time,
-                     message.sequence)
+        if message.channel_id in by_channel:
+            writer.write(by_channel[message.channel_id], message.data, message.log_time, message.publish_time,
+                         message.sequence)
     custom = (location.metadata or {}).get("custom_data") or {}
     writer.close(custom_data={**custom, "reindexed_from": location.mcap_path.name})
     original_kept = location.mcap_path.with_name(location.mcap_path.name + ".orig")
@@ -68,5 +77,7 @@ def reindex(path: str | Path) -> ReindexResult:
     (tmp_dir / target.name).replace(target)
     (tmp_dir / METADATA_FILE).replace(bag_dir / METADATA_FILE)
     tmp_dir.rmdir()
-    return ReindexResult(bag_dir, target, original_kept, writer.message_count, len(report.channels),
-                         report.damaged_chunks, rewritten=True)
+    orphans = report.orphan_message_count
+    lost = report.damaged_chunks + ([f"{orphans} messages whose channel record was lost with the damage"] if orphans else [])
+    return ReindexResult(bag_dir, target, original_kept, writer.message_count, len(report.channels), lost,
+                         rewritten=True)
