@@ -3,7 +3,10 @@
 `load_config(path=None) -> V2GConfig` reads a YAML file (default: the package's
 config/scenario_default.yaml), checks every key and value and fails with a ConfigError naming the
 file, the key, the value and the rule broken. The numbers and their sources are in the YAML's
-comments and docs/model.md; this module holds no physical constants of its own.
+comments and docs/model.md; this module holds no physical constants of its own, only the plausible
+range of each number (PlausibleRange, docs/data_formats.md) that the config and CSV readers enforce.
+`load_yaml_file` is the one YAML reader of the scenario and training configs (duplicate keys and
+binary files refused).
 """
 
 from __future__ import annotations

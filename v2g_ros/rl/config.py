@@ -75,7 +75,7 @@ def _fail(source: str, key: str, value: Any, rule: str) -> None:
     raise TrainConfigError(f"{source}: key '{key}' = {value!r}: {rule}")
 
 
-# Plausible upper bounds (docs/training.md): far above any run of this project, low enough that a
+# Plausible upper bounds (docs/data_formats.md, "Plausible ranges"): far above any run of this project, low enough that a
 # typo fails on load instead of allocating networks or buffers that exhaust memory.
 _MAX_INT = {"episodes": 10_000_000, "n_parallel_days": 1_000, "cg_iterations": 1_000, "line_search_steps": 1_000,
             "critic_epochs": 1_000, "ppo_epochs": 1_000, "ppo_minibatches": 10_000}
