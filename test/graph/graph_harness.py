@@ -36,13 +36,15 @@ def small_config(directory: Path, eva_sizes=(6, 6, 6, 6)) -> Path:
 
 
 def bringup_args(config: Path, log_dir: Path, seed: int, policy: str = "uncontrolled", batched: bool = False,
-                 params_files: tuple = ()) -> argparse.Namespace:
+                 params_files: tuple = (), checkpoint: Path | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
     bringup.add_arguments(parser)
     argv = ["--config", str(config), "--seed", str(seed), "--policy", policy, "--log-dir", str(log_dir),
             "--domain-id", str(next_domain_id()), "--day-timeout-s", "240", "--shutdown-timeout-s", "5"]
     if batched:
         argv.append("--batched")
+    if checkpoint is not None:
+        argv += ["--checkpoint", str(checkpoint)]
     for path in params_files:
         argv += ["--params-file", str(path)]
     return parser.parse_args(argv)

@@ -1,7 +1,9 @@
 """The graph's day equals the in-process day (core env.run_policy_day) for the same scenario, seed
-and policy: every EV's SOC trajectory and every EVA's power to 1e-9 (issue 7, item 4)."""
+and policy: every EV's SOC trajectory and every EVA's power to 1e-9."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +15,9 @@ from graph_harness import bringup_args, day_results, running_graph  # noqa: E402
 from v2g_ros.commands import bringup  # noqa: E402
 from v2g_ros.core.config import load_config  # noqa: E402
 from v2g_ros.core.env import run_policy_day  # noqa: E402
+from v2g_ros.core.observation import observation_dim  # noqa: E402
+from v2g_ros.rl.checkpoint import load_policy, save_policy_checkpoint  # noqa: E402
+from v2g_ros.rl.normalizer import RunningNormalizer  # noqa: E402
 from v2g_ros.core.scenario import sample_scenario  # noqa: E402
 from v2g_ros.graph.agent_node import FALLBACK_ACTIONS  # noqa: E402
 from graph_harness import small_config  # noqa: E402
@@ -20,23 +25,45 @@ from graph_harness import small_config  # noqa: E402
 SEED = 3
 
 
-def in_process_day(config_path, policy: str):
+def in_process_day(config_path, policy: str, checkpoint: Path | None = None):
     config = load_config(config_path)
     scenario = sample_scenario(config, SEED)
+    if checkpoint is not None:
+        return scenario, run_policy_day(scenario, load_policy(checkpoint), config)
     action = FALLBACK_ACTIONS[policy]
     return scenario, run_policy_day(scenario, lambda obs: np.full(obs.shape[0], action), config)
 
 
-@pytest.mark.parametrize("policy, batched", [("uncontrolled", False), ("zero", True)],
-                         ids=["per-ev-pos-rounds-uncontrolled", "batched-zero"])
+def scale_free_checkpoint(path: Path) -> Path:
+    """An untrained MACPO on the scale-free observation with a normaliser that makes its actions move
+    with the observation: the graph's agents must compute that observation as the env does."""
+    import torch
+
+    from v2g_ros.rl.config import TrainConfig
+    from v2g_ros.rl.macpo import MACPO
+
+    torch.manual_seed(7)
+    cfg = TrainConfig(observation="scale_free")
+    dim = observation_dim("scale_free")
+    algorithm = MACPO(4, dim, 1, cfg)
+    normalizer = RunningNormalizer(np.zeros((4, dim)), np.full((4, dim), 0.01), 1.0, 10.0)  # inputs x 10
+    return save_policy_checkpoint(path, "macpo", 4, dim, cfg.to_dict(), algorithm.policy_state(), normalizer)
+
+
+@pytest.mark.parametrize("policy, batched", [("uncontrolled", False), ("zero", True), ("scale_free", True)],
+                         ids=["per-ev-pos-rounds-uncontrolled", "batched-zero", "batched-scale-free-checkpoint"])
 def test_graph_day_equals_in_process_day(tmp_path, policy, batched):
     config_path = small_config(tmp_path)
-    args = bringup_args(config_path, tmp_path / "logs", SEED, policy=policy, batched=batched)
+    checkpoint = scale_free_checkpoint(tmp_path / "scale_free.pt") if policy == "scale_free" else None
+    args = bringup_args(config_path, tmp_path / "logs", SEED, policy="checkpoint" if checkpoint else policy,
+                        batched=batched, checkpoint=checkpoint)
     with running_graph(args) as processes:
         error = bringup.wait_for_day(processes, args.day_timeout_s)
     assert error is None, error
     dso, evas = day_results(tmp_path / "logs")
-    scenario, expected = in_process_day(config_path, policy)
+    scenario, expected = in_process_day(config_path, policy, checkpoint)
+    if checkpoint is not None:  # the policy's actions vary with what it observes
+        assert np.ptp(expected.eva_power_kw) > 1.0
     fleet = scenario.fleet
 
     assert dso["timed_out_slots"] == []

@@ -1,11 +1,12 @@
 """The multi-agent CMDP of the paper (Section III-A) vectorised over B parallel days.
 
 Agents are the EVAs. One step is one slot k (K = 20 per day); per step and day:
-1. Observation of agent g (28 numbers, raw): the 24 grid loads P^{k-23..k} (the 23 realised ones
-   before slot k and, for slot k itself, the exogenous load P_base - P_pv - P_wt the slot will see
-   before the EVAs act), sigma^2_k = the variance of those 24 numbers, c^k, E^k_g and
-   |E^k_g - E^{k-1}_g|, with E^k_g the battery energy (kWh) of EVA g's EVs plugged in during slot k
-   and |E^k - E^{k-1}| the battery energy EVA g moved during slot k-1 (docs/model.md).
+1. Observation of agent g, of the kind given at construction (core/observation.py): `paper`, the 28
+   raw numbers of Sec. III-A (the 24 grid loads P^{k-23..k}: the 23 realised ones before slot k and,
+   for slot k itself, the exogenous load P_base - P_pv - P_wt the slot will see before the EVAs act;
+   E^k_g, sigma^2_k of those 24 loads, c^k and |E^k_g - E^{k-1}_g|, with E^k_g the battery energy
+   (kWh) of EVA g's EVs plugged in during slot k and |E^k - E^{k-1}| the energy EVA g moved during
+   slot k-1; docs/model.md), or `scale_free`, the dimensionless vector of observation.py.
 2. Action a_g in [-1, 1] maps linearly onto eq. (7)'s limits [P_min_g, P_max_g] = the sums of the
    plugged-in EVs' grid-side SOP limits (battery.sop_limits_kw over one slot, divided by eta_ch /
    times eta_dis to the grid side, capped by the charger). Out-of-range actions map past the limits.
@@ -28,33 +29,26 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from v2g_ros.core import battery, objective
+from v2g_ros.core import battery, objective, observation
 from v2g_ros.core import scenario as scenario_module
 from v2g_ros.core.envelopes import ev_power_intervals_kw, safety_envelopes_by_boundary_kwh
+from v2g_ros.core.observation import row_variance
 from v2g_ros.core.pos.allocation import allocate_grouped_from_intervals
 from v2g_ros.core.safety import eva_power_interval_kw, project_eva_power
-from v2g_ros.core.scenario import Scenario
+from v2g_ros.core.scenario import HISTORY_SLOTS, Scenario
 
-OBS_DIM = 28
-HISTORY_SLOTS = 24
-# global state: 24 loads, sigma^2, c^k, k/K, then per agent 7 numbers (see global_state)
+OBS_DIM = observation.PAPER_OBS_DIM
+# paper global state: 24 loads, sigma^2, c^k, k/K, then per agent 7 numbers (see global_state)
 GLOBAL_FIXED_DIM = HISTORY_SLOTS + 3
 GLOBAL_PER_AGENT = 7
+# scale-free global state: the common block, then every agent's extensive and derived blocks
+SCALE_FREE_GLOBAL_PER_AGENT = observation.SCALE_FREE_OBS_DIM - len(observation.COMMON_FEATURES)
+
+DaySampler = Callable[[int, int], Sequence[Scenario]]  # (seed, n_days) -> days sharing one EV population
 
 
 class EnvError(RuntimeError):
     """Misuse of the environment (wrong action shape, step after the day ended)."""
-
-
-def _row_variance(values: np.ndarray) -> np.ndarray:
-    """np.var(values, axis=1) bit for bit (numpy's two-pass mean / squared deviations) without its
-    Python-level overhead: the observation needs it every step."""
-    n = values.shape[1]
-    mean = np.add.reduce(values, axis=1, keepdims=True)
-    np.true_divide(mean, n, out=mean)
-    deviation = np.subtract(values, mean)
-    np.square(deviation, out=deviation)
-    return np.add.reduce(deviation, axis=1) / n
 
 
 def _stack(scenarios: Sequence[Scenario], get) -> np.ndarray:
@@ -69,24 +63,31 @@ def draw_day_seeds(rng: np.random.Generator, n_days: int) -> np.ndarray:
 class V2GVecEnv:
     """B parallel days of the 4-EVA CMDP (contract in the helper brief and docs/model.md)."""
 
-    obs_dim = OBS_DIM
-
-    def __init__(self, config, n_days: int = 1, seed: int = 0, scenarios: Sequence[Scenario] | None = None):
-        """n_days days sampled from config per reset (sample_scenario with seeds drawn from `seed`),
-        or, when `scenarios` is given, always those days (B = len(scenarios))."""
+    def __init__(self, config, n_days: int = 1, seed: int = 0, scenarios: Sequence[Scenario] | None = None,
+                 observation_kind: str = "paper", day_sampler: DaySampler | None = None):
+        """n_days days per reset: from `day_sampler(seed, n_days)` when given (seeds drawn from `seed`),
+        else sampled from config (sample_scenario); or, when `scenarios` is given, always those days
+        (B = len(scenarios)). Agents observe `observation_kind` (core/observation.py)."""
         from v2g_ros.core.scenario import sample_scenario
 
+        observation.check_kind(observation_kind)
         self.config = config
         self.battery_params = config.battery_params
         self.reward_scale = config.reward.scale
+        self.observation_kind = observation_kind
+        self.obs_dim = observation.observation_dim(observation_kind)
         self._fixed_scenarios = list(scenarios) if scenarios is not None else None
         self._sample = sample_scenario
+        self._day_sampler = day_sampler
         self._profiles = None
         self.n_days = len(self._fixed_scenarios) if self._fixed_scenarios is not None else int(n_days)
         if self.n_days < 1:
             raise EnvError(f"n_days = {n_days!r}: must be >= 1")
         self.n_agents = config.n_eva
-        self.global_state_dim = GLOBAL_FIXED_DIM + GLOBAL_PER_AGENT * self.n_agents
+        if observation_kind == "paper":
+            self.global_state_dim = GLOBAL_FIXED_DIM + GLOBAL_PER_AGENT * self.n_agents
+        else:
+            self.global_state_dim = len(observation.COMMON_FEATURES) + SCALE_FREE_GLOBAL_PER_AGENT * self.n_agents
         self._rng = np.random.default_rng(seed)
         self._k = None
         self.scenarios: list[Scenario] = []
@@ -97,6 +98,8 @@ class V2GVecEnv:
             self._rng = np.random.default_rng(seed)
         if self._fixed_scenarios is not None:
             scenarios = self._fixed_scenarios
+        elif self._day_sampler is not None:
+            scenarios = self._day_sampler(int(draw_day_seeds(self._rng, 1)[0]), self.n_days)
         else:
             day_seeds = draw_day_seeds(self._rng, self.n_days)
             if self._profiles is None:  # the configured day's profiles, looked up once (sample_scenario's default)
@@ -146,6 +149,11 @@ class V2GVecEnv:
         self._plugged_by_slot = (slots >= self.arrival_slot) & (slots < self.departure_slot)
         self.renewable_kw = _stack(scenarios, lambda s: s.profiles.pv_kw + s.profiles.wind_kw)
         self.tariff = _stack(scenarios, lambda s: s.profiles.tariff_per_kwh)
+        self.day_context = observation.DayContext(
+            exogenous_kw=self.exogenous_kw, tariff_per_kwh=self.tariff,
+            transformer_limit_kw=self.grid.transformer_limit_kw, alpha_per_kw2=self.costs.alpha_per_kw2,
+            start_hour=first.time.start_hour, slot_hours=self.dt_h, fleet_size=np.full(self.n_days, n_ev))
+        self.enrolled_count = np.broadcast_to(self.eva_one_hot.sum(axis=0), (self.n_days, self.n_agents))
         arrival_energy = soc_arrival * self.capacity_kwh
         self.energy_kwh = arrival_energy.copy()
         b, n, k_slots = self.n_days, n_ev, self.n_slots
@@ -221,34 +229,48 @@ class V2GVecEnv:
 
     def _observe(self) -> np.ndarray:
         window = self._load_window()  # (B, 24)
-        variance = _row_variance(window)
-        tariff = self.tariff[:, min(self._k, self.n_slots - 1)]
-        b, g = self.n_days, self.n_agents
-        obs = np.empty((b, g, OBS_DIM), dtype=np.float32)
-        obs[:, :, :HISTORY_SLOTS] = window[:, None, :]
-        obs[:, :, 24] = self._eva_energy_kwh()
-        obs[:, :, 25] = variance[:, None]
-        obs[:, :, 26] = tariff[:, None]
-        obs[:, :, 27] = np.abs(self.eva_energy_moved_kwh)
-        return obs
+        if self.observation_kind == "paper":
+            tariff = self.tariff[:, min(self._k, self.n_slots - 1)]
+            return observation.paper_observation(window, tariff, self._eva_energy_kwh(), self.eva_energy_moved_kwh)
+        return observation.scale_free_observation(self.day_context, self._k, window, self._group_state())
+
+    def _group_state(self) -> observation.GroupState:
+        """Each EVA's sums for the scale-free observation (zeros once the day is over)."""
+        done = self._k >= self.n_slots
+        present = self.plugged if not done else np.zeros_like(self.energy_kwh, dtype=bool)
+        zeros = np.zeros((self.n_days, self.n_agents))
+        return observation.GroupState(
+            sop_low_kw=zeros if done else self.sop_low_kw, sop_high_kw=zeros if done else self.sop_high_kw,
+            feasible_low_kw=zeros if done else self.eva_low_kw, feasible_high_kw=zeros if done else self.eva_high_kw,
+            energy_kwh=self._eva_energy_kwh(), plugged_capacity_kwh=(self.capacity_kwh * present) @ self.eva_one_hot,
+            energy_needed_kwh=self._energy_needed_kwh(present), energy_moved_kwh=self.eva_energy_moved_kwh,
+            plugged_count=present.astype(float) @ self.eva_one_hot, enrolled_count=self.enrolled_count)
+
+    def _energy_needed_kwh(self, present: np.ndarray) -> np.ndarray:
+        """(B, G) battery energy the present EVs still need for their departure targets (kWh)."""
+        return (np.maximum(self.target_kwh - self.energy_kwh, 0.0) * present) @ self.eva_one_hot
 
     def global_state(self) -> np.ndarray:
-        """(B, global_state_dim) float32: the 24 loads, sigma^2, c^k, k/K, then per agent E^k,
-        |E^k - E^(k-1)|, eq. (7) limits (2), the feasible interval of the safety layer (2) and the
-        battery energy its present EVs still need for their targets (kWh)."""
+        """(B, global_state_dim) float32 for the critics. Paper observation: the 24 loads, sigma^2, c^k,
+        k/K, then per agent E^k, |E^k - E^(k-1)|, eq. (7) limits (2), the feasible interval of the
+        safety layer (2) and the battery energy its present EVs still need for their targets (kWh).
+        Scale-free: the common block, then every agent's extensive and derived blocks."""
         window = self._load_window()
         k = self._k
+        if self.observation_kind == "scale_free":
+            obs = observation.scale_free_observation(self.day_context, k, window, self._group_state())
+            common = len(observation.COMMON_FEATURES)
+            return np.concatenate([obs[:, 0, :common], obs[:, :, common:].reshape(self.n_days, -1)], axis=1)
         done = k >= self.n_slots
         tariff = self.tariff[:, min(k, self.n_slots - 1)]
         zeros = np.zeros((self.n_days, self.n_agents))
         present = self.plugged if not done else np.zeros_like(self.energy_kwh, dtype=bool)
-        deficit = (np.maximum(self.target_kwh - self.energy_kwh, 0.0) * present) @ self.eva_one_hot
         per_agent = np.stack([
             self._eva_energy_kwh(), np.abs(self.eva_energy_moved_kwh),
             zeros if done else self.sop_low_kw, zeros if done else self.sop_high_kw,
-            zeros if done else self.eva_low_kw, zeros if done else self.eva_high_kw, deficit,
+            zeros if done else self.eva_low_kw, zeros if done else self.eva_high_kw, self._energy_needed_kwh(present),
         ], axis=-1)  # (B, G, 7)
-        fixed = np.concatenate([window, _row_variance(window)[:, None], tariff[:, None],
+        fixed = np.concatenate([window, row_variance(window)[:, None], tariff[:, None],
                                 np.full((self.n_days, 1), k / self.n_slots)], axis=1)
         return np.concatenate([fixed, per_agent.reshape(self.n_days, -1)], axis=1).astype(np.float32)
 
@@ -388,11 +410,16 @@ class DayResult:
     indices: dict  # F1, F2, F3, load variance, peak, overload, departure SOC, violations (floats)
 
 
-def run_policy_day(scenario: Scenario, policy_fn: Callable[[np.ndarray], np.ndarray], config=None) -> DayResult:
-    """Run policy_fn(obs (n_agents, 28)) -> actions (n_agents,) through one day of the env."""
+def run_policy_day(scenario: Scenario, policy_fn: Callable[[np.ndarray], np.ndarray], config=None,
+                   observation_kind: str | None = None) -> DayResult:
+    """Run policy_fn(obs (n_agents, obs_dim)) -> actions (n_agents,) through one day of the env.
+
+    The agents observe `observation_kind`, by default the policy's own (its `observation_kind`
+    attribute, as checkpoints carry it) or else the paper's."""
     from v2g_ros.core.config import load_config
 
-    env = V2GVecEnv(config if config is not None else load_config(), scenarios=[scenario])
+    kind = observation_kind or getattr(policy_fn, "observation_kind", "paper")
+    env = V2GVecEnv(config if config is not None else load_config(), scenarios=[scenario], observation_kind=kind)
     obs = env.reset()
     info = {}
     for _ in range(env.n_slots):

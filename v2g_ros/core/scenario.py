@@ -19,6 +19,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+# Slots of grid-load history before slot 0 (the paper's 24-load state, Sec. III-A).
+HISTORY_SLOTS = 24
+
 
 @dataclass(frozen=True)
 class TimeAxis:

@@ -2,7 +2,7 @@
 
 Policy (ROS parameter `policy`): `checkpoint` (default) loads the MACPO checkpoint of parameter
 `checkpoint` (core rl.checkpoint.load_policy; default the shipped checkpoints/macpo_default.pt) and
-feeds it the 28-number observation of the in-process environment (core env.py); `zero` (action 0,
+feeds it the observation the checkpoint was trained on (core observation.py, as the in-process env computes it); `zero` (action 0,
 the middle of the SOP range) and `uncontrolled` (action +1, charge at the SOP maximum, the safety
 projection keeps every EV in its envelope) need no checkpoint. The choice is logged and reported in
 policy_version (0 for the fallbacks), never taken silently.
@@ -101,6 +101,7 @@ class GraphPolicy:
         self.day, self.eva_id, self.kind = day, eva_id, policy
         self.version = 0
         self._policy: Callable | None = None
+        self.observation_kind = "paper"
         if policy in FALLBACK_ACTIONS:
             return
         if policy != "checkpoint":
@@ -114,11 +115,13 @@ class GraphPolicy:
                                     "train one (v2g train) or run with policy:=zero|uncontrolled")
         self._policy = load_policy(str(path))
         self.version = int(getattr(self._policy, "version", 1))
+        self.observation_kind = self._policy.observation_kind
+        self.day_context = physics.day_context(day)
 
     def action(self, observation: Callable[[], np.ndarray]) -> float:
         if self._policy is None:
             return FALLBACK_ACTIONS[self.kind]
-        # The checkpoint maps (n_agents, 28) -> (n_agents,), each agent's row by its own network;
+        # The checkpoint maps (n_agents, obs_dim) -> (n_agents,), each agent's row by its own network;
         # this agent only knows its own row, so it fills every row with it and keeps its entry.
         rows = np.tile(observation(), (self.day.n_eva, 1))
         return float(np.asarray(self._policy(rows))[self.eva_id])
@@ -187,13 +190,17 @@ class EvaAgentNode(Node):
             return  # no policy version to act with yet: try_act runs again when one arrives
         k = grid.timeslot
         self.acted_for = k
-        aggregate = physics.eva_aggregate(self.day, ledger_arrays(ledger))
+        columns = ledger_arrays(ledger)
+        aggregate = physics.eva_aggregate(self.day, columns)
         # |E^k - E^{k-1}|: battery energy all the EVA's EVs moved in slot k-1 (0 before the first slot,
         # and for the first slot after a restart, when the previous ledger is unknown).
         moved_kwh = (float(np.sum(ledger.energy_kwh)) - self.previous_energy_kwh
                      if k > 0 and self.previous_timeslot == k - 1 else 0.0)
 
         def observation() -> np.ndarray:
+            if self.policy.observation_kind == "scale_free":
+                return physics.scale_free_agent_observation(self.day, self.policy.day_context, self.eva_id, k,
+                                                            grid.grid_load_history_kw, columns, aggregate, moved_kwh)
             return physics.agent_observation(grid.grid_load_history_kw, grid.tariff_per_kwh, aggregate.energy_kwh,
                                              moved_kwh)
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from v2g_ros.core import battery, envelopes, safety
+from v2g_ros.core import battery, envelopes, observation, safety
 from v2g_ros.core.config import load_config
 from v2g_ros.core.pos.params import PosParams
 from v2g_ros.core.scenario import CostParams, Fleet, GridParams, Profiles, Scenario, TimeAxis, sample_scenario
@@ -212,13 +212,39 @@ def power_to_action(power_kw: float, power_min_kw: float, power_max_kw: float) -
 
 def agent_observation(window_kw: np.ndarray, tariff_per_kwh: float, eva_energy_kwh: float,
                       energy_moved_kwh: float) -> np.ndarray:
-    """The 28 raw numbers of one agent in core env.py's order (V2GVecEnv._observe): the 24 grid
+    """The paper's 28 raw numbers of one agent (core observation.paper_observation): the 24 grid
     loads P^{k-23..k}, E^k, sigma^2_k of those 24 loads, c^k, |E^k - E^{k-1}|; float32."""
-    window = np.asarray(window_kw, dtype=float)
-    obs = np.empty(28, dtype=np.float32)
-    obs[:24] = window
-    obs[24] = eva_energy_kwh
-    obs[25] = window.var()
-    obs[26] = tariff_per_kwh
-    obs[27] = abs(energy_moved_kwh)
-    return obs
+    return observation.paper_observation(np.asarray(window_kw, dtype=float)[None, :], np.array([tariff_per_kwh]),
+                                         np.array([[eva_energy_kwh]]), np.array([[energy_moved_kwh]]))[0, 0]
+
+
+def day_context(day: DayModel) -> observation.DayContext:
+    """The day-ahead knowledge every agent holds (one day, B = 1), as core env.py builds it."""
+    scenario = day.scenario
+    return observation.DayContext(
+        exogenous_kw=scenario.profiles.net_exogenous_kw()[None, :], tariff_per_kwh=scenario.profiles.tariff_per_kwh[None, :],
+        transformer_limit_kw=scenario.grid.transformer_limit_kw, alpha_per_kw2=scenario.costs.alpha_per_kw2,
+        start_hour=scenario.time.start_hour, slot_hours=scenario.time.slot_hours,
+        fleet_size=np.array([scenario.fleet.n_ev]))
+
+
+def scale_free_agent_observation(day: DayModel, context: observation.DayContext, eva_id: int, k: int,
+                                 window_kw: np.ndarray, ledger: dict[str, np.ndarray], aggregate: "EvaAggregate",
+                                 energy_moved_kwh: float) -> np.ndarray:
+    """One agent's scale-free observation (core observation.scale_free_observation) from its
+    EVA's ledger of slot k, the DSO's 24-load window and the day; float32 (SCALE_FREE_OBS_DIM,)."""
+    fleet = day.scenario.fleet
+    active = participating(ledger)
+    order = np.argsort(fleet.ev_id)
+    position = order[np.searchsorted(fleet.ev_id, ledger["ev_id"], sorter=order)]
+    target_kwh = fleet.soc_departure_target[position] * fleet.capacity_kwh[position]
+    needed = np.where(active, np.maximum(target_kwh - ledger["energy_kwh"], 0.0), 0.0)
+    group = observation.GroupState(
+        sop_low_kw=np.array([[aggregate.power_min_kw]]), sop_high_kw=np.array([[aggregate.power_max_kw]]),
+        feasible_low_kw=np.array([[aggregate.feasible_low_kw]]), feasible_high_kw=np.array([[aggregate.feasible_high_kw]]),
+        energy_kwh=np.array([[aggregate.energy_kwh]]),
+        plugged_capacity_kwh=np.array([[float(np.sum(np.where(active, ledger["capacity_kwh"], 0.0)))]]),
+        energy_needed_kwh=np.array([[float(np.sum(needed))]]), energy_moved_kwh=np.array([[energy_moved_kwh]]),
+        plugged_count=np.array([[float(np.sum(active))]]),
+        enrolled_count=np.array([[float(np.sum(fleet.eva_index == eva_id))]]))
+    return observation.scale_free_observation(context, k, np.asarray(window_kw, dtype=float)[None, :], group)[0, 0]

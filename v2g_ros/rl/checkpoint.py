@@ -267,13 +267,17 @@ class NumpyMLPPolicy:
 
 
 class LoadedPolicy:
-    """callable(obs (n_agents, 28) raw) -> actions (n_agents,) in [-1, 1]; also takes (B, n_agents, 28)."""
+    """callable(obs (n_agents, obs_dim) raw) -> actions (n_agents,) in [-1, 1]; also takes (B, n_agents, obs_dim).
+
+    `observation_kind` is the observation the policy was trained on (its config's `observation`;
+    checkpoints written before the key existed observe the paper's 28 numbers)."""
 
     def __init__(self, data: dict[str, Any]):
         self.algo: str = data["algo"]
         self.n_agents: int = data["n_agents"]
         self.obs_dim: int = data["obs_dim"]
         self.config: dict[str, Any] = data["config"]
+        self.observation_kind: str = self.config.get("observation", "paper")
         self.metadata: dict[str, Any] = data.get("metadata", {})
         self.normalizer = RunningNormalizer.from_state_dict(data["obs_normalizer"])  # arrays or tensors
         self.policies = [NumpyMLPPolicy.from_state_dict(state) for state in data["policies"]]
@@ -281,9 +285,10 @@ class LoadedPolicy:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
         if obs.shape[-2:] != (self.n_agents, self.obs_dim):
-            raise ValueError(f"observation shape {obs.shape}: expected (..., {self.n_agents}, {self.obs_dim})")
+            raise ValueError(f"observation shape {obs.shape}: expected (..., {self.n_agents}, {self.obs_dim}), the "
+                             f"'{self.observation_kind}' observation this policy was trained on")
         if self.algo == "ppo":
-            fleet = self.normalizer.normalize(fleet_observation(obs)).astype(np.float64)
+            fleet = self.normalizer.normalize(fleet_observation(obs, self.observation_kind)).astype(np.float64)
             action = self.policies[0](fleet[..., 0, :])
             return np.repeat(action[..., None], self.n_agents, axis=-1)
         normalized = self.normalizer.normalize(obs).astype(np.float64)

@@ -15,6 +15,8 @@ import yaml
 
 DEFAULT_TRAIN_CONFIG_NAME = "train_default.yaml"
 ALGORITHMS = ("macpo", "ppo")
+OBSERVATIONS = ("paper", "scale_free")  # core/observation.py
+TRAINING_DAYS = ("scenario", "distribution")
 
 
 class TrainConfigError(ValueError):
@@ -28,6 +30,11 @@ class TrainConfig:
     episodes: int = 3500  # paper Sec. IV-B
     n_parallel_days: int = 5  # paper Sec. IV-B: 5 parallel environments
     scenario_config: str | None = None  # None: the default scenario
+    observation: str = "paper"  # what the agents observe (core/observation.py)
+    # scenario: the scenario's day with sessions sampled per day; distribution: days drawn from the
+    # train split of the day distribution (core/day_distribution.py, days_config)
+    days: str = "scenario"
+    days_config: str | None = None  # None: config/days_default.yaml
     hidden_sizes: tuple[int, ...] = (64, 64)
     log_std_init: float = -0.5
     min_log_std: float | None = None  # floor of the MACPO policies' learnable log std (None: unbounded)
@@ -119,6 +126,10 @@ def train_config_from_dict(data: dict[str, Any], source: str = "<dict>") -> Trai
             _fail(source, key, values[key], "must be true or false")
     if "algo" in values and values["algo"] not in ALGORITHMS:
         _fail(source, "algo", values["algo"], f"must be one of {ALGORITHMS}")
+    if "observation" in values and values["observation"] not in OBSERVATIONS:
+        _fail(source, "observation", values["observation"], f"must be one of {OBSERVATIONS}")
+    if "days" in values and values["days"] not in TRAINING_DAYS:
+        _fail(source, "days", values["days"], f"must be one of {TRAINING_DAYS}")
     if "seed" in values and (not isinstance(values["seed"], int) or values["seed"] < 0):
         _fail(source, "seed", values["seed"], "must be a non-negative integer")
     return TrainConfig(**values)

@@ -42,7 +42,7 @@ class PPO(nn.Module):
         self.value_optimizer = torch.optim.Adam(self.value.parameters(), lr=config.critic_lr)
 
     def policy_inputs(self, agent_obs: np.ndarray) -> np.ndarray:
-        return fleet_observation(agent_obs)
+        return fleet_observation(agent_obs, self.config.observation)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, generator: torch.Generator) -> tuple[np.ndarray, np.ndarray]:

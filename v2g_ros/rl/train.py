@@ -14,6 +14,7 @@ critic epochs run beside the agents' CPO steps in a second thread, with the same
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import resource
 import shlex
@@ -55,10 +56,18 @@ EnvFactory = Callable[[TrainConfig], VecEnv]
 
 
 def default_env_factory(cfg: TrainConfig) -> VecEnv:
+    """The env of cfg: the scenario's day (sessions sampled per day) or the day distribution's train split."""
     from v2g_ros.core.config import load_config
     from v2g_ros.core.env import V2GVecEnv
 
-    return V2GVecEnv(load_config(cfg.scenario_config), n_days=cfg.n_parallel_days, seed=cfg.seed)
+    config = load_config(cfg.scenario_config)
+    day_sampler = None
+    if cfg.days == "distribution":
+        from v2g_ros.core.day_distribution import load_day_distribution, sample_days
+
+        day_sampler = functools.partial(sample_days, config, load_day_distribution(cfg.days_config), split="train")
+    return V2GVecEnv(config, n_days=cfg.n_parallel_days, seed=cfg.seed, observation_kind=cfg.observation,
+                     day_sampler=day_sampler)
 
 
 def make_algorithm(cfg: TrainConfig, env: VecEnv) -> MACPO | PPO:

@@ -1,0 +1,101 @@
+"""The agents' observations (core/observation.py): worked values, the fleet as one group, scale invariance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from v2g_ros.core import observation as obs_module
+from v2g_ros.core.observation import (COMMON_FEATURES, FEATURES, FORECAST_SLOTS, DayContext, GroupState,
+                                      fleet_observation, paper_observation, scale_free_observation)
+
+K = 4
+
+
+def day(limit_kw=1000.0, alpha=0.01, tariff=(0.1, 0.3, 0.5, 0.1), exogenous=(200.0, 400.0, 600.0, 800.0), fleet=20):
+    return DayContext(exogenous_kw=np.array([exogenous]), tariff_per_kwh=np.array([tariff]), transformer_limit_kw=limit_kw,
+                      alpha_per_kw2=alpha, start_hour=15.0, slot_hours=1.0, fleet_size=np.array([fleet]))
+
+
+def group(scale=1.0, **overrides):
+    values = dict(sop_low_kw=-100.0, sop_high_kw=300.0, feasible_low_kw=0.0, feasible_high_kw=100.0, energy_kwh=50.0,
+                  plugged_capacity_kwh=100.0, energy_needed_kwh=30.0, energy_moved_kwh=-8.0, plugged_count=5.0,
+                  enrolled_count=10.0)
+    values.update(overrides)
+    extensive = {"plugged_count", "enrolled_count"}
+    return GroupState(**{k: np.array([[v * (1.0 if k in extensive else scale)]]) for k, v in values.items()})
+
+
+def named(vector):
+    return dict(zip(FEATURES, vector))
+
+
+def test_scale_free_worked_values():
+    window = np.full((1, 24), 500.0)
+    o = named(scale_free_observation(day(), 1, window, group())[0, 0])
+    assert o["slot_fraction"] == pytest.approx(0.25)
+    assert o["hour_sin"] == pytest.approx(np.sin(2 * np.pi * 16 / 24)) and o["hour_cos"] == pytest.approx(-0.5)
+    assert o["exogenous_now"] == pytest.approx(0.4)
+    assert o["window_mean"] == pytest.approx(0.5) and o["window_std"] == pytest.approx(0.0)
+    # forecast from slot 1 on, zero past the day's end
+    assert [o[f"exogenous_forecast_{i}"] for i in range(4)] == pytest.approx([0.4, 0.6, 0.8, 0.0])
+    # tariff within [0.1, 0.5]: (0.3 - 0.1) / 0.4 = 0.5, then 1.0, 0.0, then past the end 0
+    assert o["tariff_now"] == pytest.approx(0.5)
+    assert [o[f"tariff_forecast_{i}"] for i in range(3)] == pytest.approx([0.5, 1.0, 0.0])
+    # alpha P_lim 1 h = 10 per kWh: spread 0.4 and mean 0.25, times PRICE_WEIGHT_SCALE 40
+    assert o["tariff_spread_weight"] == pytest.approx(1.6) and o["tariff_level_weight"] == pytest.approx(1.0)
+    assert (o["sop_low"], o["sop_high"], o["feasible_low"], o["feasible_high"]) == pytest.approx((-0.1, 0.3, 0.0, 0.1))
+    assert (o["energy"], o["plugged_capacity"], o["energy_needed"], o["energy_moved"]) == pytest.approx((0.05, 0.1, 0.03, 0.008))
+    assert (o["plugged_count"], o["enrolled_count"]) == pytest.approx((0.25, 0.5))
+    assert (o["mean_soc"], o["need_over_capacity"], o["plugged_share"]) == pytest.approx((0.5, 0.3, 0.5))
+    # eq. (7): a = 2 (P - P_min) / (P_max - P_min) - 1 over [-100, 300]: 0 kW -> -0.5, 100 kW -> 0
+    assert (o["feasible_low_action"], o["feasible_high_action"]) == pytest.approx((-0.5, 0.0))
+    assert o["hours_to_need"] == pytest.approx(0.1) and o["moved_over_capacity"] == pytest.approx(0.08)
+
+
+def test_empty_group_and_flat_tariff_are_defined():
+    empty = group(sop_low_kw=0.0, sop_high_kw=0.0, feasible_low_kw=0.0, feasible_high_kw=0.0, energy_kwh=0.0,
+                  plugged_capacity_kwh=0.0, energy_needed_kwh=0.0, energy_moved_kwh=0.0, plugged_count=0.0)
+    o = named(scale_free_observation(day(tariff=(0.2,) * K), 0, np.zeros((1, 24)), empty)[0, 0])
+    assert o["tariff_now"] == 0.5 and o["tariff_spread_weight"] == 0.0
+    assert all(o[name] == 0.0 for name in ("mean_soc", "feasible_low_action", "feasible_high_action", "hours_to_need"))
+    assert np.all(np.isfinite(list(o.values())))
+
+
+def test_one_feeder_scaled_reads_the_same():
+    """Three times the transformer, loads, fleet powers and energies, prices in a currency worth 7x less
+    (alpha scaled with it): the observation does not change."""
+    window = np.linspace(300.0, 700.0, 24)[None, :]
+    base = scale_free_observation(day(), 2, window, group())
+    scaled_day = day(limit_kw=3000.0, alpha=0.01 * 7 / 3, tariff=tuple(7 * c for c in (0.1, 0.3, 0.5, 0.1)),
+                     exogenous=(600.0, 1200.0, 1800.0, 2400.0))
+    scaled = scale_free_observation(scaled_day, 2, 3 * window, group(scale=3.0))
+    np.testing.assert_allclose(scaled, base, rtol=1e-6, atol=1e-7)
+
+
+def test_fleet_observation_is_the_fleet_as_one_group():
+    two = GroupState(**{f: np.concatenate([getattr(group(), f), getattr(group(scale=2.0, energy_moved_kwh=3.0), f)], axis=1)
+                        for f in GroupState.__dataclass_fields__})
+    summed = GroupState(**{f: getattr(two, f).sum(axis=1, keepdims=True) for f in GroupState.__dataclass_fields__})
+    window = np.full((1, 24), 400.0)
+    per_eva = scale_free_observation(day(), 1, window, two)
+    # |dE| is summed as a magnitude per EVA in both: the fleet's energy_moved is the sum of |dE_g|
+    summed = GroupState(**{**summed.__dict__, "energy_moved_kwh": np.abs(two.energy_moved_kwh).sum(axis=1, keepdims=True)})
+    np.testing.assert_allclose(fleet_observation(per_eva), scale_free_observation(day(), 1, window, summed), rtol=1e-6,
+                               atol=1e-7)
+
+
+def test_paper_observation_layout():
+    window = np.arange(24.0)[None, :]
+    o = paper_observation(window, np.array([0.7]), np.array([[10.0, 20.0]]), np.array([[-3.0, 4.0]]))
+    assert o.shape == (1, 2, 28) and o.dtype == np.float32
+    np.testing.assert_array_equal(o[0, 1, :24], np.arange(24.0))
+    assert (o[0, 1, 24], o[0, 1, 25], o[0, 1, 26], o[0, 1, 27]) == pytest.approx((20.0, np.var(np.arange(24.0)), 0.7, 4.0))
+    assert o[0, 0, 27] == 3.0
+
+
+def test_feature_names_cover_the_vector():
+    assert len(FEATURES) == obs_module.SCALE_FREE_OBS_DIM == len(set(FEATURES))
+    assert len(COMMON_FEATURES) == 9 + 2 * FORECAST_SLOTS
+    with pytest.raises(ValueError, match="observation = 'raw'"):
+        obs_module.observation_dim("raw")

@@ -1,0 +1,230 @@
+"""What an EVA agent observes at the start of slot k: the paper's 28 numbers or a scale-free vector.
+
+Two kinds, chosen by the training config (`observation`) and recorded in every checkpoint:
+
+``paper`` (Sec. III-A): the 24 grid loads P^{k-23..k} (the 23 realised ones and, for slot k, the
+exogenous load P_base - P_pv - P_wt the slot will see before the EVAs act), E^k, sigma^2_k of those
+24 loads, c^k and |E^k - E^{k-1}|, all raw (kW, kWh, currency). A policy trained on one feeder reads
+another feeder's kW and another tariff's currency as inputs it never saw.
+
+``scale_free``: every number dimensionless, so one policy can act on feeders, seasons, tariffs and
+fleets of other sizes. Powers are divided by the transformer limit P_lim = S cos(phi), energies by
+P_lim * 1 h, prices are placed within the day's known tariff. Three blocks:
+
+- common (every agent alike): the slot of the day k/K and its clock hour (sin, cos); the exogenous
+  load now, the mean and standard deviation of the 24-load window; the day-ahead forecast of the
+  exogenous load for the next FORECAST_SLOTS slots (0 past the day's end); the tariff now and its
+  forecast, each as (c - c_min) / (c_max - c_min) over the day (0.5 for a flat tariff); the tariff's
+  weight against the load-fluctuation cost, (c_max - c_min) / (alpha P_lim 1 h), and its level
+  c_mean / (alpha P_lim 1 h) (both * PRICE_WEIGHT_SCALE, so the paper's day sits near 1).
+- extensive (sums over the group's EVs, so a fleet's values are the sums of its EVAs'): eq. (7)'s
+  limits [P_min, P_max] and the safety layer's feasible interval [low, high] over P_lim; the stored
+  energy E^k, the plugged capacity, the energy its plugged EVs still need for their departure
+  targets and |E^k - E^{k-1}| over P_lim * 1 h; the EVs plugged and enrolled over the fleet's size.
+- derived (ratios of the extensive block): the plugged EVs' mean SOC and their need over their
+  capacity, the feasible interval in action coordinates (where a in [-1, 1] lands, eq. 7's linear
+  map; both 0 when P_min = P_max), the share of enrolled EVs plugged, the hours at P_max the need
+  takes (clipped to [0, MAX_HOURS_TO_NEED]) and the energy moved over the plugged capacity.
+
+`scale_free_observation` is the one function computing it; the in-process environment
+(core/env.py) and the graph's eva_agent both call it with their own inputs, so the graph equals
+the in-process run. BL5 (one agent for the whole fleet) acts on `fleet_observation`, the same
+function applied to the fleet's sums.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from v2g_ros.core.scenario import HISTORY_SLOTS
+
+OBSERVATION_KINDS = ("paper", "scale_free")
+PAPER_OBS_DIM = HISTORY_SLOTS + 4
+FORECAST_SLOTS = 24
+# (c_max - c_min) / (alpha P_lim 1 h) on the paper's day: 0.8 CNY/kWh / (0.01 * 3200) = 0.025.
+PRICE_WEIGHT_SCALE = 40.0
+MAX_HOURS_TO_NEED = 24.0  # a need that takes longer at P_max than a day reads as one day
+
+COMMON_FEATURES = ("slot_fraction", "hour_sin", "hour_cos", "exogenous_now", "window_mean", "window_std") + tuple(
+    f"exogenous_forecast_{i}" for i in range(FORECAST_SLOTS)) + ("tariff_now",) + tuple(
+    f"tariff_forecast_{i}" for i in range(FORECAST_SLOTS)) + ("tariff_spread_weight", "tariff_level_weight")
+EXTENSIVE_FEATURES = ("sop_low", "sop_high", "feasible_low", "feasible_high", "energy", "plugged_capacity",
+                      "energy_needed", "energy_moved", "plugged_count", "enrolled_count")
+DERIVED_FEATURES = ("mean_soc", "need_over_capacity", "feasible_low_action", "feasible_high_action",
+                    "plugged_share", "hours_to_need", "moved_over_capacity")
+FEATURES = COMMON_FEATURES + EXTENSIVE_FEATURES + DERIVED_FEATURES
+SCALE_FREE_OBS_DIM = len(FEATURES)
+_COMMON = len(COMMON_FEATURES)
+_EXTENSIVE = slice(_COMMON, _COMMON + len(EXTENSIVE_FEATURES))
+
+
+def observation_dim(kind: str) -> int:
+    """Length of one agent's observation vector of `kind`."""
+    check_kind(kind)
+    return PAPER_OBS_DIM if kind == "paper" else SCALE_FREE_OBS_DIM
+
+
+def check_kind(kind: str) -> None:
+    if kind not in OBSERVATION_KINDS:
+        raise ValueError(f"observation = {kind!r}: must be one of {', '.join(OBSERVATION_KINDS)}")
+
+
+# --------------------------------------------------------------------------------------------- paper
+def paper_observation(window_kw: np.ndarray, tariff_per_kwh: np.ndarray, eva_energy_kwh: np.ndarray,
+                      energy_moved_kwh: np.ndarray) -> np.ndarray:
+    """(B, G, 28) float32 from the windows (B, 24), tariffs c^k (B,), E^k (B, G) and E^k - E^{k-1} (B, G)."""
+    window = np.asarray(window_kw, dtype=float)
+    eva_energy = np.asarray(eva_energy_kwh, dtype=float)
+    b, g = eva_energy.shape
+    obs = np.empty((b, g, PAPER_OBS_DIM), dtype=np.float32)
+    obs[:, :, :HISTORY_SLOTS] = window[:, None, :]
+    obs[:, :, HISTORY_SLOTS] = eva_energy
+    obs[:, :, HISTORY_SLOTS + 1] = row_variance(window)[:, None]
+    obs[:, :, HISTORY_SLOTS + 2] = np.asarray(tariff_per_kwh, dtype=float)[:, None]
+    obs[:, :, HISTORY_SLOTS + 3] = np.abs(energy_moved_kwh)
+    return obs
+
+
+def row_variance(values: np.ndarray) -> np.ndarray:
+    """np.var(values, axis=1) bit for bit (numpy's two-pass mean / squared deviations) without its
+    Python-level overhead: the observation needs it every step."""
+    n = values.shape[1]
+    mean = np.add.reduce(values, axis=1, keepdims=True)
+    np.true_divide(mean, n, out=mean)
+    deviation = np.subtract(values, mean)
+    np.square(deviation, out=deviation)
+    return np.add.reduce(deviation, axis=1) / n
+
+
+# ---------------------------------------------------------------------------------------- scale-free
+@dataclass(frozen=True)
+class DayContext:
+    """What every agent knows of the day before it starts (B parallel days): the day-ahead profiles."""
+
+    exogenous_kw: np.ndarray  # (B, K) P_base - P_pv - P_wt
+    tariff_per_kwh: np.ndarray  # (B, K)
+    transformer_limit_kw: float
+    alpha_per_kw2: float
+    start_hour: float
+    slot_hours: float
+    fleet_size: np.ndarray  # (B,) EVs enrolled in the whole fleet
+
+    @property
+    def n_slots(self) -> int:
+        return int(self.exogenous_kw.shape[1])
+
+
+@dataclass(frozen=True)
+class GroupState:
+    """A group's (an EVA's, or the fleet's) state at slot k, (B, G) arrays in kW and kWh."""
+
+    sop_low_kw: np.ndarray  # eq. (7): -sum of the plugged EVs' discharge limits
+    sop_high_kw: np.ndarray  # eq. (7): sum of their charge limits
+    feasible_low_kw: np.ndarray  # the safety layer's interval (SOP and envelopes)
+    feasible_high_kw: np.ndarray
+    energy_kwh: np.ndarray  # E^k of the plugged EVs
+    plugged_capacity_kwh: np.ndarray
+    energy_needed_kwh: np.ndarray  # sum of max(target - e, 0) over the plugged EVs
+    energy_moved_kwh: np.ndarray  # E^k - E^{k-1} (battery side)
+    plugged_count: np.ndarray
+    enrolled_count: np.ndarray
+
+
+def _forecast(rows: np.ndarray, k: int) -> np.ndarray:
+    """(B, FORECAST_SLOTS): rows[:, k:k + FORECAST_SLOTS], zero past the day's end."""
+    out = np.zeros((rows.shape[0], FORECAST_SLOTS))
+    ahead = rows[:, k:k + FORECAST_SLOTS]
+    out[:, :ahead.shape[1]] = ahead
+    return out
+
+
+def _tariff_position(tariff: np.ndarray, low: np.ndarray, spread: np.ndarray) -> np.ndarray:
+    flat = spread <= 0.0
+    return np.where(flat[:, None], 0.5, (tariff - low[:, None]) / np.where(flat, 1.0, spread)[:, None])
+
+
+def _ratio(numerator: np.ndarray, denominator: np.ndarray) -> np.ndarray:
+    """numerator / denominator, 0 where the denominator is 0 (an EVA with no EV plugged in)."""
+    positive = denominator > 0.0
+    return np.where(positive, numerator / np.where(positive, denominator, 1.0), 0.0)
+
+
+def common_features(day: DayContext, k: int, window_kw: np.ndarray) -> np.ndarray:
+    """(B, len(COMMON_FEATURES)) for slot k; past the day's end (k = K) the last slot's clock and prices."""
+    limit = day.transformer_limit_kw
+    n_slots = day.n_slots
+    slot = min(k, n_slots - 1)
+    b = day.exogenous_kw.shape[0]
+    hour = 2.0 * np.pi * ((day.start_hour + k * day.slot_hours) % 24.0) / 24.0
+    window = np.asarray(window_kw, dtype=float)
+    tariff = day.tariff_per_kwh
+    low, high = tariff.min(axis=1), tariff.max(axis=1)
+    spread = high - low
+    price_unit = day.alpha_per_kw2 * limit * 1.0  # currency per kWh of alpha * P_lim over one hour
+    exogenous_now = day.exogenous_kw[:, slot] if k < n_slots else window[:, -1]
+    columns = [
+        np.full(b, k / n_slots), np.full(b, np.sin(hour)), np.full(b, np.cos(hour)), exogenous_now / limit,
+        window.mean(axis=1) / limit, window.std(axis=1) / limit,
+    ]
+    common = np.empty((b, _COMMON))
+    common[:, :6] = np.stack(columns, axis=1)
+    common[:, 6:6 + FORECAST_SLOTS] = _forecast(day.exogenous_kw, k) / limit
+    position = _tariff_position(tariff, low, spread)
+    common[:, 6 + FORECAST_SLOTS] = position[:, slot]
+    common[:, 7 + FORECAST_SLOTS:7 + 2 * FORECAST_SLOTS] = _forecast(position, k)
+    common[:, 7 + 2 * FORECAST_SLOTS] = PRICE_WEIGHT_SCALE * spread / price_unit
+    common[:, 8 + 2 * FORECAST_SLOTS] = PRICE_WEIGHT_SCALE * tariff.mean(axis=1) / price_unit
+    return common
+
+
+def extensive_features(day: DayContext, group: GroupState) -> np.ndarray:
+    """(B, G, len(EXTENSIVE_FEATURES)): the group's sums over P_lim (kW), P_lim * 1 h (kWh) or the fleet size."""
+    limit = day.transformer_limit_kw
+    fleet = np.asarray(day.fleet_size, dtype=float)[:, None]
+    return np.stack([
+        group.sop_low_kw / limit, group.sop_high_kw / limit, group.feasible_low_kw / limit,
+        group.feasible_high_kw / limit, group.energy_kwh / limit, group.plugged_capacity_kwh / limit,
+        group.energy_needed_kwh / limit, np.abs(group.energy_moved_kwh) / limit,
+        group.plugged_count / fleet, group.enrolled_count / fleet,
+    ], axis=-1)
+
+
+def derived_features(extensive: np.ndarray) -> np.ndarray:
+    """(..., len(DERIVED_FEATURES)) from the extensive block (its own units cancel in every ratio)."""
+    (sop_low, sop_high, feasible_low, feasible_high, energy, capacity, needed, moved, plugged,
+     enrolled) = np.moveaxis(extensive, -1, 0)
+    span = sop_high - sop_low
+    # eq. (7): a = 2 (P - P_min) / (P_max - P_min) - 1
+    low_action = np.where(span > 0.0, 2.0 * _ratio(feasible_low - sop_low, span) - 1.0, 0.0)
+    high_action = np.where(span > 0.0, 2.0 * _ratio(feasible_high - sop_low, span) - 1.0, 0.0)
+    hours = np.clip(_ratio(needed, sop_high), 0.0, MAX_HOURS_TO_NEED)
+    return np.stack([_ratio(energy, capacity), _ratio(needed, capacity), low_action, high_action,
+                     _ratio(plugged, enrolled), hours, _ratio(moved, capacity)], axis=-1)
+
+
+def scale_free_observation(day: DayContext, k: int, window_kw: np.ndarray, group: GroupState) -> np.ndarray:
+    """(B, G, SCALE_FREE_OBS_DIM) float32: the common block, the group's extensive and derived blocks."""
+    common = common_features(day, k, window_kw)
+    extensive = extensive_features(day, group)
+    b, g = extensive.shape[:2]
+    obs = np.empty((b, g, SCALE_FREE_OBS_DIM), dtype=np.float32)
+    obs[:, :, :_COMMON] = common[:, None, :]
+    obs[:, :, _EXTENSIVE] = extensive
+    obs[:, :, _EXTENSIVE.stop:] = derived_features(extensive)
+    return obs
+
+
+def fleet_observation(agent_obs: np.ndarray) -> np.ndarray:
+    """(..., G, SCALE_FREE_OBS_DIM) -> (..., 1, SCALE_FREE_OBS_DIM): the whole fleet as one group.
+
+    The common block of agent 0, the extensive block summed over the EVAs and the derived block
+    recomputed from those sums: exactly scale_free_observation of the fleet's GroupState.
+    """
+    obs = np.asarray(agent_obs, dtype=np.float64)
+    fleet = obs[..., :1, :].copy()
+    summed = obs[..., _EXTENSIVE].sum(axis=-2)
+    fleet[..., 0, _EXTENSIVE] = summed
+    fleet[..., 0, _EXTENSIVE.stop:] = derived_features(summed)
+    return fleet
