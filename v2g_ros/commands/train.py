@@ -13,7 +13,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from v2g_ros.rl.config import ALGORITHMS, TrainConfigError, load_train_config
+from v2g_ros.rl.config import ALGORITHMS, OBSERVATIONS, TRAINING_DAYS, TrainConfigError, load_train_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -24,6 +24,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n-days", type=int, default=None, dest="n_parallel_days",
                         help="parallel days per episode (default 5)")
     parser.add_argument("--scenario", default=None, dest="scenario_config", help="scenario YAML (default scenario)")
+    parser.add_argument("--observation", choices=OBSERVATIONS, default=None,
+                        help="what the agents observe: paper (the 28 raw numbers) or scale_free (core/observation.py)")
+    parser.add_argument("--days", choices=TRAINING_DAYS, default=None,
+                        help="training days: scenario (its day, sessions sampled) or distribution (core/day_distribution.py)")
+    parser.add_argument("--days-config", default=None, dest="days_config", help="day distribution YAML (default config/days_default.yaml)")
     parser.add_argument("--out", default=None, help="output directory (default runs/train_<algo>_seed<seed>)")
     parser.add_argument("--resume", default=None, help="training_state.pt to continue from (same config but --episodes); "
                         "when its episode count is already reached, only exports policy.pt and the figures")
@@ -36,7 +41,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         cfg = load_train_config(args.config, algo=args.algo, episodes=args.episodes, seed=args.seed,
-                                n_parallel_days=args.n_parallel_days, scenario_config=args.scenario_config)
+                                n_parallel_days=args.n_parallel_days, scenario_config=args.scenario_config,
+                                observation=args.observation, days=args.days, days_config=args.days_config)
     except (TrainConfigError, FileNotFoundError) as error:
         print(f"v2g train: {error}", file=sys.stderr)
         return 2
