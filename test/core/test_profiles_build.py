@@ -133,8 +133,8 @@ def test_bad_profile_spec_is_rejected_with_key_and_rule(values, message):
 def test_bdew_build_leaves_the_process_warning_filters_as_they_were():
     import warnings
 
-    from v2g_ros.core.profiles import _bdew_year_kw
+    from v2g_ros.core.profiles import _bdew_year_profiles
 
     before = list(warnings.filters)
-    _bdew_year_kw.__wrapped__(2010, (), "h0")  # uncached: demandlib's ElecSlp really runs
+    _bdew_year_profiles.__wrapped__(2010, ())  # uncached: demandlib's ElecSlp really runs
     assert warnings.filters == before

@@ -88,20 +88,20 @@ class V2GConfig:
         return self.fleet.n_eva
 
 
-def default_config_path() -> Path:
-    """config/scenario_default.yaml from the source tree, else from the installed package share dir."""
-    repo_path = Path(__file__).resolve().parents[2] / "config" / DEFAULT_CONFIG_NAME
+def default_config_path(name: str = DEFAULT_CONFIG_NAME) -> Path:
+    """config/<name> (default scenario_default.yaml) from the source tree, else from the installed package share dir."""
+    repo_path = Path(__file__).resolve().parents[2] / "config" / name
     if repo_path.is_file():
         return repo_path
     try:
         from ament_index_python.packages import get_package_share_directory
 
-        share_path = Path(get_package_share_directory("v2g_ros")) / "config" / DEFAULT_CONFIG_NAME
+        share_path = Path(get_package_share_directory("v2g_ros")) / "config" / name
         if share_path.is_file():
             return share_path
     except (ImportError, LookupError):
         pass
-    raise ConfigError(f"default config {DEFAULT_CONFIG_NAME} not found in {repo_path.parent} nor in the v2g_ros share dir")
+    raise ConfigError(f"default config {name} not found in {repo_path.parent} nor in the v2g_ros share dir")
 
 
 class _Reader:

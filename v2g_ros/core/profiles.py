@@ -25,7 +25,7 @@ import functools
 import math
 import re
 import warnings
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -258,16 +258,40 @@ def weather_on_grid(weather: TryWeather, grid: pd.DatetimeIndex) -> pd.DataFrame
     return values
 
 
+# Every standard load profile demandlib's ElecSlp offers: households (h0, h0 dynamised), commerce
+# (g0 general, g1 weekdays 8-18 h, g2 evening-dominated, g3 continuous, g4 shops and hairdressers,
+# g5 bakeries, g6 weekend operation) and agriculture (l0 general, l1 dairy and livestock, l2 other).
+BDEW_PROFILE_TYPES = ("h0", "h0_dyn", "g0", "g1", "g2", "g3", "g4", "g5", "g6", "l0", "l1", "l2")
+
+
 @functools.lru_cache(maxsize=4)
-def _bdew_year_kw(year: int, holidays: tuple[str, ...], household_profile: str) -> pd.Series:
-    """BDEW household profile of one year (15 min, local wall-clock), unit annual peak of hourly means."""
+def _bdew_year_profiles(year: int, holidays: tuple[str, ...]) -> pd.DataFrame:
+    """All BDEW profiles of one year (15 min, local wall-clock); each column sums to 1 over the year."""
     from demandlib import bdew
 
     holiday_dates = [pd.Timestamp(day).date() for day in holidays if pd.Timestamp(day).year == year]
     # ElecSlp calls warnings.simplefilter("error") process-wide; keep that inside this call.
     with warnings.catch_warnings():
-        profile = bdew.ElecSlp(year, holidays=holiday_dates).get_profiles(household_profile)[household_profile]
-    return profile
+        return bdew.ElecSlp(year, holidays=holiday_dates).get_profiles()
+
+
+def _bdew_year_kw(year: int, holidays: tuple[str, ...], household_profile: str) -> pd.Series:
+    """BDEW household profile of one year (15 min, local wall-clock), demandlib's unit annual energy."""
+    return _bdew_year_profiles(year, holidays)[household_profile]
+
+
+def bdew_profiles_on_grid(grid: pd.DatetimeIndex, holidays: tuple[str, ...],
+                          profile_types: tuple[str, ...] = BDEW_PROFILE_TYPES) -> dict[str, np.ndarray]:
+    """Each BDEW profile type at each 15 min step of `grid` (wall clock), in demandlib's normalisation
+    (the 15 min values of a calendar year sum to 1), across calendar years."""
+    wall_clock = grid.tz_localize(None).floor("15min")
+    values = {name: np.empty(len(grid)) for name in profile_types}
+    for year in np.unique(wall_clock.year):
+        in_year = wall_clock.year == year
+        year_table = _bdew_year_profiles(int(year), holidays).reindex(wall_clock[in_year])
+        for name in profile_types:
+            values[name][in_year] = year_table[name].to_numpy()
+    return values
 
 
 def household_load_kw(grid: pd.DatetimeIndex, spec: ProfileSpec) -> tuple[np.ndarray, dict]:
@@ -320,6 +344,52 @@ def wind_power_kw(weather_steps: pd.DataFrame, spec: ProfileSpec) -> np.ndarray:
                                    spec.wind_hub_height_m, hellman_exponent=spec.wind_hellman_exponent)
     power_w = power_output.power_curve(hub_speed, turbine.power_curve["wind_speed"], turbine.power_curve["value"])
     return np.asarray(power_w, dtype=float) * spec.wind_n_turbines / 1000.0
+
+
+@dataclass(frozen=True)
+class YearProfiles:
+    """Unit-size profiles on a 15 min grid spanning one calendar year and a few days either side,
+    built once per process: a day is then a slice of these arrays times its scale factors."""
+
+    spec: ProfileSpec  # weather file, time zone, holidays, PV plane and turbine the arrays were built with
+    year: int
+    grid: pd.DatetimeIndex = field(repr=False)  # 15 min step starts in spec.timezone
+    bdew: dict = field(repr=False)  # profile type -> (steps,) demandlib's unit annual energy per calendar year
+    pv_kw_per_kwp: np.ndarray = field(repr=False)  # pv_power_kw of a 1 kWp plant
+    wind_kw_per_turbine: np.ndarray = field(repr=False)  # wind_power_kw of one turbine
+    weather: TryWeather = field(repr=False)
+
+    def step_index(self, start: pd.Timestamp) -> int:
+        """Index of the 15 min step starting at `start` (on the grid)."""
+        steps = (start - self.grid[0]) / pd.Timedelta(minutes=15)
+        if abs(steps - round(steps)) > 1e-9 or not 0 <= round(steps) < len(self.grid):
+            raise ValueError(f"profiles: {start} is not a 15 min step of the {self.year} year grid "
+                             f"({self.grid[0]} ... {self.grid[-1]})")
+        return int(round(steps))
+
+
+YEAR_MARGIN_DAYS = 3  # grid days before 1 January and after 31 December: history and horizon of edge days
+
+
+def year_profiles(spec: ProfileSpec, year: int) -> YearProfiles:
+    """Base load of every BDEW type, PV per kWp and wind per turbine over `year` (cached per process).
+
+    Only the fields that shape a unit profile key the cache (not date, sizes or tariff)."""
+    shape_spec = replace(spec, date=f"{year}-01-01", feeder_peak_kw=ProfileSpec.feeder_peak_kw, pv_kwp=1.0,
+                         wind_n_turbines=1.0, tariff_periods=ProfileSpec.tariff_periods)
+    return _year_profiles(shape_spec, int(year))
+
+
+@functools.lru_cache(maxsize=2)
+def _year_profiles(spec: ProfileSpec, year: int) -> YearProfiles:
+    first = pd.Timestamp(f"{year}-01-01", tz=spec.timezone) - pd.Timedelta(days=YEAR_MARGIN_DAYS)
+    last = pd.Timestamp(f"{year + 1}-01-01", tz=spec.timezone) + pd.Timedelta(days=YEAR_MARGIN_DAYS)
+    grid = pd.date_range(first, last, freq="15min", inclusive="left")
+    weather = read_try_weather(spec.try_file)
+    weather_steps = weather_on_grid(weather, grid)
+    return YearProfiles(spec=spec, year=year, grid=grid, bdew=bdew_profiles_on_grid(grid, spec.holidays),
+                        pv_kw_per_kwp=pv_power_kw(grid, weather_steps, weather, spec),
+                        wind_kw_per_turbine=wind_power_kw(weather_steps, spec), weather=weather)
 
 
 def _slot_means(values: np.ndarray, time: TimeAxis) -> np.ndarray:
