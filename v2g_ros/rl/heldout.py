@@ -1,16 +1,23 @@
-"""Held-out evaluation of trained checkpoints: one-day indices on days the training never saw.
+"""Held-out evaluation: strategies on days no training ever used, and the share of the gap each closes.
 
-Issue 6's quality bars are measured on 100 held-out days and on the default day (seed 0). Day d is
-sample_scenario(config, seed=d) for d = first_seed .. first_seed + n - 1; training days are drawn
-from seeds >= day_seed_offset (rl/config.py), so any seed below it is held out. Every day starts
-from the paper's initial aging state (w = 50), so each day's figures are the one-day columns of
-Tables I and II: DSO cost = charging F2 (eq. 3) + degradation F3 (eq. 4) + load fluctuation
-alpha sigma^2 (eqs. 2, 12). Schedules go through v2g_ros.core.evaluation (the physics, constraint
-checks and prices of `v2g evaluate`); learned policies run online through the env's safety layer and
-allocator (evaluation.learned_strategy).
+The days: `--days N` days of the day distribution's held-out split (core/day_distribution.py:
+its own seed stream and the profile types, months, tariff shapes and fleet mixes that training
+never draws; docs/days.md), labelled heldout-<seed>, plus the paper's day (day_distribution.paper_day,
+labelled "paper"). `--source scenario` instead takes the configured scenario's days with sessions of
+seeds first_seed.. (seeds below the training offset, so never training days).
+
+Every day starts from the paper's initial aging state (w = 50) and every schedule is measured by
+core.evaluation.evaluate_day (the physics, constraint checks and prices of `v2g evaluate`); learned
+policies and MPC run online through the env's safety layer and allocator.
+
+Per day and strategy: J = F1 + F2 + F3 (eqs. 1-4; DayIndices.objective_total), the DSO cost of
+Table II, violations after the safety layer and EVs leaving short of their target; with `zero` and
+`OPT` among the strategies also G = (J_zero - J_X) / (J_zero - J_OPT) (core.evaluation.gap_closed:
+1 = optimal, 0 = no better than doing nothing, < 0 = worse) and J_X / J_OPT.
 
 Run: python -m v2g_ros.rl.heldout --policy MHVCS=checkpoints/macpo_default.pt
-         --policy BL5=checkpoints/ppo_bl5_default.pt --baselines OPT,BL2 --days 100 [--json out.json]
+         --policy BL5=checkpoints/ppo_bl5_default.pt --strategies zero,OPT,MPC --days 100
+         --json heldout.json --figure heldout_gap.png [--workers 2] [--reuse earlier.json]
 """
 
 from __future__ import annotations
@@ -18,7 +25,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import dataclass
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -26,40 +34,29 @@ import numpy as np
 
 from v2g_ros.rl.config import TrainConfig
 
-REFERENCE_STRATEGY = "OPT"
+ZERO, OPTIMUM = "zero", "OPT"
+PAPER_DAY_LABEL = "paper"
+ROW_KEYS = ("objective", "dso_cost", "charging_cost", "degradation_cost", "load_fluctuation_cost",
+            "load_variance_kw2", "violations", "departures_short", "ev_energy_delivered_kwh")
 
 
-@dataclass
-class HeldoutResult:
-    """One strategy's per-day indices over the held-out seeds."""
+@dataclass(frozen=True)
+class DayRow:
+    """One strategy's indices on one day."""
 
-    seeds: np.ndarray  # (n,)
-    dso_cost: np.ndarray  # (n,) charging + degradation + load fluctuation
-    charging_cost: np.ndarray
-    degradation_cost: np.ndarray
-    load_variance_kw2: np.ndarray
-    violations: np.ndarray  # (n,) constraint violations after the safety layer (evaluation's count)
-    departures_short: np.ndarray  # (n,) EVs leaving below their (reachable) departure target
-
-    def summary(self, reference: "HeldoutResult | None" = None) -> dict[str, float]:
-        out = {
-            "days": int(self.seeds.size), "dso_cost_mean": float(self.dso_cost.mean()),
-            "load_variance_kw2_mean": float(self.load_variance_kw2.mean()),
-            "charging_cost_mean": float(self.charging_cost.mean()),
-            "degradation_cost_mean": float(self.degradation_cost.mean()),
-            "violations_total": int(self.violations.sum()), "departures_short_total": int(self.departures_short.sum()),
-        }
-        if self.seeds[0] == 0:
-            out.update(default_day_dso_cost=float(self.dso_cost[0]), default_day_load_variance_kw2=float(self.load_variance_kw2[0]))
-        if reference is not None:
-            if not np.array_equal(reference.seeds, self.seeds):
-                raise ValueError("the reference strategy was evaluated on other seeds")
-            out["dso_cost_gap_to_reference_pct"] = float(100.0 * (self.dso_cost.mean() / reference.dso_cost.mean() - 1.0))
-        return out
+    objective: float  # J = F1 + F2 + F3
+    dso_cost: float  # charging + degradation + load fluctuation (Table II)
+    charging_cost: float
+    degradation_cost: float
+    load_fluctuation_cost: float
+    load_variance_kw2: float
+    violations: int  # constraint violations after the safety layer (evaluate_day's count)
+    departures_short: int  # EVs leaving below their (reachable) departure target
+    ev_energy_delivered_kwh: float
 
 
 def heldout_seeds(n_days: int, first_seed: int = 0, day_seed_offset: int = TrainConfig.day_seed_offset) -> np.ndarray:
-    """The evaluation seeds; refuses any seed a training run could have used (>= day_seed_offset)."""
+    """Seeds of the configured scenario's held-out days; refuses any seed a training run could use (>= day_seed_offset)."""
     if n_days < 1:
         raise ValueError(f"n_days = {n_days}: must be at least 1")
     seeds = np.arange(first_seed, first_seed + n_days)
@@ -69,61 +66,194 @@ def heldout_seeds(n_days: int, first_seed: int = 0, day_seed_offset: int = Train
     return seeds
 
 
-def evaluate_heldout(config, strategies: dict[str, Callable], seeds: np.ndarray, battery_params,
-                     sample_scenario: Callable) -> dict[str, HeldoutResult]:
-    """Every strategy on every seed's day, each day from the initial aging state."""
+def distribution_days(config, distribution, n_days: int, first_seed: int = 0, paper_day: bool = True) -> list[tuple[str, object]]:
+    """(label, Scenario) of n_days held-out days of the distribution, after the paper's day when asked."""
+    from v2g_ros.core import day_distribution
+
+    days = [(PAPER_DAY_LABEL, day_distribution.paper_day(config))] if paper_day else []
+    for seed in range(first_seed, first_seed + n_days):
+        days.append((f"heldout-{seed}", day_distribution.sample_day(config, distribution, seed, split="heldout")))
+    return days
+
+
+def scenario_days(config, seeds: np.ndarray) -> list[tuple[str, object]]:
+    """(label, Scenario) of the configured scenario's days with the sessions of `seeds`."""
+    from v2g_ros.core.scenario import sample_scenario
+
+    return [(f"seed-{int(seed)}", sample_scenario(config, seed=int(seed))) for seed in seeds]
+
+
+def evaluate_one_day(scenario, strategies: dict[str, Callable], battery_params) -> dict[str, DayRow]:
+    """Every strategy on one day, each from the initial aging state."""
     from v2g_ros.core.evaluation import evaluate_day, initial_aging
 
-    rows: dict[str, list] = {name: [] for name in strategies}
-    for seed in seeds:
-        scenario = sample_scenario(config, seed=int(seed))
-        state, soh = initial_aging(scenario.fleet.n_ev, battery_params)  # evaluate_day leaves both unchanged
-        for name, strategy in strategies.items():
-            indices, _ = evaluate_day(scenario, name, strategy(scenario), state, soh, battery_params)
-            rows[name].append((indices.dso_cost, indices.charging_cost, indices.degradation_cost,
-                               indices.load_variance_kw2, indices.total_violations,
-                               indices.violations["departure_short"]))
-    results = {}
-    for name, values in rows.items():
-        columns = np.array(values, dtype=float).T
-        results[name] = HeldoutResult(np.asarray(seeds), *columns[:4], columns[4].astype(int), columns[5].astype(int))
-    return results
+    rows = {}
+    for name, strategy in strategies.items():
+        state, soh = initial_aging(scenario.fleet.n_ev, battery_params)
+        indices, _ = evaluate_day(scenario, name, strategy(scenario), state, soh, battery_params)
+        rows[name] = DayRow(indices.objective_total, indices.dso_cost, indices.charging_cost, indices.degradation_cost,
+                            indices.load_fluctuation_cost, indices.load_variance_kw2, indices.total_violations,
+                            int(indices.violations["departure_short"]), indices.ev_energy_delivered_kwh)
+    return rows
+
+
+_WORKER: dict = {}
+
+
+def _install(strategies, battery_params) -> None:
+    _WORKER.update(strategies=strategies, battery_params=battery_params)
+
+
+def _evaluate_in_worker(scenario) -> dict[str, DayRow]:
+    return evaluate_one_day(scenario, _WORKER["strategies"], _WORKER["battery_params"])
+
+
+def evaluate_days(days: list[tuple[str, object]], strategies: dict[str, Callable], battery_params,
+                  workers: int = 1) -> dict[str, dict[str, DayRow]]:
+    """{label: {strategy: DayRow}} over the days, in a pool of `workers` processes (the same numbers for any count)."""
+    if not strategies:
+        return {label: {} for label, _ in days}
+    scenarios = [scenario for _, scenario in days]
+    if workers <= 1:
+        rows = [evaluate_one_day(s, strategies, battery_params) for s in scenarios]
+    else:
+        import multiprocessing
+
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_install,
+                                 initargs=(strategies, battery_params)) as pool:
+            rows = list(pool.map(_evaluate_in_worker, scenarios))
+    return {label: row for (label, _), row in zip(days, rows)}
+
+
+def per_day_table(results: dict[str, dict[str, DayRow]]) -> dict[str, dict[str, dict[str, float]]]:
+    """{strategy: {label: {index: value}}} with G and J / J_OPT added where zero and OPT were evaluated."""
+    from v2g_ros.core.evaluation import gap_closed
+
+    table: dict[str, dict[str, dict[str, float]]] = {}
+    for label, by_strategy in results.items():
+        zero, optimum = by_strategy.get(ZERO), by_strategy.get(OPTIMUM)
+        for name, row in by_strategy.items():
+            values = asdict(row)
+            if zero is not None and optimum is not None:
+                values["gap_closed"] = gap_closed(zero.objective, row.objective, optimum.objective)
+                values["ratio_to_opt"] = row.objective / optimum.objective if optimum.objective != 0 else float("nan")
+            table.setdefault(name, {})[label] = values
+    return table
+
+
+def summarize(per_day: dict[str, dict[str, float]], exclude: tuple[str, ...] = (PAPER_DAY_LABEL,)) -> dict[str, float]:
+    """One strategy's summary over its held-out days (the paper's day reported on its own)."""
+    labels = [label for label in per_day if label not in exclude]
+    column = {key: np.array([per_day[label][key] for label in labels], dtype=float) for key in per_day[labels[0]]} if labels else {}
+    out: dict[str, float] = {"days": len(labels)}
+    if labels:
+        out.update(objective_mean=float(column["objective"].mean()), dso_cost_mean=float(column["dso_cost"].mean()),
+                   load_variance_kw2_mean=float(column["load_variance_kw2"].mean()),
+                   violations_total=int(column["violations"].sum()),
+                   departures_short_total=int(column["departures_short"].sum()))
+        if "gap_closed" in column:
+            gap = column["gap_closed"]
+            finite = gap[np.isfinite(gap)]
+            out.update(gap_days=int(finite.size), gap_undefined_days=int(gap.size - finite.size))
+            if finite.size:
+                out.update(gap_median=float(np.median(finite)), gap_p5=float(np.percentile(finite, 5)),
+                           gap_min=float(finite.min()), gap_mean=float(finite.mean()),
+                           days_worse_than_zero=int((finite <= 0).sum()),
+                           ratio_to_opt_median=float(np.nanmedian(column["ratio_to_opt"])))
+    if PAPER_DAY_LABEL in per_day:
+        paper = per_day[PAPER_DAY_LABEL]
+        out.update(paper_day_objective=paper["objective"], paper_day_dso_cost=paper["dso_cost"])
+        if "gap_closed" in paper:
+            out.update(paper_day_gap_closed=paper["gap_closed"], paper_day_ratio_to_opt=paper["ratio_to_opt"])
+    return out
+
+
+def plot_gap(table: dict[str, dict[str, dict[str, float]]], path: Path, strategies: list[str]) -> None:
+    """G per held-out day for each strategy, days ordered by the first strategy's G."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = [label for label in table[strategies[0]] if label != PAPER_DAY_LABEL]
+    order = sorted(labels, key=lambda label: table[strategies[0]][label]["gap_closed"])
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for name in strategies:
+        ax.plot(range(len(order)), [table[name][label]["gap_closed"] for label in order], ".", label=name)
+    ax.axhline(1.0, color="k", lw=0.8, ls="--")
+    ax.axhline(0.0, color="r", lw=0.8)
+    ax.set_xlabel(f"held-out day (ordered by {strategies[0]}'s G)")
+    ax.set_ylabel("G = (J_zero - J) / (J_zero - J_OPT)")
+    ax.set_title("Share of the gap between doing nothing and the optimum closed, per held-out day")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", action="append", default=[], metavar="NAME=PATH",
                         help="a checkpoint to evaluate under a name (repeatable)")
-    parser.add_argument("--baselines", default=REFERENCE_STRATEGY, help="comma-separated BL1..BL4/OPT (default OPT)")
+    parser.add_argument("--strategies", default="zero,OPT",
+                        help="comma-separated strategies of `v2g evaluate` (zero, BL1-BL4, OPT, MPC; default zero,OPT)")
+    parser.add_argument("--source", choices=("distribution", "scenario"), default="distribution",
+                        help="held-out days of the day distribution (default) or the scenario's sessions")
     parser.add_argument("--days", type=int, default=100, help="held-out days (default 100)")
-    parser.add_argument("--first-seed", type=int, default=0, help="first seed (default 0, the default day)")
+    parser.add_argument("--first-seed", type=int, default=0, help="first held-out seed (default 0)")
+    parser.add_argument("--no-paper-day", action="store_true", help="leave out the paper's day (distribution source)")
     parser.add_argument("--config", default=None, help="scenario YAML (default scenario)")
-    parser.add_argument("--json", default=None, help="write the summaries here")
+    parser.add_argument("--days-config", default=None, help="day distribution YAML (default config/days_default.yaml)")
+    parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    parser.add_argument("--reuse", default=None, help="a --json of an earlier run: its rows of the same days and strategies are kept")
+    parser.add_argument("--json", default=None, help="write per-day rows and summaries here")
+    parser.add_argument("--figure", default=None, help="write the per-day G figure here (PNG)")
 
 
 def run(args: argparse.Namespace) -> int:
-    from v2g_ros.core import battery
     from v2g_ros.core.config import load_config
-    from v2g_ros.core.evaluation import baseline_strategy, learned_strategy
-    from v2g_ros.core.scenario import sample_scenario
+    from v2g_ros.core.evaluation import learned_strategy, strategy_by_name
 
     config = load_config(args.config)
-    params = battery.BatteryParams.from_dict(dict(config.battery), source=f"{config.path}: battery")
+    params = config.battery_params
+    if args.source == "distribution":
+        from v2g_ros.core.day_distribution import load_day_distribution
+
+        days = distribution_days(config, load_day_distribution(args.days_config), args.days, args.first_seed,
+                                 paper_day=not args.no_paper_day)
+    else:
+        days = scenario_days(config, heldout_seeds(args.days, args.first_seed))
     strategies: dict[str, Callable] = {}
-    for name in filter(None, args.baselines.split(",")):
-        strategies[name] = baseline_strategy(name, params)
+    for name in filter(None, args.strategies.split(",")):
+        try:
+            strategies[name] = strategy_by_name(name, config, params)
+        except KeyError as error:
+            print(f"heldout: --strategies: {error.args[0]}", file=sys.stderr)
+            return 2
     for item in args.policy:
         name, sep, path = item.partition("=")
         if not sep or not Path(path).is_file():
             print(f"heldout: --policy {item!r}: expected NAME=PATH of an existing checkpoint", file=sys.stderr)
             return 2
         strategies[name] = learned_strategy(path, config)
-    results = evaluate_heldout(config, strategies, heldout_seeds(args.days, args.first_seed), params, sample_scenario)
-    reference = results.get(REFERENCE_STRATEGY)
-    summaries = {name: result.summary(reference) for name, result in results.items()}
+    reused: dict[str, dict[str, dict]] = json.loads(Path(args.reuse).read_text())["per_day"] if args.reuse else {}
+    labels = [label for label, _ in days]
+    kept = {name for name in strategies if name in reused and all(label in reused[name] for label in labels)}
+    results = evaluate_days(days, {n: s for n, s in strategies.items() if n not in kept}, params, args.workers)
+    for name in kept:
+        for label in labels:
+            results[label][name] = DayRow(**{key: reused[name][label][key] for key in ROW_KEYS})
+    table = per_day_table(results)
+    summaries = {name: summarize(table[name]) for name in strategies}
     for name, summary in summaries.items():
         print(name, json.dumps(summary))
     if args.json:
-        Path(args.json).write_text(json.dumps(summaries, indent=2))
+        Path(args.json).write_text(json.dumps({"summary": summaries, "per_day": table,
+                                               "days": {label: dict(s.profiles.source) for label, s in days}},
+                                              indent=1, default=str))
+    if args.figure:
+        learned = [item.partition("=")[0] for item in args.policy] + [n for n in strategies if n == "MPC"]
+        if learned and ZERO in strategies and OPTIMUM in strategies:
+            plot_gap(table, Path(args.figure), learned)
     return 0
 
 
