@@ -1,9 +1,11 @@
 """Compare strategies on the paper's indices: Tables I and II, extra indices, Figs. 4 and 7-10.
 
-Runs BL1-BL4 and the perfect-foresight optimum (OPT), plus MHVCS (MACPO) and BL5 (PPO) when their
-policy checkpoints exist, over the same sampled days (one-year SOH over --days days; the one-day
-indices on the first day, seed --seed), prints the tables beside the paper's numbers and writes CSV,
-Markdown and PNG files into --out. The days are planned by --workers processes (default one per
+Runs zero (every EVA asks 0 kW), BL1-BL4 and the perfect-foresight optimum (OPT), plus MHVCS (MACPO)
+and BL5 (PPO) when their policy checkpoints exist, and MPC when asked for (--strategies), over the
+same sampled days (one-year SOH over --days days; the one-day
+indices on the first day, seed --seed), prints the tables beside the paper's numbers, J = F1 + F2 + F3,
+its ratio to OPT and the share of the gap closed G (when zero and OPT run), and writes CSV, Markdown
+and PNG files into --out. Strategy names are those of `v2g simulate` (v2g_ros.core.evaluation). The days are planned by --workers processes (default one per
 usable core); the SOH chain is applied in day order afterwards, so the tables do not depend on it.
 """
 
@@ -14,14 +16,16 @@ import sys
 import time
 from pathlib import Path
 
-BASELINE_NAMES = ("BL1", "BL2", "BL3", "BL4", "OPT")
 LEARNED_CHECKPOINT_GLOBS = {"MHVCS": "macpo*.pt", "BL5": "ppo*.pt"}
+# MPC re-solves every slot (tens of seconds per day at 509 EVs): run on request only.
+ON_REQUEST = ("MPC",)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, help="scenario YAML (default: config/scenario_default.yaml)")
     parser.add_argument("--strategies", default=None,
-                        help="comma-separated subset of MHVCS,BL1,BL2,BL3,BL4,BL5,OPT (default: all available)")
+                        help="comma-separated subset of MHVCS,BL5 and the registry's zero,BL1,BL2,BL3,BL4,OPT,MPC "
+                             "(uncontrolled = BL1; default: all available but MPC)")
     parser.add_argument("--days", type=int, default=365, help="days of the one-year SOH loop (default 365)")
     parser.add_argument("--seed", type=int, default=None, help="seed of day 1; day d uses seed + d (default: config seed)")
     parser.add_argument("--out", default="results", help="output directory for CSV, Markdown and PNG (default results/)")
@@ -50,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
     from v2g_ros.core import battery, report
     from v2g_ros.core.baselines import StrategyError
     from v2g_ros.core.config import ConfigError, load_config
-    from v2g_ros.core.evaluation import baseline_strategy, default_workers, evaluate_year, learned_strategy
+    from v2g_ros.core.evaluation import (STRATEGY_ALIASES, STRATEGY_NAMES, canonical_strategy_name, default_workers,
+                                         evaluate_year, learned_strategy, strategy_by_name)
     from v2g_ros.core.scenario import sample_scenario
 
     console = Console()
@@ -64,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     battery_params = battery.BatteryParams.from_dict(dict(config.battery), source=f"{config.path}: battery")
     seed = config.seed if args.seed is None else args.seed
     wanted = None if args.strategies is None else [s.strip() for s in args.strategies.split(",") if s.strip()]
-    known = set(BASELINE_NAMES) | set(LEARNED_CHECKPOINT_GLOBS)
+    known = set(STRATEGY_NAMES) | set(STRATEGY_ALIASES) | set(LEARNED_CHECKPOINT_GLOBS)
     if wanted is not None and (unknown := sorted(set(wanted) - known)):
         console.print(f"[red]error:[/red] --strategies: unknown {unknown}; known: {sorted(known)}")
         return 2
@@ -90,9 +95,11 @@ def run(args: argparse.Namespace) -> int:
             strategies[name] = learned_strategy(path, config)
         except (ImportError, OSError, KeyError, ValueError, RuntimeError) as error:
             notes.append(f"{name}: checkpoint {path} could not be loaded ({error}); column absent")
-    for name in BASELINE_NAMES:
-        if wanted is None or name in wanted:
-            strategies[name] = baseline_strategy(name, battery_params)
+    if wanted is not None:
+        wanted = [canonical_strategy_name(name) for name in wanted]
+    for name in STRATEGY_NAMES:
+        if (wanted is None and name not in ON_REQUEST) or (wanted is not None and name in wanted):
+            strategies[name] = strategy_by_name(name, config, battery_params)
 
     started = time.perf_counter()
     with console.status("evaluating") as status:
@@ -113,6 +120,11 @@ def run(args: argparse.Namespace) -> int:
         "table_ii": report.table_ii(result),
         "extra_indices": report.extra_indices(result),
     }
+    gap = report.gap_closed_table(result)
+    if gap is not None:
+        tables["gap_closed"] = gap
+    else:
+        notes.append("G and the ratio to OPT need zero and OPT among the strategies: not reported")
     tables["table_i_with_paper"] = report.with_paper(tables["table_i"], report.PAPER_TABLE_I)
     tables["table_ii_with_paper"] = report.with_paper(tables["table_ii"], report.PAPER_TABLE_II)
     both = {**report.PAPER_TABLE_I, **report.PAPER_TABLE_II}
@@ -139,7 +151,10 @@ def run(args: argparse.Namespace) -> int:
 
     for key, title in (("table_i_with_paper", "Table I: one-year SOH, one-day load variance, one-day EV cost"),
                        ("table_ii_with_paper", "Table II: one-day DSO cost decomposition"),
-                       ("extra_indices", "Further indices (day 1)"), ("ratios_to_bl1", "Ratios to BL1")):
+                       ("extra_indices", "Further indices (day 1)"), ("ratios_to_bl1", "Ratios to BL1"),
+                       ("gap_closed", "J = F1 + F2 + F3, its ratio to OPT and the share of the gap closed G (day 1)")):
+        if key not in tables:
+            continue
         frame = tables[key]
         table = Table(title=title)
         table.add_column("")

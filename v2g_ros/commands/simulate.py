@@ -1,12 +1,14 @@
 """Run one day of the V2G scenario under a strategy and print its indices.
 
-Strategies:
-  uncontrolled  BL1: every EV charges at full power from arrival until full (no grid limit; shows
-                the paper's Fig. 4 overload of the 3200 kW transformer limit)
+Strategies (the registry of v2g_ros.core.evaluation, shared with `v2g evaluate`):
   zero          the environment with every EVA asking for 0 kW (the safety layer still charges
                 what the EVs need to reach their targets)
-  random        the environment with uniform random actions in [-1, 1] (seeded by --seed)
+  BL1           uncontrolled: every EV charges at full power from arrival until full (no grid limit;
+                shows the paper's Fig. 4 overload of the 3200 kW transformer limit); alias uncontrolled
   BL2 BL3 BL4 OPT  the optimisation baselines of v2g_ros.core.baselines
+  MPC           online re-planning every slot (v2g_ros.core.baselines.mpc)
+and for this command only:
+  random        the environment with uniform random actions in [-1, 1] (seeded by --seed)
   policy        a trained checkpoint (--policy PATH), run online through the environment
 Every strategy's per-EV schedule is measured by v2g_ros.core.evaluation.evaluate_day, the same
 physics and indices `v2g evaluate` uses; online strategies also report their CMDP cost count.
@@ -19,24 +21,24 @@ import sys
 
 import numpy as np
 
-ENV_STRATEGIES = ("zero", "random", "policy")
-BASELINE_STRATEGIES = {"uncontrolled": "BL1", "BL2": "BL2", "BL3": "BL3", "BL4": "BL4", "OPT": "OPT"}
-STRATEGIES = ("uncontrolled", "zero", "random", "BL2", "BL3", "BL4", "OPT", "policy")
+from v2g_ros.core.evaluation import STRATEGY_ALIASES, STRATEGY_NAMES
+
+SIMULATE_ONLY = ("random", "policy")
+STRATEGIES = STRATEGY_NAMES + tuple(STRATEGY_ALIASES) + SIMULATE_ONLY
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, help="scenario YAML (default: config/scenario_default.yaml)")
     parser.add_argument("--seed", type=int, default=None, help="day seed (default: the config's seed)")
-    parser.add_argument("--strategy", choices=STRATEGIES, default="uncontrolled", help="strategy (default uncontrolled)")
+    parser.add_argument("--strategy", choices=STRATEGIES, default="BL1", help="strategy (default BL1, uncontrolled)")
     parser.add_argument("--policy", default=None, help="checkpoint for --strategy policy")
 
 
-def _online_schedule(scenario, config, strategy: str, seed: int, policy_path):
-    from v2g_ros.core.env import run_policy_day
+def _policy_day(scenario, config, strategy: str, seed: int, policy_path):
+    """random or a checkpoint policy, online through the environment."""
+    from v2g_ros.core.evaluation import policy_strategy
 
-    if strategy == "zero":
-        policy = None
-    elif strategy == "random":
+    if strategy == "random":
         rng = np.random.default_rng(seed)
 
         def policy(obs):
@@ -47,23 +49,7 @@ def _online_schedule(scenario, config, strategy: str, seed: int, policy_path):
         from v2g_ros.rl.checkpoint import load_policy
 
         policy = load_policy(policy_path)
-    if policy is None:
-        result = _run_zero_power(scenario, config)
-    else:
-        result = run_policy_day(scenario, policy, config)
-    return result
-
-
-def _run_zero_power(scenario, config):
-    """Zero-power proposals go through the env's step_power_kw (a = 0 is the middle of eq. 7's range, not 0 kW)."""
-    from v2g_ros.core.env import V2GVecEnv, day_result
-
-    env = V2GVecEnv(config, scenarios=[scenario])
-    env.reset()
-    info = {}
-    for _ in range(env.n_slots):
-        *_, info = env.step_power_kw(np.zeros((1, env.n_agents)))
-    return day_result(env, info)
+    return policy_strategy(policy, config)(scenario)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,20 +64,24 @@ def run(args: argparse.Namespace) -> int:
         print(f"v2g simulate: {error}", file=sys.stderr)
         return 2
     from v2g_ros.core import evaluation
+    from v2g_ros.core.baselines import StrategyError
     from v2g_ros.core.envelopes import unreachable_targets
 
     for report in unreachable_targets(scenario.fleet, scenario.time, scenario.eta_charge):
         print(f"warning: EV {report.ev_id} cannot reach its target {report.target_kwh:.2f} kWh "
               f"(at most {report.reachable_kwh:.2f} kWh by departure); it charges flat out", file=sys.stderr)
-    online_costs = None
-    if args.strategy in ENV_STRATEGIES:
-        result = _online_schedule(scenario, config, args.strategy, seed, args.policy)
-        day = evaluation.StrategyDay(result.ev_power_kw, [], result.indices["tracking_error_kw"])
-        online_costs = result.indices["violation_steps"]
-    else:
-        day = evaluation.baseline_strategy(BASELINE_STRATEGIES[args.strategy], config.battery_params)(scenario)
+    name = evaluation.canonical_strategy_name(args.strategy)
+    try:
+        if name in SIMULATE_ONLY:
+            day = _policy_day(scenario, config, name, seed, args.policy)
+        else:
+            day = evaluation.strategy_by_name(name, config, config.battery_params)(scenario)
+    except StrategyError as error:
+        print(f"v2g simulate: {error}", file=sys.stderr)
+        return 1
     state, soh_before = evaluation.initial_aging(scenario.fleet.n_ev, config.battery_params)
-    indices, _ = evaluation.evaluate_day(scenario, args.strategy, day, state, soh_before, config.battery_params)
+    indices, _ = evaluation.evaluate_day(scenario, name, day, state, soh_before, config.battery_params)
+    online_costs = None if np.isnan(day.cmdp_cost_count) else day.cmdp_cost_count
     print_indices(indices, scenario, config, online_costs)
     return 0
 
@@ -100,7 +90,7 @@ def print_indices(indices, scenario, config, online_costs) -> None:
     from v2g_ros.core import objective
 
     limit = config.grid.transformer_limit_kw
-    f1 = indices.load_fluctuation_cost + config.costs.psi_per_kw * indices.mean_net_load_kw
+    f1 = indices.load_fluctuation_cost + indices.mean_net_load_cost
     rows = [
         ("strategy", indices.strategy),
         ("day seed", indices.seed),
@@ -109,7 +99,9 @@ def print_indices(indices, scenario, config, online_costs) -> None:
         ("F1 = alpha sigma^2 + psi f1", f"{f1:,.2f}"),
         ("F2 charging cost (TOU)", f"{indices.charging_cost:,.2f}"),
         ("F3 degradation cost (SOH lost today)", f"{indices.degradation_cost:,.2f}"),
-        ("F1 + F2 + F3", f"{f1 + indices.charging_cost + indices.degradation_cost:,.2f}"),
+        ("F1 + F2 + F3", f"{indices.objective_total:,.2f}"),
+        ("DSO cost (charging + degradation + load fluctuation)", f"{indices.dso_cost:,.2f}"),
+        ("EV energy delivered (battery side, kWh)", f"{indices.ev_energy_delivered_kwh:,.1f}"),
         ("peak grid load (kW)", f"{indices.peak_load_kw:,.1f}  (limit {limit:,.0f})"),
         ("transformer overload (kWh)", f"{indices.overload_kwh:,.1f}"),
         ("departure SOC min / mean", f"{indices.departure_soc.min():.3f} / {indices.departure_soc.mean():.3f}"),

@@ -10,7 +10,16 @@ eq. 4 from the SOH the battery model gives for the day) and reports:
     energy consumed inside the feeder; the rest flows back through the transformer (reverse_flow_kwh);
   - the DSO cost decomposition of Table II: charging F2, degradation F3 (the day's SOH loss priced),
     load fluctuation alpha sigma^2, DSO = their sum; EV cost (Table I) = charging + degradation;
-  - every EV's departure SOC (min, mean), constraint violations per kind, tracking error (online).
+  - every EV's departure SOC (min, mean), constraint violations per kind, tracking error (online);
+  - J = F1 + F2 + F3 (objective_total; F1 = alpha sigma^2 + psi f1) and the energy delivered to the
+    EVs (battery side, departure minus arrival energy).
+The share of the gap closed, gap_closed: G = (J_zero - J_X) / (J_zero - J_OPT) on the DSO cost J.
+
+Strategies by name (STRATEGY_NAMES, one registry for `v2g simulate` and `v2g evaluate`):
+  zero     every EVA asks 0 kW through the environment (the safety layer still charges what the EVs
+           need to reach their targets): doing nothing;
+  BL1-BL4  the offline baselines, OPT the perfect-foresight optimum (v2g_ros.core.baselines);
+  MPC      online re-planning every slot with expected arrivals (v2g_ros.core.baselines.mpc).
 
 The one-year SOH (Table I, Fig. 7): the same EV population (sample_scenario keeps ids and EVAs) through
 n_days sampled days, sample_scenario(config, seed + day). Reading of the paper's "one year": between
@@ -62,6 +71,7 @@ class StrategyDay:
     unreachable: list[UnreachableTarget] = field(default_factory=list)
     tracking_error_kw: float = float("nan")  # mean |EVA setpoint - delivered| for online strategies
     solve_time_s: float = 0.0
+    cmdp_cost_count: float = float("nan")  # online only: agent-steps the safety layer projected
 
 
 Strategy = Callable[[Scenario], StrategyDay]
@@ -86,6 +96,8 @@ class DayIndices:
     degradation_cost: float
     load_fluctuation_cost: float
     mean_net_load_kw: float
+    mean_net_load_cost: float  # psi f1
+    ev_energy_delivered_kwh: float  # battery side: sum over EVs of departure minus arrival energy
     departure_soc: np.ndarray  # (N,)
     violations: dict[str, int]
     soh_after_pct: np.ndarray  # (N,)
@@ -100,6 +112,11 @@ class DayIndices:
     @property
     def dso_cost(self) -> float:
         return self.charging_cost + self.degradation_cost + self.load_fluctuation_cost
+
+    @property
+    def objective_total(self) -> float:
+        """J = F1 + F2 + F3 of eqs. (1)-(4), F1 = alpha sigma^2 + psi f1."""
+        return self.load_fluctuation_cost + self.mean_net_load_cost + self.charging_cost + self.degradation_cost
 
     @property
     def total_violations(self) -> int:
@@ -164,6 +181,8 @@ def evaluate_day(
     )
     soh_after = np.asarray(soh_after, dtype=float)
     degradation = float(np.sum(objective.degradation_cost(soh_before_pct, soh_after, capacity, scenario.costs)))
+    mean_net_load = float(objective.mean_net_load_kw(scenario.profiles, fleet_power))
+    rows = np.arange(fleet.n_ev)
     indices = DayIndices(
         strategy=strategy,
         seed=scenario.seed,
@@ -181,8 +200,10 @@ def evaluate_day(
         charging_cost=float(objective.charging_cost(scenario.profiles.tariff_per_kwh, fleet_power, dt_h)),
         degradation_cost=degradation,
         load_fluctuation_cost=scenario.costs.alpha_per_kw2 * variance,
-        mean_net_load_kw=float(objective.mean_net_load_kw(scenario.profiles, fleet_power)),
-        departure_soc=soc[np.arange(fleet.n_ev), fleet.departure_slot],
+        mean_net_load_kw=mean_net_load,
+        mean_net_load_cost=scenario.costs.psi_per_kw * mean_net_load,
+        ev_energy_delivered_kwh=float(np.sum(energy[rows, fleet.departure_slot] - energy[rows, fleet.arrival_slot])),
+        departure_soc=soc[rows, fleet.departure_slot],
         violations=violations,
         soh_after_pct=soh_after,
         tracking_error_kw=day.tracking_error_kw,
@@ -242,6 +263,78 @@ class BaselineStrategy:
         return StrategyDay(solution.power_kw, solution.unreachable, float("nan"), solution.solve_time_s)
 
 
+def run_power_day(scenario: Scenario, config, propose_kw: Callable[[object, int], np.ndarray]) -> StrategyDay:
+    """An online strategy's day: at each slot k, propose_kw(env, k) -> (n_agents,) EVA powers (kW) go
+    through the environment's safety layer and allocator (V2GVecEnv.step_power_kw)."""
+    from v2g_ros.core.env import V2GVecEnv, day_result
+
+    env = V2GVecEnv(config, scenarios=[scenario])
+    env.reset()
+    info = {}
+    for k in range(env.n_slots):
+        *_, info = env.step_power_kw(np.asarray(propose_kw(env, k), dtype=float).reshape(1, env.n_agents))
+    result = day_result(env, info)
+    return StrategyDay(np.asarray(result.ev_power_kw, dtype=float), [], result.indices["tracking_error_kw"],
+                       cmdp_cost_count=result.indices["violation_steps"])
+
+
+def _zero_power(env, k: int) -> np.ndarray:
+    return np.zeros(env.n_agents)
+
+
+@dataclass(frozen=True)
+class ZeroStrategy:
+    """Doing nothing: every EVA asks 0 kW (not a = 0, the middle of eq. 7's range); picklable."""
+
+    config: object
+
+    def __call__(self, scenario: Scenario) -> StrategyDay:
+        return run_power_day(scenario, self.config, _zero_power)
+
+
+STRATEGY_NAMES = ("zero", "BL1", "BL2", "BL3", "BL4", "OPT", "MPC")
+STRATEGY_ALIASES = {"uncontrolled": "BL1"}
+
+
+def canonical_strategy_name(name: str) -> str:
+    """The registry name of `name` (an alias such as "uncontrolled" maps to BL1)."""
+    return STRATEGY_ALIASES.get(name, name)
+
+
+def strategy_by_name(name: str, config, battery_params: battery.BatteryParams) -> Strategy:
+    """A picklable strategy of the registry (STRATEGY_NAMES or an alias)."""
+    from v2g_ros.core.baselines.mpc import MpcStrategy
+
+    name = canonical_strategy_name(name)
+    if name == "zero":
+        return ZeroStrategy(config)
+    if name == "MPC":
+        return MpcStrategy(config, battery_params)
+    if name in BASELINE_SCHEDULES:
+        return BaselineStrategy(name, battery_params)
+    raise KeyError(f"unknown strategy {name!r}; known: {', '.join(STRATEGY_NAMES)}")
+
+
+# A gap J_zero - J_OPT below this fraction of the costs is solver noise: nothing to close.
+GAP_TOLERANCE_FRACTION = 1e-6
+
+
+def gap_closed(j_zero: float, j_strategy: float, j_opt: float) -> float:
+    """G = (J_zero - J_X) / (J_zero - J_OPT): 1 = optimal, 0 = no better than zero, < 0 = worse.
+
+    J is a day's F1 + F2 + F3 as Table II's DSO cost (DayIndices.dso_cost: load fluctuation alpha
+    sigma^2 + charging + degradation).
+
+    NaN when J_zero - J_OPT <= GAP_TOLERANCE_FRACTION * max(|J_zero|, |J_OPT|, 1): doing nothing is
+    already optimal on that day (or the optimum, which prices F3 by a surrogate, is no better than
+    zero on the true F3), so there is no gap whose share could be closed.
+    """
+    gap = j_zero - j_opt
+    if gap <= GAP_TOLERANCE_FRACTION * max(abs(j_zero), abs(j_opt), 1.0):
+        return float("nan")
+    return (j_zero - j_strategy) / gap
+
+
 def baseline_strategy(name: str, battery_params: battery.BatteryParams) -> Strategy:
     """A registry entry for BL1-BL4 or OPT."""
     if name not in BASELINE_SCHEDULES:
@@ -272,8 +365,8 @@ class PolicyStrategy:
         from v2g_ros.core import env
 
         result = env.run_policy_day(scenario, self.policy_fn, self.config)
-        tracking = result.indices.get("tracking_error_kw", float("nan"))
-        return StrategyDay(np.asarray(result.ev_power_kw, dtype=float), [], float(tracking))
+        return StrategyDay(np.asarray(result.ev_power_kw, dtype=float), [], result.indices["tracking_error_kw"],
+                           cmdp_cost_count=result.indices["violation_steps"])
 
 
 def policy_strategy(policy_fn: Callable[[np.ndarray], np.ndarray], config) -> Strategy:

@@ -15,10 +15,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from v2g_ros.core.evaluation import DayIndices, YearResult  # noqa: E402
+from v2g_ros.core.evaluation import DayIndices, YearResult, gap_closed  # noqa: E402
 from v2g_ros.core.scenario import Scenario  # noqa: E402
 
-STRATEGY_ORDER = ("MHVCS", "BL1", "BL2", "BL3", "BL4", "BL5", "OPT")
+STRATEGY_ORDER = ("MHVCS", "zero", "BL1", "BL2", "BL3", "BL4", "BL5", "MPC", "OPT")
 
 # The paper's Table I (one-year SOH %, one-day load variance kW^2, one-day EV cost) and Table II.
 PAPER_TABLE_I = {
@@ -71,6 +71,7 @@ def extra_indices(result: YearResult) -> pd.DataFrame:
         "transformer overload (kWh)": [d.overload_kwh for d in days],
         "renewable energy absorbed (kWh)": [d.renewable_absorbed_kwh for d in days],
         "reverse flow (kWh)": [d.reverse_flow_kwh for d in days],
+        "EV energy delivered, battery side (kWh)": [d.ev_energy_delivered_kwh for d in days],
         "EV energy charged, grid side (kWh)": [float(np.maximum(d.power_kw, 0).sum()) for d in days],
         "EV energy discharged, grid side (kWh)": [float(np.maximum(-d.power_kw, 0).sum()) for d in days],
         "departure SOC min": [float(d.departure_soc.min()) for d in days],
@@ -82,6 +83,20 @@ def extra_indices(result: YearResult) -> pd.DataFrame:
         "days with an unreachable target": [result.unreachable_days[n] for n in names],
         "tracking error (kW, online only)": [d.tracking_error_kw for d in days],
         "solve time day 1 (s)": [d.solve_time_s for d in days],
+    }
+    return pd.DataFrame(rows, index=names).T
+
+
+def gap_closed_table(result: YearResult) -> pd.DataFrame | None:
+    """Day 1's J (the DSO cost, F1 + F2 + F3), J / J_OPT and G per strategy; None without zero and OPT."""
+    if "zero" not in result.days or "OPT" not in result.days:
+        return None
+    names = ordered(result.days)
+    j = {name: result.days[name].dso_cost for name in names}
+    rows = {
+        "J = F1 + F2 + F3 (DSO cost)": [j[n] for n in names],
+        "J / J_OPT": [j[n] / j["OPT"] for n in names],
+        "G, share of the gap closed": [gap_closed(j["zero"], j[n], j["OPT"]) for n in names],
     }
     return pd.DataFrame(rows, index=names).T
 

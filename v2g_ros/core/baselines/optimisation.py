@@ -25,7 +25,8 @@ day is re-solved with the tie-break raised tenfold, up to 1e-2 of the objective 
 the fraction used is reported), then StrategyError.
 
 Each problem is compiled once per (strategy, fleet size) with cvxpy Parameters (DPP) and re-solved per
-day with new values (v2g_ros.core.baselines.requirements builds them). Re-solves reuse the solver's
+day with new values (v2g_ros.core.baselines.requirements builds them). A problem's rows are EVs; the
+MPC (v2g_ros.core.baselines.mpc) adds rows for blocks of expected EVs and fills PlanData itself. Re-solves reuse the solver's
 workspace (cvxpy warm_start: Clarabel updates its data in place, HiGHS starts from the last solution);
 that leaves a trace of the previous days in the result at the solvers' tolerance (~1e-4 kW per EV on
 the default day). reset_solver_history() makes the next solve of every problem start from scratch:
@@ -63,6 +64,9 @@ TIE_BREAK_FRACTIONS = (1e-5, 1e-4, 1e-3, 1e-2)
 VARIANCE_SCALE_KW = 100.0
 # SOC swing of the extra discharge/recharge cycle that prices the degradation surrogate.
 CALIBRATION_SWING_SOC = 0.2
+# Per-solver options: HiGHS's interior point (with crossover to a vertex) is ~10x faster than its dual
+# simplex here.
+SOLVER_OPTIONS = {cp.HIGHS: {"highs_options": {"solver": "ipm"}}}
 
 
 @dataclass(frozen=True)
@@ -95,8 +99,51 @@ class BaselineSolution:
     tie_break_fraction: float = float("nan")  # throughput tie-break used, as a fraction of the objective
 
 
+@dataclass
+class PlanData:
+    """The numbers of one solve, per row (an EV, or a block of expected EVs) and slot.
+
+    Energies are relative to start_energy_kwh, each row's energy at boundary 0 of the plan (the
+    arrival energy for the offline strategies); delta_* bound the energy change at boundaries 1..K.
+    """
+
+    start_energy_kwh: np.ndarray  # (R,)
+    min_energy_kwh: np.ndarray  # (R,) soc_min Q: floor of the discharge SOP headroom
+    max_energy_kwh: np.ndarray  # (R,) soc_max Q: ceiling of the charge SOP headroom
+    charge_cap_kw: np.ndarray  # (R, K)
+    discharge_cap_kw: np.ndarray  # (R, K)
+    delta_low_kwh: np.ndarray  # (R, K)
+    delta_high_kwh: np.ndarray  # (R, K)
+    net_exogenous_kw: np.ndarray  # (K,) the grid load without the rows' power
+    grid_min_kw: np.ndarray  # (K,) eq. (6) per slot
+    grid_max_kw: np.ndarray  # (K,)
+    tariff_per_kwh: np.ndarray  # (K,)
+    psi_per_kw: float
+    alpha_per_kw2: float
+    degradation_price: float = 0.0
+
+    @classmethod
+    def of_day(cls, scenario: Scenario, charge_cap_kw: np.ndarray, discharge_cap_kw: np.ndarray,
+               delta_low_kwh: np.ndarray, delta_high_kwh: np.ndarray, degradation_price: float = 0.0) -> "PlanData":
+        """The whole day from the arrivals on: the offline strategies' plan."""
+        fleet, n_slots = scenario.fleet, scenario.time.n_slots
+        return cls(
+            start_energy_kwh=fleet.soc_arrival * fleet.capacity_kwh,
+            min_energy_kwh=fleet.soc_min * fleet.capacity_kwh,
+            max_energy_kwh=fleet.soc_max * fleet.capacity_kwh,
+            charge_cap_kw=charge_cap_kw, discharge_cap_kw=discharge_cap_kw,
+            delta_low_kwh=delta_low_kwh, delta_high_kwh=delta_high_kwh,
+            net_exogenous_kw=scenario.profiles.net_exogenous_kw(),
+            grid_min_kw=np.full(n_slots, scenario.grid.tie_line_min_kw),
+            grid_max_kw=np.full(n_slots, scenario.grid.transformer_limit_kw),
+            tariff_per_kwh=scenario.profiles.tariff_per_kwh,
+            psi_per_kw=scenario.costs.psi_per_kw, alpha_per_kw2=scenario.costs.alpha_per_kw2,
+            degradation_price=degradation_price,
+        )
+
+
 class FleetProblem:
-    """A compiled cvxpy problem of one strategy for N EVs and K slots; `solve` sets a day's parameters."""
+    """A compiled cvxpy problem of one strategy for R rows (EVs) and K slots; `solve` sets a day's parameters."""
 
     def __init__(self, spec: StrategySpec, n_ev: int, n_slots: int, eta_charge: float, eta_discharge: float,
                  dt_h: float, load_scale_kw: float, alpha_per_kw2: float,
@@ -110,12 +157,11 @@ class FleetProblem:
         self.delta_low = cp.Parameter(shape, name="delta_low_kwh")
         self.delta_high = cp.Parameter(shape, name="delta_high_kwh")
         self.net_exogenous = cp.Parameter(n_slots, name="net_exogenous_kw")
-        self.grid_min = cp.Parameter(name="grid_min_kw")
-        self.grid_max = cp.Parameter(name="grid_max_kw")
+        self.grid_min = cp.Parameter(n_slots, name="grid_min_kw")
+        self.grid_max = cp.Parameter(n_slots, name="grid_max_kw")
         energy_rate = eta_charge * self.charge
         net_power = self.charge
         constraints = [self.charge <= self.charge_cap]
-        throughput = cp.sum(self.charge)
         if spec.allow_discharge:
             self.discharge = cp.Variable(shape, nonneg=True, name="p_discharge_kw")
             self.discharge_cap = cp.Parameter(shape, nonneg=True, name="discharge_cap_kw")
@@ -123,7 +169,6 @@ class FleetProblem:
             net_power = net_power - self.discharge
             constraints.append(self.discharge <= self.discharge_cap)
             self.discharge_rho_headroom = cp.Parameter(shape, name="discharge_rho_headroom_kwh")
-            throughput = throughput + cp.sum(self.discharge)
         else:
             self.discharge = None
         delta_energy = cp.cumsum(energy_rate, axis=1) * dt_h
@@ -143,8 +188,19 @@ class FleetProblem:
                                <= self.discharge_rho_headroom + cp.multiply(self.discharge_rho, delta_start))
         # The fleet's power per slot as its own variable: objectives on it stay K-sized (a quadratic of
         # sum_n p directly would hand the solver a dense (N K)^2 Hessian).
+        # Likewise the fleet's charge and discharge per slot: the priced sums over every EV (throughput,
+        # discharged energy) then touch 2 K variables, not 2 N K (a dense row slows the factorisation).
         self.fleet_power = cp.Variable(n_slots, name="fleet_power_kw")
-        constraints.append(self.fleet_power == cp.sum(net_power, axis=0))
+        fleet_charge = cp.Variable(n_slots, name="fleet_charge_kw")
+        constraints.append(fleet_charge == cp.sum(self.charge, axis=0))
+        fleet_throughput = fleet_charge
+        if spec.allow_discharge:
+            fleet_discharge = cp.Variable(n_slots, name="fleet_discharge_kw")
+            constraints.append(fleet_discharge == cp.sum(self.discharge, axis=0))
+            constraints.append(self.fleet_power == fleet_charge - fleet_discharge)
+            fleet_throughput = fleet_charge + fleet_discharge
+        else:
+            constraints.append(self.fleet_power == fleet_charge)
         grid = self.net_exogenous + self.fleet_power
         constraints += [
             delta_energy >= self.delta_low,
@@ -159,7 +215,7 @@ class FleetProblem:
         variance_scaled = cp.sum_squares(centred) / n_slots
         self.variance_unit = load_scale_kw ** 2
         self.tie_break_price = cp.Parameter(nonneg=True, name="tie_break_per_kwh")
-        tie_break = self.tie_break_price * dt_h * throughput
+        tie_break = self.tie_break_price * dt_h * cp.sum(fleet_throughput)
         quadratic = 0.0
         linear = tie_break
         if spec.kind == "variance":
@@ -179,7 +235,7 @@ class FleetProblem:
             priced = (
                 self.psi * cp.sum(self.fleet_power) / n_slots
                 + dt_h * (self.tariff @ self.fleet_power)
-                + self.degradation_price * dt_h * cp.sum(self.discharge)
+                + self.degradation_price * dt_h * cp.sum(fleet_discharge)
             )
             expression = quadratic + priced
             linear = linear + priced
@@ -199,43 +255,45 @@ class FleetProblem:
     def solve(self, scenario: Scenario, charge_cap_kw: np.ndarray, discharge_cap_kw: np.ndarray,
               delta_low_kwh: np.ndarray, delta_high_kwh: np.ndarray, degradation_price: float = 0.0) -> tuple[np.ndarray, float, str, float, float]:
         """Solve one day: (power_kw (N, K), objective value, status, solve time s, tie-break fraction used)."""
-        fleet = scenario.fleet
-        arrival = (fleet.soc_arrival * fleet.capacity_kwh)[:, None]
-        charge_rho, discharge_rho = self.charge_rho, self.discharge_rho
-        self.charge_cap.value = charge_cap_kw
-        self.charge_rho_headroom.value = charge_rho * np.maximum((fleet.soc_max * fleet.capacity_kwh)[:, None] - arrival, 0.0)
+        plan = PlanData.of_day(scenario, charge_cap_kw, discharge_cap_kw, delta_low_kwh, delta_high_kwh, degradation_price)
+        return self.solve_plan(plan, scenario.seed)
+
+    def solve_plan(self, plan: PlanData, seed: int | None) -> tuple[np.ndarray, float, str, float, float]:
+        """Solve with the numbers of `plan`: (power_kw (R, K), objective value, status, solve time s, tie-break fraction)."""
+        start = plan.start_energy_kwh[:, None]
+        self.charge_cap.value = plan.charge_cap_kw
+        self.charge_rho_headroom.value = self.charge_rho * np.maximum(plan.max_energy_kwh[:, None] - start, 0.0)
         if self.discharge is not None:
-            self.discharge_cap.value = discharge_cap_kw
-            self.discharge_rho_headroom.value = discharge_rho * np.maximum(arrival - (fleet.soc_min * fleet.capacity_kwh)[:, None], 0.0)
-        self.delta_low.value = delta_low_kwh
-        self.delta_high.value = delta_high_kwh
-        self.net_exogenous.value = scenario.profiles.net_exogenous_kw()
-        self.grid_min.value = scenario.grid.tie_line_min_kw
-        self.grid_max.value = scenario.grid.transformer_limit_kw
+            self.discharge_cap.value = plan.discharge_cap_kw
+            self.discharge_rho_headroom.value = self.discharge_rho * np.maximum(start - plan.min_energy_kwh[:, None], 0.0)
+        self.delta_low.value = plan.delta_low_kwh
+        self.delta_high.value = plan.delta_high_kwh
+        self.net_exogenous.value = plan.net_exogenous_kw
+        self.grid_min.value = plan.grid_min_kw
+        self.grid_max.value = plan.grid_max_kw
         if self.spec.kind in ("cost", "optimum"):
-            self.tariff.value = scenario.profiles.tariff_per_kwh
+            self.tariff.value = plan.tariff_per_kwh
         if self.spec.kind == "optimum":
-            self.psi.value = scenario.costs.psi_per_kw
-            self.degradation_price.value = degradation_price
+            self.psi.value = plan.psi_per_kw
+            self.degradation_price.value = plan.degradation_price
         elapsed = 0.0
         for fraction in TIE_BREAK_FRACTIONS:
-            self.tie_break_price.value = fraction * self._tie_break_unit(scenario)
+            self.tie_break_price.value = fraction * self._tie_break_unit(plan)
             started = time.perf_counter()
             try:
-                # HiGHS's interior point (with crossover to a vertex) is ~10x faster than its dual simplex here.
-                options = {"highs_options": {"solver": "ipm"}} if self.spec.solver == cp.HIGHS else {}
-                self.problem.solve(solver=self.spec.solver, warm_start=not self.next_solve_fresh, **options)
+                self.problem.solve(solver=self.spec.solver, warm_start=not self.next_solve_fresh,
+                                   **SOLVER_OPTIONS.get(self.spec.solver, {}))
                 self.next_solve_fresh = False
             except cp.error.SolverError as error:
-                raise StrategyError(self.spec.name, scenario.seed, f"solver {self.spec.solver} failed: {error}") from error
+                raise StrategyError(self.spec.name, seed, f"solver {self.spec.solver} failed: {error}") from error
             elapsed += time.perf_counter() - started
             status = self.problem.status
             if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
                 raise StrategyError(
-                    self.spec.name, scenario.seed,
+                    self.spec.name, seed,
                     f"solver {self.spec.solver} returned status {status!r} (an infeasible day: check the "
-                    f"transformer limit {scenario.grid.transformer_limit_kw} kW, the tie-line minimum "
-                    f"{scenario.grid.tie_line_min_kw} kW and the EVs' departure requirements)",
+                    f"transformer limit {float(np.max(plan.grid_max_kw))} kW, the tie-line minimum "
+                    f"{float(np.min(plan.grid_min_kw))} kW and the EVs' departure requirements)",
                 )
             charge = np.asarray(self.charge.value)
             discharge = np.asarray(self.discharge.value) if self.discharge is not None else np.zeros_like(charge)
@@ -247,7 +305,7 @@ class FleetProblem:
                 break
         else:
             raise StrategyError(
-                self.spec.name, scenario.seed,
+                self.spec.name, seed,
                 f"the solution charges and discharges one EV in the same slot (up to {overlap_kw.max():.4f} kW, "
                 f"{netting_kwh:.4f} kWh over the day) even with a throughput price of {fraction:g} of the "
                 "objective: the net-power battery model cannot represent it",
@@ -258,18 +316,17 @@ class FleetProblem:
         return charge - discharge, value, status, elapsed, fraction
 
 
-    def _tie_break_unit(self, scenario: Scenario) -> float:
-        """An estimate of the day's objective per kWh of the fleet's energy need (objective units)."""
-        fleet = scenario.fleet
-        need_kwh = float(np.sum(np.maximum((fleet.soc_max - fleet.soc_arrival) * fleet.capacity_kwh, 0.0))) + 1e-9
-        variance_estimate = float(np.var(scenario.profiles.net_exogenous_kw())) / self.variance_unit
-        cost_estimate = float(np.mean(np.abs(scenario.profiles.tariff_per_kwh))) * need_kwh
+    def _tie_break_unit(self, plan: PlanData) -> float:
+        """An estimate of the day's objective per kWh of the rows' energy need (objective units)."""
+        need_kwh = float(np.sum(np.maximum(plan.max_energy_kwh - plan.start_energy_kwh, 0.0))) + 1e-9
+        variance_estimate = float(np.var(plan.net_exogenous_kw)) / self.variance_unit
+        cost_estimate = float(np.mean(np.abs(plan.tariff_per_kwh))) * need_kwh
         if self.spec.kind == "variance":
             estimate = variance_estimate
         elif self.spec.kind == "cost":
             estimate = cost_estimate
         else:
-            estimate = scenario.costs.alpha_per_kw2 * variance_estimate * self.variance_unit + cost_estimate
+            estimate = plan.alpha_per_kw2 * variance_estimate * self.variance_unit + cost_estimate
         estimate = estimate if estimate > 0 else 1.0
         return estimate / need_kwh
 
@@ -285,12 +342,18 @@ def reset_solver_history() -> None:
 
 def fleet_problem(spec: StrategySpec, scenario: Scenario, battery_params: battery.BatteryParams) -> FleetProblem:
     """The compiled problem for this strategy and the scenario's fleet (cached: DPP re-solves per day)."""
-    rho = sop_headroom_fractions(scenario, battery_params)
-    key = (spec.name, scenario.fleet.n_ev, scenario.time.n_slots, scenario.eta_charge, scenario.eta_discharge,
+    return compiled_problem(spec, scenario, sop_headroom_fractions(scenario, battery_params))
+
+
+def compiled_problem(spec: StrategySpec, scenario: Scenario, rho: tuple[np.ndarray, np.ndarray]) -> FleetProblem:
+    """The compiled problem for one row per entry of rho (the rows' SOP headroom fractions) on the
+    scenario's time axis, efficiencies and alpha (cached: DPP re-solves)."""
+    n_rows = rho[0].shape[0]
+    key = (spec.name, n_rows, scenario.time.n_slots, scenario.eta_charge, scenario.eta_discharge,
            scenario.time.slot_hours, scenario.costs.alpha_per_kw2, rho[0].tobytes(), rho[1].tobytes())
     if key not in _PROBLEM_CACHE:
         _PROBLEM_CACHE[key] = FleetProblem(
-            spec, scenario.fleet.n_ev, scenario.time.n_slots, scenario.eta_charge, scenario.eta_discharge,
+            spec, n_rows, scenario.time.n_slots, scenario.eta_charge, scenario.eta_discharge,
             scenario.time.slot_hours, VARIANCE_SCALE_KW, scenario.costs.alpha_per_kw2, rho,
         )
     return _PROBLEM_CACHE[key]

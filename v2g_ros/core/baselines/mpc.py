@@ -1,0 +1,305 @@
+"""MPC: the online competitor a practitioner would deploy, re-planning the rest of the day every slot.
+
+At slot k the controller knows
+  - the day-ahead profiles of every slot (base load, PV, wind, tariff: the scenario's profiles);
+  - the EVs plugged in now: their energy (from the environment), and what their users entered at
+    plug-in (departure slot, target SOC) and their chargers' limits;
+  - the realised grid load of slots 0..k-1 and how many EVs of each EVA have plugged in so far.
+It does not know future arrivals one by one. It expects them from the config's session statistics
+(fleet.arrival_hour, departure_hour, soc_arrival, soc_departure_target: the clipped normals and the
+uniform range sample_fleet draws from; capacity and charger of fleet) for each EVA's enrolled
+population (fleet.eva_sizes) minus the EVs already arrived, whatever the source of the day (sampled,
+sessions CSV): expected arrivals, never the day's own.
+
+Expected arrivals are rows of their own, one "block" per (EVA, arrival slot a > k) of expected
+count c = remaining_g P(a | not arrived by k) P(departure > a). A block is the sum of its EVs: charger
+caps c s(t) p_max where s(t) = P(still plugged in slot t | arrived at a), arrival energy c E[SOC_arr] Q,
+and at boundary j the delivered energy D_j bounded by c Q [f_j (E[target] - E[SOC_arr]) + (1 - f_j)
+(soc_min - E[SOC_arr])] <= D_j <= c Q (soc_max - E[SOC_arr]), f_j the share departed by j (each departed
+EV took its target, each present one is above soc_min). So the plan reserves valley capacity for them.
+
+Each slot solves OPT's problem (v2g_ros.core.baselines.optimisation.FleetProblem, kind "optimum":
+alpha sigma^2 + psi f1 + F2 + F3~ with the same surrogate price, tie-break and netting check) over the
+whole day: slots before k are fixed at their realised load (constants of sigma^2, loose eq. (6) bounds
+there), the EVs plugged now start from their current energy with OPT's requirements from there on
+(requirements.energy_limits of a day that begins at k), the exact SOP at the current SOC caps slot k.
+Only slot k's per-EVA total of the plugged EVs is applied, through the environment's safety layer and
+allocator (V2GVecEnv.step_power_kw), as an agent in the graph proposes its EVA power.
+
+The problem is compiled once per fleet size (cvxpy Parameters, DPP) with one row per EV of the
+population plus n_eva x K block rows and re-solved every slot with Clarabel (OSQP, warm-started slot
+to slot, stalled on these degenerate problems: the per-EV split is decided by the tie-break alone).
+Surrogate price of F3: degradation_cost_per_discharged_kwh of a fleet drawn from the same statistics
+(CALIBRATION_SEED), once per day: no knowledge of the day's EVs.
+
+Time (bench/bench_mpc.py: the default day, 509 EVs, 2-core machine shared with other jobs): see
+BENCHMARKS.md, row "MPC, 509 EVs".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import cvxpy as cp
+import numpy as np
+from scipy.special import ndtr
+
+from v2g_ros.core import battery
+from v2g_ros.core.baselines.optimisation import (
+    PlanData,
+    StrategySpec,
+    compiled_problem,
+    degradation_cost_per_discharged_kwh,
+    sop_headroom_fractions,
+)
+from v2g_ros.core.baselines.requirements import energy_limits, grid_side_power_limits_kw, power_caps_kw
+from v2g_ros.core.baselines.uncontrolled import reachable_departure_energy_kwh
+from v2g_ros.core.scenario import Fleet, Scenario, TimeAxis, sample_fleet
+
+MPC_SPEC = StrategySpec("MPC", "optimum", allow_discharge=True, departure_rule="target", solver=cp.CLARABEL)
+# Seed of the fleet drawn from the config's statistics to price the F3 surrogate (evaluation days use
+# config.seed + d for small d; this one is far from them).
+CALIBRATION_SEED = 2**31 - 1
+
+
+@dataclass(frozen=True)
+class FleetStatistics:
+    """What the MPC expects of an EV that has not plugged in yet, on one day's time axis."""
+
+    arrival_slot_pmf: np.ndarray  # (K + 1,) P(arrival slot = a); a = K: not within the day
+    departure_slot_cdf: np.ndarray  # (K + 1,) P(departure slot <= j), j = 0..K
+    soc_arrival_mean: float
+    soc_target_mean: float
+    capacity_kwh: float
+    p_charge_max_kw: float
+    p_discharge_max_kw: float
+    soc_min: float
+    soc_max: float
+    enrolled_per_eva: np.ndarray  # (G,) EVs of each EVA's population
+
+
+def _clipped_normal_cdf(dist, x: np.ndarray, strict: bool = False) -> np.ndarray:
+    """P(X <= x) (P(X < x) when strict) for X = N(mean, std^2) clipped to [low, high] (atoms at the ends)."""
+    x = np.asarray(x, dtype=float)
+    inner = ndtr((x - dist.mean) / dist.std) if dist.std > 0 else (x >= dist.mean).astype(float)
+    below_low = x <= dist.low if strict else x < dist.low
+    above_high = x > dist.high if strict else x >= dist.high
+    return np.where(below_low, 0.0, np.where(above_high, 1.0, inner))
+
+
+def _clipped_normal_mean(dist) -> float:
+    """E[clip(N(mean, std^2), low, high)]."""
+    if dist.std == 0:
+        return float(np.clip(dist.mean, dist.low, dist.high))
+    alpha, beta = (dist.low - dist.mean) / dist.std, (dist.high - dist.mean) / dist.std
+    phi = lambda z: np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
+    return float(dist.low * ndtr(alpha) + dist.high * (1.0 - ndtr(beta)) + dist.mean * (ndtr(beta) - ndtr(alpha))
+                 + dist.std * (phi(alpha) - phi(beta)))
+
+
+def fleet_statistics(fleet_config, time_axis: TimeAxis) -> FleetStatistics:
+    """The session distributions of config.fleet on the day's slots, rounded as sample_fleet rounds them.
+
+    Arrival slot = ceil(hours after start_hour / dt) (arrival_slot_from_hours): P(slot <= a) = P(hour <=
+    start + a dt). Departure slot = floor((hour + 24 - start) / dt): P(slot <= j) = P(hour < start - 24 + (j + 1) dt).
+    """
+    n_slots, dt_h, start = time_axis.n_slots, time_axis.slot_hours, time_axis.start_hour
+    slots = np.arange(n_slots)
+    arrival_cdf = np.append(_clipped_normal_cdf(fleet_config.arrival_hour, start + slots * dt_h), 1.0)
+    departure_cdf = np.append(_clipped_normal_cdf(fleet_config.departure_hour, start - 24.0 + (slots + 1) * dt_h,
+                                                  strict=True), 1.0)
+    target = fleet_config.soc_departure_target
+    return FleetStatistics(
+        arrival_slot_pmf=np.diff(arrival_cdf, prepend=0.0),
+        departure_slot_cdf=departure_cdf,
+        soc_arrival_mean=_clipped_normal_mean(fleet_config.soc_arrival),
+        soc_target_mean=0.5 * (target.low + target.high),
+        capacity_kwh=float(fleet_config.capacity_kwh),
+        p_charge_max_kw=float(fleet_config.p_charge_max_kw),
+        p_discharge_max_kw=float(fleet_config.p_discharge_max_kw),
+        soc_min=float(fleet_config.soc_min),
+        soc_max=float(fleet_config.soc_max),
+        enrolled_per_eva=np.asarray(fleet_config.eva_sizes, dtype=float),
+    )
+
+
+def expected_arrivals(stats: FleetStatistics, arrived_per_eva: np.ndarray, k: int) -> np.ndarray:
+    """(G, K) expected number of EVs of each EVA plugging in at slot a > k (and staying at least one slot)."""
+    pmf = stats.arrival_slot_pmf
+    n_slots = pmf.size - 1
+    remaining = np.maximum(stats.enrolled_per_eva - arrived_per_eva, 0.0)
+    later = pmf[k + 1:].sum()  # includes the EVs that may not come within the day
+    share = np.zeros(n_slots)
+    if later > 0:
+        share[k + 1:] = pmf[k + 1:n_slots] / later * (1.0 - stats.departure_slot_cdf[k + 1:n_slots])
+    return remaining[:, None] * share[None, :]
+
+
+@dataclass
+class BlockRows:
+    """The rows of expected arrival blocks, (G K,) and (G K, K), in PlanData's terms."""
+
+    start_energy_kwh: np.ndarray
+    min_energy_kwh: np.ndarray
+    max_energy_kwh: np.ndarray
+    charge_cap_kw: np.ndarray
+    discharge_cap_kw: np.ndarray
+    delta_low_kwh: np.ndarray
+    delta_high_kwh: np.ndarray
+
+
+def block_rows(stats: FleetStatistics, count: np.ndarray, eta_charge: float, dt_h: float) -> BlockRows:
+    """Row g K + a: the block of count[g, a] EVs of EVA g expected to plug in at slot a (see module doc)."""
+    n_eva, n_slots = count.shape
+    departure_cdf = stats.departure_slot_cdf
+    arrival = np.arange(n_slots)[:, None]
+    slot = np.arange(n_slots)[None, :]
+    present = 1.0 - departure_cdf[arrival]  # P(departure > a): only those plug in
+    with np.errstate(invalid="ignore", divide="ignore"):
+        staying = np.where((slot >= arrival) & (present > 0), (1.0 - departure_cdf[slot]) / present, 0.0)
+        departed = np.where((slot + 1 > arrival) & (present > 0), (departure_cdf[slot + 1] - departure_cdf[arrival]) / present, 0.0)
+    capacity = count.reshape(-1)[:, None] * stats.capacity_kwh  # (G K, 1) kWh of the block
+    staying = np.tile(staying, (n_eva, 1))
+    departed = np.tile(departed, (n_eva, 1))
+    arrival_soc = stats.soc_arrival_mean
+    charge_cap = capacity / stats.capacity_kwh * staying * stats.p_charge_max_kw
+    low = capacity * (departed * (stats.soc_target_mean - arrival_soc) + (1.0 - departed) * (stats.soc_min - arrival_soc))
+    # Never more than the block can take in at full power since its arrival (a short stay, a late block).
+    low = np.minimum(low, np.cumsum(charge_cap, axis=1) * eta_charge * dt_h)
+    return BlockRows(
+        start_energy_kwh=capacity[:, 0] * arrival_soc,
+        min_energy_kwh=capacity[:, 0] * stats.soc_min,
+        max_energy_kwh=capacity[:, 0] * stats.soc_max,
+        charge_cap_kw=charge_cap,
+        discharge_cap_kw=capacity / stats.capacity_kwh * staying * stats.p_discharge_max_kw,
+        delta_low_kwh=low,
+        delta_high_kwh=np.broadcast_to(capacity * (stats.soc_max - arrival_soc), low.shape).copy(),
+    )
+
+
+def _representative_scenario(scenario: Scenario, stats: FleetStatistics, n_rows: int) -> Scenario:
+    """n_rows copies of the statistics' EV on the day's axis (for the blocks' SOP headroom fractions)."""
+    full = lambda value: np.full(n_rows, float(value))
+    fleet = Fleet(ev_id=np.arange(n_rows), eva_index=np.zeros(n_rows, dtype=np.int64), arrival_slot=np.zeros(n_rows, dtype=np.int64),
+                  departure_slot=np.full(n_rows, scenario.time.n_slots), soc_arrival=full(stats.soc_arrival_mean),
+                  soc_departure_target=full(stats.soc_target_mean), capacity_kwh=full(stats.capacity_kwh),
+                  p_charge_max_kw=full(stats.p_charge_max_kw), p_discharge_max_kw=full(stats.p_discharge_max_kw),
+                  soc_min=full(stats.soc_min), soc_max=full(stats.soc_max))
+    return dataclasses.replace(scenario, fleet=fleet)
+
+
+def known_ev_scenario(scenario: Scenario, k: int, plugged: np.ndarray, energy_kwh: np.ndarray) -> Scenario:
+    """The day as it looks at slot k for the EVs plugged in now: each arrives at k with its current
+    energy and keeps its departure and target; every other EV has no window and no requirement."""
+    fleet = scenario.fleet
+    n_slots = scenario.time.n_slots
+    middle_soc = 0.5 * (fleet.soc_min + fleet.soc_max)
+    known = dataclasses.replace(
+        fleet,
+        arrival_slot=np.where(plugged, k, n_slots),
+        departure_slot=np.where(plugged, fleet.departure_slot, n_slots),
+        soc_arrival=np.where(plugged, energy_kwh / fleet.capacity_kwh, middle_soc),
+        soc_departure_target=np.where(plugged, fleet.soc_departure_target, 0.0),
+    )
+    return dataclasses.replace(scenario, fleet=known)
+
+
+class MpcPlanner:
+    """The slot-by-slot planner of one day (state: the compiled problem's warm start, the arrivals seen)."""
+
+    def __init__(self, scenario: Scenario, fleet_config, battery_params: battery.BatteryParams,
+                 degradation_price: float | None = None):
+        self.scenario = scenario
+        self.battery_params = battery_params
+        self.stats = fleet_statistics(fleet_config, scenario.time)
+        n_eva, n_slots = self.stats.enrolled_per_eva.size, scenario.time.n_slots
+        if degradation_price is None:
+            calibration = dataclasses.replace(scenario, fleet=_calibration_fleet(fleet_config, scenario))
+            degradation_price = degradation_cost_per_discharged_kwh(calibration, battery_params)
+        self.degradation_price = degradation_price
+        real_rho = sop_headroom_fractions(scenario, battery_params)
+        block_rho = sop_headroom_fractions(_representative_scenario(scenario, self.stats, 1), battery_params)
+        rho = tuple(np.concatenate([real, np.repeat(block, n_eva * n_slots)]) for real, block in zip(real_rho, block_rho))
+        self.problem = compiled_problem(MPC_SPEC, scenario, rho)
+        self.arrived = np.zeros(scenario.fleet.n_ev, dtype=bool)
+        self.solve_time_s = 0.0
+
+    def propose_kw(self, k: int, plugged: np.ndarray, energy_kwh: np.ndarray, realised_fleet_kw: np.ndarray) -> np.ndarray:
+        """(G,) EVA powers for slot k: plugged (N,) and energy_kwh (N,) now, realised_fleet_kw (k,) so far."""
+        scenario, stats = self.scenario, self.stats
+        fleet = scenario.fleet
+        n_eva = stats.enrolled_per_eva.size
+        self.arrived |= plugged
+        if not plugged.any():  # nothing to control in this slot
+            return np.zeros(n_eva)
+        known = known_ev_scenario(scenario, k, plugged, energy_kwh)
+        charge_cap, discharge_cap = power_caps_kw(known)
+        sop_charge, sop_discharge = grid_side_power_limits_kw(known, known.fleet.soc_arrival, self.battery_params)
+        charge_cap[:, k] = np.where(plugged, sop_charge, 0.0)
+        discharge_cap[:, k] = np.where(plugged, sop_discharge, 0.0)
+        with warnings.catch_warnings():  # a target out of reach from here: the environment charges flat out anyway
+            warnings.simplefilter("ignore", UserWarning)
+            limits = energy_limits(known, reachable_departure_energy_kwh(known, self.battery_params), "target", "MPC",
+                                   charge_cap, discharge_cap)
+        arrived_per_eva = np.bincount(fleet.eva_index[self.arrived], minlength=n_eva).astype(float)
+        blocks = block_rows(stats, expected_arrivals(stats, arrived_per_eva, k), scenario.eta_charge,
+                            scenario.time.slot_hours)
+        realised = np.zeros(scenario.time.n_slots)
+        realised[:k] = realised_fleet_kw
+        net_load = scenario.profiles.net_exogenous_kw() + realised
+        # Realised slots are constants: their eq. (6) bounds are widened to what happened.
+        past = np.arange(scenario.time.n_slots) < k
+        plan = PlanData(
+            start_energy_kwh=np.concatenate([limits.arrival_energy_kwh, blocks.start_energy_kwh]),
+            min_energy_kwh=np.concatenate([known.fleet.soc_min * fleet.capacity_kwh, blocks.min_energy_kwh]),
+            max_energy_kwh=np.concatenate([known.fleet.soc_max * fleet.capacity_kwh, blocks.max_energy_kwh]),
+            charge_cap_kw=np.vstack([charge_cap, blocks.charge_cap_kw]),
+            discharge_cap_kw=np.vstack([discharge_cap, blocks.discharge_cap_kw]),
+            delta_low_kwh=np.vstack([limits.delta_low_kwh, blocks.delta_low_kwh]),
+            delta_high_kwh=np.vstack([limits.delta_high_kwh, blocks.delta_high_kwh]),
+            net_exogenous_kw=net_load,
+            grid_min_kw=np.where(past, np.minimum(net_load, scenario.grid.tie_line_min_kw), scenario.grid.tie_line_min_kw),
+            grid_max_kw=np.where(past, np.maximum(net_load, scenario.grid.transformer_limit_kw),
+                                 scenario.grid.transformer_limit_kw),
+            tariff_per_kwh=scenario.profiles.tariff_per_kwh,
+            psi_per_kw=scenario.costs.psi_per_kw,
+            alpha_per_kw2=scenario.costs.alpha_per_kw2,
+            degradation_price=self.degradation_price,
+        )
+        power, _, _, elapsed, _ = self.problem.solve_plan(plan, scenario.seed)
+        self.solve_time_s += elapsed
+        self.last_plan_kw = power
+        return np.bincount(fleet.eva_index, weights=power[:fleet.n_ev, k], minlength=n_eva)
+
+
+def _calibration_fleet(fleet_config, scenario: Scenario) -> Fleet:
+    """A fleet drawn from the config's statistics on the day's axis (for the F3 surrogate's price)."""
+    return sample_fleet(SimpleNamespace(fleet=fleet_config, time=scenario.time), CALIBRATION_SEED)
+
+
+@dataclass(frozen=True)
+class MpcStrategy:
+    """MPC as an evaluation strategy (picklable: config and battery parameters only).
+
+    degradation_price: the F3 surrogate's $ per discharged kWh; None = calibrated from the statistics.
+    """
+
+    config: object
+    battery_params: battery.BatteryParams
+    degradation_price: float | None = None
+
+    def __call__(self, scenario: Scenario):
+        from v2g_ros.core.evaluation import run_power_day
+
+        planner = MpcPlanner(scenario, self.config.fleet, self.battery_params, self.degradation_price)
+
+        def propose(env, k: int) -> np.ndarray:
+            realised = env.eva_power_kw[0, :, :k].sum(axis=0)
+            return planner.propose_kw(k, env.plugged[0], env.energy_kwh[0], realised)
+
+        day = run_power_day(scenario, self.config, propose)
+        day.solve_time_s = planner.solve_time_s
+        return day
