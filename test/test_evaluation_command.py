@@ -39,3 +39,45 @@ def test_missing_config_file_is_reported(tmp_path, capsys):
 def test_non_positive_workers_are_rejected(capsys):
     assert evaluate.run(_args(workers=0)) == 2
     assert "--workers = 0" in capsys.readouterr().out
+
+
+def test_simulate_and_evaluate_accept_the_same_strategy_names(capsys):
+    from v2g_ros.commands import simulate
+    from v2g_ros.core.evaluation import STRATEGY_ALIASES, STRATEGY_NAMES
+
+    parser = argparse.ArgumentParser()
+    simulate.add_arguments(parser)
+    for name in STRATEGY_NAMES + tuple(STRATEGY_ALIASES):
+        assert parser.parse_args(["--strategy", name]).strategy == name
+        # evaluate checks the names before the day count: a known name fails only on --days 0
+        assert evaluate.run(_args(strategies=name, days=0)) == 2
+        assert "--days = 0" in capsys.readouterr().out
+
+
+def _small_config_file(tmp_path, n_ev: int, eva_sizes: list[int]):
+    import yaml
+
+    from v2g_ros.core.config import default_config_path
+
+    data = yaml.safe_load(default_config_path().read_text())
+    data["fleet"].update(n_ev=n_ev, eva_sizes=eva_sizes)
+    path = tmp_path / "small.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_evaluate_reports_the_gap_closed_and_the_ratio_to_opt(tmp_path, capsys):
+    import pandas as pd
+
+    config = _small_config_file(tmp_path, 16, [4, 4, 4, 4])
+    out = tmp_path / "out"
+    assert evaluate.run(_args(config=str(config), strategies="zero,uncontrolled,OPT", days=1, workers=1, out=str(out))) == 0
+    assert "share of the gap closed" in capsys.readouterr().out
+    table = pd.read_csv(out / "gap_closed.csv", index_col=0)
+    assert list(table.columns) == ["zero", "BL1", "OPT"]
+    g = table.loc["G, share of the gap closed"]
+    assert (g["zero"], g["OPT"]) == (0.0, 1.0)
+    assert g["BL1"] < 0  # uncontrolled charging costs more than doing nothing on the default day's profiles
+    j = table.loc["J = F1 + F2 + F3 (DSO cost)"]
+    assert table.loc["J / J_OPT", "BL1"] == j["BL1"] / j["OPT"]
+    assert g["BL1"] == (j["zero"] - j["BL1"]) / (j["zero"] - j["OPT"])

@@ -143,3 +143,17 @@ def test_online_strategy_through_the_env_meets_every_constraint(action):
     indices, _ = _evaluate(scenario, strategy(scenario).power_kw, "constant policy")
     assert indices.violations == {kind: 0 for kind in indices.violations}
     assert indices.departure_soc.min() >= scenario.fleet.soc_departure_target.min() - 1e-6
+
+
+def test_gap_closed_worked_values():
+    from v2g_ros.core.evaluation import gap_closed
+
+    # zero costs 300, OPT 160: a strategy at 264 closes 36 of the 140 achievable
+    assert gap_closed(300.0, 264.0, 160.0) == pytest.approx(36.0 / 140.0)
+    assert gap_closed(300.0, 160.0, 160.0) == 1.0
+    assert gap_closed(300.0, 300.0, 160.0) == 0.0
+    assert gap_closed(300.0, 370.0, 160.0) == pytest.approx(-0.5)
+    assert gap_closed(-50.0, -120.0, -190.0) == pytest.approx(0.5)  # negative costs (V2G revenue) alike
+    # no gap (zero already optimal to 1e-6 of the cost) or an optimum no better than zero: undefined
+    assert np.isnan(gap_closed(300.0, 250.0, 300.0 - 1e-5))
+    assert np.isnan(gap_closed(300.0, 250.0, 310.0))
