@@ -5,11 +5,11 @@ At slot k the controller knows
   - the EVs plugged in now: their energy (from the environment), and what their users entered at
     plug-in (departure slot, target SOC) and their chargers' limits;
   - the realised grid load of slots 0..k-1 and how many EVs of each EVA have plugged in so far.
-It does not know future arrivals one by one. It expects them from the config's session statistics
-(fleet.arrival_hour, departure_hour, soc_arrival, soc_departure_target: the clipped normals and the
-uniform range sample_fleet draws from; capacity and charger of fleet) for each EVA's enrolled
-population (fleet.eva_sizes) minus the EVs already arrived, whatever the source of the day (sampled,
-sessions CSV): expected arrivals, never the day's own.
+It does not know future arrivals one by one. It expects them from the session statistics of the
+day's fleet (day_fleet_statistics: the clipped normals of arrival hour, departure hour and arrival
+SOC and the target range sample_fleet draws from, the mean capacity and charger: those of the day
+distribution when the day came from it, else config.fleet's) for each EVA's enrolled population
+minus the EVs already arrived: expected arrivals, never the day's own.
 
 Expected arrivals are rows of their own, one "block" per (EVA, arrival slot a > k) of expected
 count c = remaining_g P(a | not arrived by k) P(departure > a). A block is the sum of its EVs: charger
@@ -275,6 +275,25 @@ class MpcPlanner:
         return np.bincount(fleet.eva_index, weights=power[:fleet.n_ev, k], minlength=n_eva)
 
 
+def day_fleet_statistics(scenario: Scenario, fleet_config):
+    """The session statistics an aggregator knows of the day's fleet: the day distribution's own
+    (scenario.profiles.source["fleet"]: the clipped normals of arrival, departure and arrival SOC, the
+    target range, the mean capacity and charger, the share without V2G) when the day came from it,
+    else config.fleet's; the enrolled population per EVA is the day's (its contracts), never its sessions."""
+    from v2g_ros.core.config import ClippedNormal, UniformRange
+
+    enrolled = tuple(int(n) for n in np.bincount(scenario.fleet.eva_index, minlength=scenario.n_eva))
+    drawn = scenario.profiles.source.get("fleet") if isinstance(scenario.profiles.source, dict) else None
+    if not drawn:
+        return dataclasses.replace(fleet_config, eva_sizes=enrolled, n_ev=scenario.fleet.n_ev)
+    charger_kw = float(drawn["charger_kw_mean"])
+    return dataclasses.replace(
+        fleet_config, n_ev=scenario.fleet.n_ev, eva_sizes=enrolled, capacity_kwh=float(drawn["capacity_kwh_mean"]),
+        p_charge_max_kw=charger_kw, p_discharge_max_kw=charger_kw * (1.0 - float(drawn["no_v2g_share"])),
+        arrival_hour=ClippedNormal(**drawn["arrival_hour"]), departure_hour=ClippedNormal(**drawn["departure_hour"]),
+        soc_arrival=ClippedNormal(**drawn["soc_arrival"]), soc_departure_target=UniformRange(**drawn["soc_departure_target"]))
+
+
 def _calibration_fleet(fleet_config, scenario: Scenario) -> Fleet:
     """A fleet drawn from the config's statistics on the day's axis (for the F3 surrogate's price)."""
     return sample_fleet(SimpleNamespace(fleet=fleet_config, time=scenario.time), CALIBRATION_SEED)
@@ -294,7 +313,8 @@ class MpcStrategy:
     def __call__(self, scenario: Scenario):
         from v2g_ros.core.evaluation import run_power_day
 
-        planner = MpcPlanner(scenario, self.config.fleet, self.battery_params, self.degradation_price)
+        planner = MpcPlanner(scenario, day_fleet_statistics(scenario, self.config.fleet), self.battery_params,
+                             self.degradation_price)
 
         def propose(env, k: int) -> np.ndarray:
             realised = env.eva_power_kw[0, :, :k].sum(axis=0)
