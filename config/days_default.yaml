@@ -136,3 +136,13 @@ fleet:
       - {weight: 0.5, capacity_kwh: [65.0, 100.0], chargers_kw: [[11.0, 0.6], [22.0, 0.4]]}
   # Held-out mix: the even blend of the three classes, between the training mixes.
   heldout_mixes: [mixed]
+  # A drawn day is kept only if its EVs' departure needs fit under the transformer limit less this
+  # share of it (day_distribution.day_fits_feeder: a max-flow check with each EV at its charger /
+  # SOP limit, no V2G); otherwise the day's profiles and sessions are drawn again. Without it a
+  # large long-range fleet on a near-saturated feeder can need more energy than the night's
+  # headroom, a day no schedule (OPT included) can serve. 5 % keeps OPT feasible on every day
+  # checked (docs/days.md); about 1 day in 400 is redrawn.
+  headroom_margin: 0.05
+  # Days drawn in vain before sample_days refuses the population (a ConfigError naming the ranges
+  # to lower); with the default ranges a redraw is rare and a second one was never needed.
+  max_redraws: 20

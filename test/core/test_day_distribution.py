@@ -14,6 +14,7 @@ from v2g_ros.core.config import load_config
 from v2g_ros.core.day_distribution import (
     SPLITS,
     Range,
+    day_fits_feeder,
     load_day_distribution,
     paper_day,
     sample_day,
@@ -21,7 +22,7 @@ from v2g_ros.core.day_distribution import (
     split_options,
 )
 from v2g_ros.core.env import V2GVecEnv
-from v2g_ros.core.scenario import TimeAxis, sample_scenario
+from v2g_ros.core.scenario import Fleet, Profiles, Scenario, TimeAxis, sample_scenario
 
 POPULATION_FIELDS = ("ev_id", "eva_index", "capacity_kwh", "p_charge_max_kw", "p_discharge_max_kw", "soc_min", "soc_max")
 SESSION_FIELDS = ("arrival_slot", "departure_slot", "soc_arrival", "soc_departure_target")
@@ -278,6 +279,41 @@ def test_uncontrolled_charging_overloads_the_transformer_on_some_days_only(confi
             power, _ = simulate_full_power_charging(day, config.battery_params)
             overloaded.append((day.profiles.net_exogenous_kw() + power.sum(axis=0)).max() > 3200.0)
     assert any(overloaded) and not all(overloaded)
+
+
+def _two_slot_day(config, base_kw, need_kwh, charger_kw):
+    """Two hourly slots at a flat base load; EVs of 100 kWh plugged in both slots needing need_kwh (grid side)."""
+    n = len(need_kwh)
+    soc_arrival = np.full(n, 0.5)
+    fleet = Fleet(ev_id=np.arange(n), eva_index=np.zeros(n, np.int64), arrival_slot=np.zeros(n, np.int64),
+                  departure_slot=np.full(n, 2, np.int64), soc_arrival=soc_arrival,
+                  soc_departure_target=soc_arrival + np.asarray(need_kwh) * config.eta_charge / 100.0,
+                  capacity_kwh=np.full(n, 100.0), p_charge_max_kw=np.full(n, charger_kw), p_discharge_max_kw=np.full(n, charger_kw),
+                  soc_min=np.full(n, 0.2), soc_max=np.full(n, 0.9))
+    profiles = Profiles(base_load_kw=np.full(2, base_kw), pv_kw=np.zeros(2), wind_kw=np.zeros(2), tariff_per_kwh=np.ones(2),
+                        history_grid_load_kw=np.zeros(24))
+    return Scenario(time=TimeAxis(start_hour=15, n_slots=2, slot_hours=1.0), fleet=fleet, profiles=profiles, grid=config.grid,
+                    costs=config.costs, n_eva=1, eta_charge=config.eta_charge, eta_discharge=config.eta_discharge)
+
+
+def test_day_fits_feeder_is_the_transport_problem_of_needs_rates_and_headroom(config):
+    params = config.battery_params
+    # 3190 kW base: 10 kW headroom per slot, 20 kWh over the day for two EVs of 10 kW chargers
+    assert day_fits_feeder(_two_slot_day(config, 3190.0, [9.9, 9.9], 10.0), params, 0.0)
+    assert not day_fits_feeder(_two_slot_day(config, 3190.0, [10.1, 10.1], 10.0), params, 0.0)
+    # ample headroom (200 kW per slot) but one EV's 10 kW charger moves at most 20 kWh in two slots
+    assert day_fits_feeder(_two_slot_day(config, 3000.0, [19.9], 10.0), params, 0.0)
+    assert not day_fits_feeder(_two_slot_day(config, 3000.0, [20.1], 10.0), params, 0.0)
+    # a 5 % margin keeps 160 kW of the 3200 kW free: 40 kW per slot left, 80 kWh over the day
+    assert day_fits_feeder(_two_slot_day(config, 3000.0, [19.9] * 4, 10.0), params, 0.05)
+    assert not day_fits_feeder(_two_slot_day(config, 3000.0, [19.9] * 5, 10.0), params, 0.05)
+
+
+def test_sampled_days_fit_the_feeder_and_record_their_redraws(many_days, config, distribution):
+    redraws = [day.profiles.source["redraws"] for day in many_days["train"] + many_days["heldout"]]
+    assert min(redraws) == 0 and max(redraws) <= distribution.fleet.max_redraws
+    for day in many_days["train"][:20]:
+        assert day_fits_feeder(day, config.battery_params, distribution.fleet.headroom_margin)
 
 
 def test_paper_day_is_the_scenario_default_day(config):

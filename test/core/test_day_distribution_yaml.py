@@ -60,6 +60,8 @@ _DELETE = object()
     ("fleet.heldout_mixes", ["hybrid"], r"fleet\.heldout_mixes = 'hybrid': unknown name"),
     ("fleet.size_factor.log_uniform", "yes", r"fleet\.size_factor\.log_uniform = 'yes': must be true or false"),
     ("fleet.soc_arrival_mean", _DELETE, r"fleet\.soc_arrival_mean = None: is required"),
+    ("fleet.headroom_margin", 1.5, r"fleet\.headroom_margin = 1\.5: must be <= 1\.0"),
+    ("fleet.max_redraws", 2.5, r"fleet\.max_redraws = 2\.5: must be an integer"),
 ])
 def test_bad_value_is_refused_with_file_key_value_and_rule(tmp_path, default_data, key, value, message):
     data = copy.deepcopy(default_data)
@@ -92,6 +94,16 @@ def test_session_statistics_outside_the_scenarios_clip_bounds_are_refused_when_s
     distribution = load_day_distribution(_write(tmp_path, data))
     with pytest.raises(ConfigError, match=r"fleet\.arrival_hour_mean = \[16\.5, 22\.0\]: must lie inside the scenario's "
                                           r"fleet\.arrival_hour bounds \[15\.0, 21\.0\]"):
+        sample_days(load_config(), distribution, 0, 1)
+
+
+def test_a_population_that_never_fits_the_feeder_is_refused_naming_the_ranges(tmp_path, default_data):
+    data = copy.deepcopy(default_data)
+    data["fleet"]["headroom_margin"] = 0.99  # 32 kW of headroom: no fleet's needs fit
+    data["fleet"]["max_redraws"] = 2
+    distribution = load_day_distribution(_write(tmp_path, data))
+    with pytest.raises(ConfigError, match=r"no day of 3 drawn for a population of \d+ EVs .* fits the transformer with "
+                                          r"fleet\.headroom_margin = 0\.99: lower fleet\.size_factor or base_load\.peak_fraction"):
         sample_days(load_config(), distribution, 0, 1)
 
 

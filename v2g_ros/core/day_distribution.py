@@ -131,6 +131,8 @@ class FleetRanges:
     no_v2g_share: Range
     mixes: tuple[tuple[str, tuple[VehicleClass, ...]], ...]
     heldout_mixes: tuple[str, ...]
+    headroom_margin: float  # fraction of the transformer limit kept free in day_fits_feeder
+    max_redraws: int  # days drawn in vain before sample_days gives up on a population
 
     def mix(self, name: str) -> tuple[VehicleClass, ...]:
         return dict(self.mixes)[name]
@@ -309,7 +311,9 @@ def _fleet(reader: _Reader) -> FleetRanges:
         target_low=_range(reader, "target_low", low=0.0, high=1.0),
         target_width=_range(reader, "target_width", low=0.0, high=1.0),
         no_v2g_share=_range(reader, "no_v2g_share", low=0.0, high=1.0),
-        mixes=tuple(mixes), heldout_mixes=heldout)
+        mixes=tuple(mixes), heldout_mixes=heldout,
+        headroom_margin=reader.number("headroom_margin", low=0.0, high=1.0),
+        max_redraws=reader.integer("max_redraws", low=0))
     reader.finish()
     return ranges
 
@@ -555,6 +559,37 @@ def _draw_day(rng: np.random.Generator, config, distribution: DayDistribution, p
                     eta_charge=config.eta_charge, eta_discharge=config.eta_discharge, seed=session_seed)
 
 
+def day_fits_feeder(scenario: Scenario, battery_params, headroom_margin: float) -> bool:
+    """True when every EV's departure need fits under the transformer limit less headroom_margin of
+    it, each EV charging at most at its grid-side limit at its mid-session SOC and none discharging.
+
+    A transport problem solved as a maximum flow (Wh, integers rounded against feasibility):
+    source -> EV (its need) -> each slot it is plugged in (its limit times the slot) -> sink (the
+    slot's headroom under the limit). Needs that do not fit mean no schedule (OPT included) can
+    meet every departure target without overloading the transformer.
+    """
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import maximum_flow
+
+    from v2g_ros.core.baselines.requirements import grid_side_power_limits_kw
+
+    fleet, time = scenario.fleet, scenario.time
+    target_soc = np.maximum(fleet.soc_departure_target, fleet.soc_arrival)
+    need_wh = np.ceil((target_soc - fleet.soc_arrival) * fleet.capacity_kwh / scenario.eta_charge * 1000.0)
+    rate_kw, _ = grid_side_power_limits_kw(scenario, (fleet.soc_arrival + target_soc) / 2.0, battery_params)
+    headroom_wh = np.floor(np.maximum(scenario.grid.transformer_limit_kw * (1.0 - headroom_margin)
+                                      - scenario.profiles.net_exogenous_kw(), 0.0) * time.slot_hours * 1000.0)
+    needing = np.flatnonzero(need_wh > 0)
+    n_needing, n_slots = needing.size, time.n_slots
+    ev, slot = np.nonzero(fleet.plugged_mask(n_slots)[needing])
+    sink = n_needing + n_slots + 1
+    rows = np.concatenate([np.zeros(n_needing, np.int64), 1 + ev, 1 + n_needing + np.arange(n_slots)])
+    cols = np.concatenate([1 + np.arange(n_needing), 1 + n_needing + slot, np.full(n_slots, sink)])
+    capacities = np.concatenate([need_wh[needing], np.floor(rate_kw[needing][ev] * time.slot_hours * 1000.0), headroom_wh])
+    graph = csr_matrix((capacities.astype(np.int32), (rows, cols)), shape=(sink + 1, sink + 1))
+    return maximum_flow(graph, 0, sink).flow_value >= need_wh[needing].sum()
+
+
 def day_rng(seed: int, split: str) -> np.random.Generator:
     """The Generator of one sample_days call: its own seed stream per split."""
     _check_split(split)
@@ -569,7 +604,21 @@ def sample_days(config, distribution: DayDistribution, seed: int, n_days: int, s
         raise ValueError(f"n_days = {n_days!r}: must be an integer >= 1")
     _check_against_config(config, distribution)
     population = _draw_population(rng, config, distribution, split)
-    return [_draw_day(rng, config, distribution, population, split, int(seed), index) for index in range(int(n_days))]
+    return [_draw_fitting_day(rng, config, distribution, population, split, int(seed), index) for index in range(int(n_days))]
+
+
+def _draw_fitting_day(rng: np.random.Generator, config, distribution: DayDistribution, population: _Population,
+                      split: str, seed: int, day_index: int) -> Scenario:
+    """A day whose EV needs fit under the transformer (day_fits_feeder); others are redrawn."""
+    margin, max_redraws = distribution.fleet.headroom_margin, distribution.fleet.max_redraws
+    for redraws in range(max_redraws + 1):
+        day = _draw_day(rng, config, distribution, population, split, seed, day_index)
+        if day_fits_feeder(day, config.battery_params, margin):
+            day.profiles.source["redraws"] = redraws
+            return day
+    raise ConfigError(f"{distribution.path}: no day of {max_redraws + 1} drawn for a population of {population.source['n_ev']} EVs "
+                      f"(mix {population.source['mix']}, seed {seed}, split {split}) fits the transformer with "
+                      f"fleet.headroom_margin = {margin}: lower fleet.size_factor or base_load.peak_fraction")
 
 
 def sample_day(config, distribution: DayDistribution, seed: int, split: str = "train") -> Scenario:
