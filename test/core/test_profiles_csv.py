@@ -77,8 +77,8 @@ def test_missing_tariff_in_a_day_row_is_rejected(tmp_path):
 
 
 def test_wrong_number_of_rows_is_rejected(tmp_path):
-    path = _write(tmp_path, _frame(_hours()).iloc[:20])
-    with pytest.raises(ValueError, match="has 20 data rows; expected 44"):
+    path = _write(tmp_path, _frame(_hours()).iloc[:21])
+    with pytest.raises(ValueError, match=r"has 21 data rows; expected 44 \(24 history slots before slot 0 \+ 20 day slots\) or 20"):
         load_profiles_csv(path, TIME)
 
 

@@ -440,13 +440,19 @@ def build_profiles(time: TimeAxis, spec: ProfileSpec) -> Profiles:
 CSV_COLUMNS = ("time", "base_load_kw", "pv_kw", "wind_kw", "tariff_per_kwh")
 
 
-def load_profiles_csv(path: str | Path, time: TimeAxis) -> Profiles:
-    """User profiles from CSV (format in docs/profiles.md): 24 history slots then the K day slots.
+def derived_history_kw(time: TimeAxis, day_net_kw: np.ndarray) -> np.ndarray:
+    """(24,) history of grid loads for a day given without one: the day's own net load at the same
+    clock time (the day taken as repeating), clock times the day does not cover (with the default
+    axis 11:00-14:00) interpolated linearly between the day's last and first slots."""
+    slot_clock_h = (time.start_hour + np.arange(time.n_slots) * time.slot_hours) % 24
+    history_clock_h = (time.start_hour + (np.arange(HISTORY_SLOTS) - HISTORY_SLOTS) * time.slot_hours) % 24
+    return np.interp(history_clock_h, slot_clock_h, np.asarray(day_net_kw, dtype=float), period=24.0)
 
-    Columns: time (ISO datetime or clock hour of the slot start), base_load_kw, pv_kw, wind_kw,
-    tariff_per_kwh (may be empty in the 24 history rows). Errors name the file, row, column, value
-    and rule; row numbers count data rows from 1 (file line = row + 1).
-    """
+
+def read_profiles_table(path: str | Path, tariff_optional_rows: int | None = 0) -> tuple[pd.Series, dict[str, np.ndarray]]:
+    """The profile CSV's time column (stripped strings) and its numeric columns, each row checked:
+    finite numbers, generation >= 0; tariff_per_kwh may be empty (NaN) in the first
+    tariff_optional_rows rows (None: in every row). Errors name the file, row, column, value and rule."""
     path = Path(path)
     try:
         table = pd.read_csv(path, dtype=str, keep_default_na=False)
@@ -456,53 +462,78 @@ def load_profiles_csv(path: str | Path, time: TimeAxis) -> Profiles:
     missing = [column for column in CSV_COLUMNS if column not in table.columns]
     if missing:
         raise ValueError(f"{path}: missing column(s) {missing}; required columns: {list(CSV_COLUMNS)}")
-    expected_rows = HISTORY_SLOTS + time.n_slots
-    if len(table) != expected_rows:
-        raise ValueError(f"{path}: has {len(table)} data rows; expected {expected_rows} "
-                         f"({HISTORY_SLOTS} history slots before slot 0 + {time.n_slots} day slots)")
-
-    def fail(row: int, column: str, value: Any, rule: str) -> None:
-        raise ValueError(f"{path}: row {row + 1} (line {row + 2}), column '{column}': value {value!r} {rule}")
-
+    optional_rows = len(table) if tariff_optional_rows is None else tariff_optional_rows
     numbers = {}
     for column in CSV_COLUMNS[1:]:
         cells = table[column].str.strip()
         parsed = pd.to_numeric(cells, errors="coerce").to_numpy(dtype=float)
-        for row in range(expected_rows):
-            if column == "tariff_per_kwh" and row < HISTORY_SLOTS and cells.iloc[row] == "":
+        for row in range(len(table)):
+            if column == "tariff_per_kwh" and row < optional_rows and cells.iloc[row] == "":
                 continue
             if not np.isfinite(parsed[row]):
-                fail(row, column, cells.iloc[row], "must be a finite number")
+                _fail_row(path, row, column, cells.iloc[row], "must be a finite number")
             if column in ("pv_kw", "wind_kw") and parsed[row] < 0:
-                fail(row, column, cells.iloc[row], "must be >= 0 (generation)")
+                _fail_row(path, row, column, cells.iloc[row], "must be >= 0 (generation)")
         numbers[column] = parsed
+    return table["time"].str.strip(), numbers
 
-    expected_hours = (time.start_hour + (np.arange(expected_rows) - HISTORY_SLOTS) * time.slot_hours) % 24
-    stamps = table["time"].str.strip()
+
+def _fail_row(path, row: int, column: str, value: Any, rule: str) -> None:
+    raise ValueError(f"{path}: row {row + 1} (line {row + 2}), column '{column}': value {value!r} {rule}")
+
+
+def parse_iso_times(path, stamps: pd.Series, slot_hours: float) -> pd.Series:
+    """ISO datetimes of consecutive rows that must step by slot_hours."""
+    try:
+        parsed_times = pd.to_datetime(stamps, format="ISO8601")
+    except (ValueError, TypeError):
+        bad = next(i for i, s in enumerate(stamps) if _not_iso(s))
+        _fail_row(path, bad, "time", stamps.iloc[bad], "must be an ISO datetime or a clock hour")
+    steps_h = np.diff(parsed_times.to_numpy()).astype("timedelta64[s]").astype(float) / 3600.0
+    for row in np.flatnonzero(np.abs(steps_h - slot_hours) > 1e-9):
+        _fail_row(path, row + 1, "time", stamps.iloc[row + 1], f"must follow the previous row by slot_hours = {slot_hours} h")
+    return parsed_times
+
+
+def load_profiles_csv(path: str | Path, time: TimeAxis) -> Profiles:
+    """User profiles from CSV (format in docs/profiles.md): 24 history slots then the K day slots, or
+    the K day slots alone (history then derived_history_kw of the day's net load).
+
+    Columns: time (ISO datetime or clock hour of the slot start), base_load_kw, pv_kw, wind_kw,
+    tariff_per_kwh (may be empty in the 24 history rows). Errors name the file, row, column, value
+    and rule; row numbers count data rows from 1 (file line = row + 1).
+    """
+    path = Path(path)
+    stamps, numbers = read_profiles_table(path, tariff_optional_rows=None)
+    n_rows = len(stamps)
+    if n_rows not in (HISTORY_SLOTS + time.n_slots, time.n_slots):
+        raise ValueError(f"{path}: has {n_rows} data rows; expected {HISTORY_SLOTS + time.n_slots} "
+                         f"({HISTORY_SLOTS} history slots before slot 0 + {time.n_slots} day slots) or {time.n_slots} "
+                         f"(the day slots alone, history derived)")
+    n_history = HISTORY_SLOTS if n_rows == HISTORY_SLOTS + time.n_slots else 0
+    for row in np.flatnonzero(np.isnan(numbers["tariff_per_kwh"][n_history:]))[:1] + n_history:
+        _fail_row(path, row, "tariff_per_kwh", "", "must be a finite number")
+
+    expected_hours = (time.start_hour + (np.arange(len(stamps)) - n_history) * time.slot_hours) % 24
     as_hours = pd.to_numeric(stamps, errors="coerce")
     if as_hours.notna().all():
         clock_hours = as_hours.to_numpy(dtype=float) % 24
     else:
-        try:
-            parsed_times = pd.to_datetime(stamps, format="ISO8601")
-        except (ValueError, TypeError):
-            bad = next(i for i, s in enumerate(stamps) if _not_iso(s))
-            fail(bad, "time", stamps.iloc[bad], "must be an ISO datetime or a clock hour")
-        steps_h = np.diff(parsed_times.to_numpy()).astype("timedelta64[s]").astype(float) / 3600.0
-        for row in np.flatnonzero(np.abs(steps_h - time.slot_hours) > 1e-9):
-            fail(row + 1, "time", stamps.iloc[row + 1], f"must follow the previous row by slot_hours = {time.slot_hours} h")
+        parsed_times = parse_iso_times(path, stamps, time.slot_hours)
         clock_hours = (parsed_times.dt.hour + parsed_times.dt.minute / 60.0).to_numpy(dtype=float)
     mismatch = np.flatnonzero(np.abs((clock_hours - expected_hours + 12) % 24 - 12) > 1e-9)
     if mismatch.size:
         row = int(mismatch[0])
-        fail(row, "time", stamps.iloc[row], f"must be clock hour {expected_hours[row]:g} (row {HISTORY_SLOTS + 1} is slot 0 at "
-             f"start_hour {time.start_hour}, rows step by {time.slot_hours} h)")
+        _fail_row(path, row, "time", stamps.iloc[row], f"must be clock hour {expected_hours[row]:g} (row {n_history + 1} is slot 0 at "
+                  f"start_hour {time.start_hour}, rows step by {time.slot_hours} h)")
 
-    day = slice(HISTORY_SLOTS, None)
-    history = (numbers["base_load_kw"] - numbers["pv_kw"] - numbers["wind_kw"])[:HISTORY_SLOTS]
+    day = slice(n_history, None)
+    net_kw = numbers["base_load_kw"] - numbers["pv_kw"] - numbers["wind_kw"]
+    history = net_kw[:HISTORY_SLOTS] if n_history else derived_history_kw(time, net_kw)
     return Profiles(base_load_kw=numbers["base_load_kw"][day], pv_kw=numbers["pv_kw"][day],
                     wind_kw=numbers["wind_kw"][day], tariff_per_kwh=numbers["tariff_per_kwh"][day],
-                    history_grid_load_kw=history, source={"kind": "csv", "file": str(path)})
+                    history_grid_load_kw=history,
+                    source={"kind": "csv", "file": str(path), "history": "rows" if n_history else "derived from the day"})
 
 
 def _not_iso(stamp: str) -> bool:

@@ -197,19 +197,27 @@ def _hours_since_start(values, column: str, path, time: TimeAxis, day_start):
     return ((stamps - day_start) / pd.Timedelta(hours=1)).to_numpy(dtype=float)
 
 
-def load_sessions_csv(path, config) -> Fleet:
-    """Read EV sessions from a CSV (docs/data_formats.md), validating every row against config.
+def _fail_at_first(path, mask: np.ndarray, column: str, values: np.ndarray, rule: str):
+    """ConfigError naming the file line of the first row where mask holds."""
+    from v2g_ros.core.config import ConfigError
 
-    Columns: ev_id, eva, arrival, departure, soc_arrival, soc_departure, capacity_kwh,
-    p_charge_max_kw, p_discharge_max_kw. Times are clock hours (a departure hour earlier than the
-    arrival's is on the next morning) or ISO timestamps (the day starts at time.start_hour on the date
-    of the earliest arrival). SOC bounds come from config.fleet.
+    bad = np.flatnonzero(mask)
+    if bad.size:
+        row = int(bad[0])
+        raise ConfigError(f"{path}: row {row + 2}, column {column} = {values[row]!r}: {rule}")
+
+
+def read_sessions_table(path, config, unique_ids: bool = True):
+    """The sessions CSV's rows, validated except for the times: (table of strings, numbers by column).
+
+    numbers holds ev_id, eva, soc_arrival, soc_departure, capacity_kwh, p_charge_max_kw and
+    p_discharge_max_kw as float arrays. With unique_ids False an ev_id may repeat (one EV's sessions
+    on several days).
     """
     import pandas as pd
 
     from v2g_ros.core.config import ConfigError
 
-    time = config.time
     try:
         table = pd.read_csv(path, dtype=str, skipinitialspace=True)
     except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as error:
@@ -225,26 +233,21 @@ def load_sessions_csv(path, config) -> Fleet:
 
     def numbers(column: str) -> np.ndarray:
         values = pd.to_numeric(table[column], errors="coerce").to_numpy(dtype=float)
-        bad = np.flatnonzero(~np.isfinite(values))
-        if bad.size:
-            row = int(bad[0])
-            raise ConfigError(f"{path}: row {row + 2}, column {column} = {table[column].iloc[row]!r}: must be a finite number")
+        _fail_at_first(path, ~np.isfinite(values), column, table[column].to_numpy(), "must be a finite number")
         return values
 
     def check(mask: np.ndarray, column: str, values: np.ndarray, rule: str):
-        bad = np.flatnonzero(mask)
-        if bad.size:
-            row = int(bad[0])
-            raise ConfigError(f"{path}: row {row + 2}, column {column} = {values[row]!r}: {rule}")
+        _fail_at_first(path, mask, column, values, rule)
 
     ev_id, eva = numbers("ev_id"), numbers("eva")
     check(ev_id != np.round(ev_id), "ev_id", ev_id, "must be an integer")
-    duplicated = pd.Series(ev_id).duplicated().to_numpy()
-    check(duplicated, "ev_id", ev_id, "duplicate EV id")
+    if unique_ids:
+        duplicated = pd.Series(ev_id).duplicated().to_numpy()
+        check(duplicated, "ev_id", ev_id, "duplicate EV id")
     check((eva != np.round(eva)) | (eva < 0) | (eva >= config.n_eva), "eva", eva,
           f"EV assigned to a missing EVA: must be an integer in [0, {config.n_eva})")
     soc_arrival, soc_departure = numbers("soc_arrival"), numbers("soc_departure")
-    soc_min, soc_max = config.fleet.soc_min, config.fleet.soc_max
+    soc_max = config.fleet.soc_max
     check((soc_arrival < 0) | (soc_arrival > 1), "soc_arrival", soc_arrival, "must be a fraction in [0, 1]")
     check((soc_departure < 0) | (soc_departure > soc_max), "soc_departure", soc_departure,
           f"must be in [0, fleet.soc_max = {soc_max}]")
@@ -253,6 +256,29 @@ def load_sessions_csv(path, config) -> Fleet:
     p_charge, p_discharge = numbers("p_charge_max_kw"), numbers("p_discharge_max_kw")
     check(p_charge < 0, "p_charge_max_kw", p_charge, "must be >= 0")
     check(p_discharge < 0, "p_discharge_max_kw", p_discharge, "must be >= 0 (a discharge limit is given as a positive number)")
+    return table, {"ev_id": ev_id, "eva": eva, "soc_arrival": soc_arrival, "soc_departure": soc_departure,
+                   "capacity_kwh": capacity, "p_charge_max_kw": p_charge, "p_discharge_max_kw": p_discharge}
+
+
+def load_sessions_csv(path, config) -> Fleet:
+    """Read EV sessions from a CSV (docs/data_formats.md), validating every row against config.
+
+    Columns: ev_id, eva, arrival, departure, soc_arrival, soc_departure, capacity_kwh,
+    p_charge_max_kw, p_discharge_max_kw. Times are clock hours (a departure hour earlier than the
+    arrival's is on the next morning) or ISO timestamps (the day starts at time.start_hour on the date
+    of the earliest arrival). SOC bounds come from config.fleet.
+    """
+    import pandas as pd
+
+    time = config.time
+    table, values = read_sessions_table(path, config)
+    ev_id, eva = values["ev_id"], values["eva"]
+    soc_arrival, soc_departure = values["soc_arrival"], values["soc_departure"]
+    capacity, p_charge, p_discharge = values["capacity_kwh"], values["p_charge_max_kw"], values["p_discharge_max_kw"]
+    soc_min, soc_max = config.fleet.soc_min, config.fleet.soc_max
+
+    def check(mask: np.ndarray, column: str, values: np.ndarray, rule: str):
+        _fail_at_first(path, mask, column, values, rule)
 
     day_start = None
     if pd.to_numeric(table["arrival"], errors="coerce").isna().any():
