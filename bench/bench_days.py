@@ -8,7 +8,11 @@
   (BL1) overloads the transformer, the share of EV sessions whose target is unreachable at full
   power (BL1's departure energy below the target), the share of days with a negative price and the
   share of days whose PV and wind were scaled down to keep the net load above the tie-line floor
-  and the share of days drawn again because the EVs' needs did not fit the transformer.
+  and the share of days drawn again because the EVs' needs did not fit the transformer;
+- history: the shipped MHVCS checkpoint's DSO cost (charging + degradation + load fluctuation) on
+  days whose 24 history slots are replaced by profiles.derived_history_kw of the day (what a
+  profiles CSV without history rows gets), relative to the day's true history: the paper's day and
+  10 training days of the distribution.
 
 Run: .venv/bin/python bench/bench_days.py (through scripts/env).
 """
@@ -18,6 +22,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -26,9 +31,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # the repo, when v2g_ros is not installed
 from v2g_ros.core.baselines.uncontrolled import simulate_full_power_charging  # noqa: E402
 from v2g_ros.core.config import load_config  # noqa: E402
-from v2g_ros.core.day_distribution import SPLITS, load_day_distribution, sample_days  # noqa: E402
+from v2g_ros.core.day_distribution import SPLITS, load_day_distribution, paper_day, sample_days  # noqa: E402
+from v2g_ros.core.evaluation import evaluate_day, initial_aging, learned_strategy  # noqa: E402
+from v2g_ros.core.profiles import derived_history_kw  # noqa: E402
 
 COMMAND = ".venv/bin/python bench/bench_days.py"
+CHECKPOINT = REPO / "checkpoints" / "macpo_default.pt"
 CALLS, DAYS_PER_CALL = 40, 5
 WARM_UP = ("import time; start = time.perf_counter(); "
            "from v2g_ros.core.config import load_config; "
@@ -52,6 +60,18 @@ def _day_shares(config, distribution, split: str) -> dict[str, float]:
             "negative": float(np.mean(negative)), "capped": float(np.mean(capped)), "redrawn": float(np.mean(redrawn))}
 
 
+def _history_change(config, strategy, day) -> float:
+    """Relative change of the strategy's DSO cost when the day's history is derived from the day."""
+    def cost(scenario):
+        state, soh = initial_aging(scenario.fleet.n_ev, config.battery_params)
+        indices, _ = evaluate_day(scenario, "MHVCS", strategy(scenario), state, soh, config.battery_params)
+        return indices.dso_cost
+
+    derived = replace(day, profiles=replace(day.profiles, history_grid_load_kw=derived_history_kw(day.time, day.profiles.net_exogenous_kw())))
+    true_cost = cost(day)
+    return (cost(derived) - true_cost) / abs(true_cost)
+
+
 def run() -> list[dict]:
     warm_up_s = float(subprocess.run([sys.executable, "-c", WARM_UP], cwd=REPO, check=True, capture_output=True,
                                      text=True).stdout.split()[-1])
@@ -68,6 +88,17 @@ def run() -> list[dict]:
          "value": warm_up_s, "unit": "s", "command": COMMAND},
         {"benchmark": "days", "figure": "sample_days(..., 5) after the warm-up, per day",
          "value": best_s / (CALLS * DAYS_PER_CALL) * 1e3, "unit": "ms", "command": COMMAND},
+    ]
+    strategy = learned_strategy(CHECKPOINT, config)
+    distribution_changes = [_history_change(config, strategy, day) for seed in range(5)
+                            for day in sample_days(config, distribution, seed, 2)]
+    rows += [
+        {"benchmark": "days", "figure": "MHVCS (shipped checkpoint) DSO cost change with derived history: the paper's day",
+         "value": 100 * _history_change(config, strategy, paper_day(config)), "unit": "%", "command": COMMAND},
+        {"benchmark": "days", "figure": "... 10 training days: median |change|",
+         "value": 100 * float(np.median(np.abs(distribution_changes))), "unit": "%", "command": COMMAND},
+        {"benchmark": "days", "figure": "... 10 training days: largest |change|",
+         "value": 100 * float(np.max(np.abs(distribution_changes))), "unit": "%", "command": COMMAND},
     ]
     for split in SPLITS:
         shares = _day_shares(config, distribution, split)
