@@ -222,13 +222,17 @@ def _base_load(reader: _Reader) -> BaseLoadRanges:
     return ranges
 
 
-def _tou_families(reader: _Reader) -> tuple:
-    raw = reader.mapping_value("tou_families")
+def _named_entries(reader: _Reader, name: str, what: str) -> list[tuple[str, object, str]]:
+    """(entry name, value, dotted key) of a non-empty mapping of named entries."""
+    raw = reader.mapping_value(name)
     if not raw:
-        reader.fail(reader.full("tou_families"), raw, "must name at least one TOU family")
+        reader.fail(reader.full(name), raw, f"must name at least one {what}")
+    return [(str(entry), value, reader.full(f"{name}.{entry}")) for entry, value in raw.items()]
+
+
+def _tou_families(reader: _Reader) -> tuple:
     families = []
-    for name, periods in raw.items():
-        key = reader.full(f"tou_families.{name}")
+    for name, periods, key in _named_entries(reader, "tou_families", "TOU family"):
         try:
             converted = tuple(tuple(float(x) for x in period) for period in periods)
             if any(len(period) != 3 for period in converted):
@@ -239,7 +243,7 @@ def _tou_families(reader: _Reader) -> tuple:
             profile_sources._validate_tariff(converted, f"{reader.source}: {key}")
         except ValueError as error:
             raise ConfigError(str(error)) from None
-        families.append((str(name), converted))
+        families.append((name, converted))
     return tuple(families)
 
 
@@ -284,18 +288,14 @@ def _vehicle_class(reader: _Reader, key: str, raw) -> VehicleClass:
 
 
 def _fleet(reader: _Reader) -> FleetRanges:
-    raw_mixes = reader.mapping_value("mixes")
-    if not raw_mixes:
-        reader.fail(reader.full("mixes"), raw_mixes, "must name at least one fleet mix")
     mixes = []
-    for name, classes in raw_mixes.items():
-        key = reader.full(f"mixes.{name}")
+    for name, classes, key in _named_entries(reader, "mixes", "fleet mix"):
         if not isinstance(classes, list) or not classes:
             reader.fail(key, classes, "must be a non-empty list of vehicle classes")
         parsed = tuple(_vehicle_class(reader, f"{key}[{i}]", c) for i, c in enumerate(classes))
         if abs(sum(c.weight for c in parsed) - 1.0) > _PROBABILITY_SUM_TOLERANCE:
             reader.fail(key, [c.weight for c in parsed], "class weights must sum to 1")
-        mixes.append((str(name), parsed))
+        mixes.append((name, parsed))
     names = tuple(name for name, _ in mixes)
     heldout = _names(reader, "heldout_mixes", names, non_empty=False)
     _keep_training_part(reader, "heldout_mixes", names, heldout)
