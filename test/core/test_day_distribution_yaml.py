@@ -93,7 +93,7 @@ def test_session_statistics_outside_the_scenarios_clip_bounds_are_refused_when_s
     data["fleet"]["arrival_hour_mean"] = {"low": 16.5, "high": 22.0}
     distribution = load_day_distribution(_write(tmp_path, data))
     with pytest.raises(ConfigError, match=r"fleet\.arrival_hour_mean = \[16\.5, 22\.0\]: must lie inside the scenario's "
-                                          r"fleet\.arrival_hour bounds \[15\.0, 21\.0\]"):
+                                          r"fleet\.arrival_hour clip bounds \[15\.0, 21\.0\]"):
         sample_days(load_config(), distribution, 0, 1)
 
 

@@ -372,15 +372,15 @@ def _check_against_config(config, distribution: DayDistribution) -> None:
     """The distribution's session statistics must fit the scenario's clip bounds and SOC limits."""
     fleet_cfg, ranges = config.fleet, distribution.fleet
     checks = (
-        ("fleet.arrival_hour_mean", ranges.arrival_hour_mean, fleet_cfg.arrival_hour.low, fleet_cfg.arrival_hour.high, "arrival_hour"),
-        ("fleet.departure_hour_mean", ranges.departure_hour_mean, fleet_cfg.departure_hour.low, fleet_cfg.departure_hour.high, "departure_hour"),
-        ("fleet.soc_arrival_mean", ranges.soc_arrival_mean, fleet_cfg.soc_arrival.low, fleet_cfg.soc_arrival.high, "soc_arrival"),
-        ("fleet.target_low", ranges.target_low, fleet_cfg.soc_min, fleet_cfg.soc_max, "[soc_min, soc_max]"),
+        ("fleet.arrival_hour_mean", ranges.arrival_hour_mean, fleet_cfg.arrival_hour.low, fleet_cfg.arrival_hour.high, "fleet.arrival_hour clip bounds"),
+        ("fleet.departure_hour_mean", ranges.departure_hour_mean, fleet_cfg.departure_hour.low, fleet_cfg.departure_hour.high, "fleet.departure_hour clip bounds"),
+        ("fleet.soc_arrival_mean", ranges.soc_arrival_mean, fleet_cfg.soc_arrival.low, fleet_cfg.soc_arrival.high, "fleet.soc_arrival clip bounds"),
+        ("fleet.target_low", ranges.target_low, fleet_cfg.soc_min, fleet_cfg.soc_max, "fleet.soc_min and fleet.soc_max"),
     )
     for key, value_range, low, high, bound in checks:
         if not low <= value_range.low <= value_range.high <= high:
             raise ConfigError(f"{distribution.path}: {key} = [{value_range.low}, {value_range.high}]: must lie inside the "
-                              f"scenario's fleet.{bound} bounds [{low}, {high}] ({config.path})")
+                              f"scenario's {bound} [{low}, {high}] ({config.path})")
 
 
 @functools.lru_cache(maxsize=8)
@@ -408,7 +408,7 @@ def _draw_population(rng: np.random.Generator, config, distribution: DayDistribu
     shares = rng.dirichlet(np.full(config.n_eva, ranges.eva_share_concentration))
     eva_sizes = _eva_sizes(n_ev, shares)
     mix_names = split_options(tuple(name for name, _ in ranges.mixes), ranges.heldout_mixes, split)
-    mix_name = mix_names[rng.integers(len(mix_names))]
+    mix_name = _pick(rng, mix_names)
     classes = ranges.mix(mix_name)
     vehicle_class = rng.choice(len(classes), size=n_ev, p=[c.weight for c in classes])
     capacity = np.empty(n_ev)
