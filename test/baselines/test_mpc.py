@@ -99,8 +99,8 @@ def test_with_every_ev_plugged_from_the_start_the_first_slot_plan_is_the_optimum
     planner = MpcPlanner(scenario, config.fleet, config.battery_params, optimum.degradation_price_per_kwh)
     energy = scenario.fleet.soc_arrival * scenario.fleet.capacity_kwh
     proposal = planner.propose_kw(0, np.ones(n_ev, dtype=bool), energy, np.zeros(0))
-    planned_fleet_kw = planner.last_plan_kw.sum(axis=0)
-    assert abs(planner.last_plan_kw[n_ev:]).max() == 0.0  # no arrival blocks: nobody is left to come
+    planned_fleet_kw = planner.last_plan_kw.sum(axis=0)  # the plugged EVs' rows (and empty padding rows)
+    assert planner.last_block_rows == 0  # no arrival blocks: nobody is left to come
     np.testing.assert_allclose(planned_fleet_kw, optimum.power_kw.sum(axis=0), atol=1e-3)
     assert proposal.sum() == pytest.approx(optimum.power_kw[:, 0].sum(), abs=1e-3)
     assert optimum.power_kw[:, 0].sum() > 10.0  # the first slot charges into the valley

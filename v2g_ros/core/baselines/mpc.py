@@ -26,14 +26,17 @@ there), the EVs plugged now start from their current energy with OPT's requireme
 Only slot k's per-EVA total of the plugged EVs is applied, through the environment's safety layer and
 allocator (V2GVecEnv.step_power_kw), as an agent in the graph proposes its EVA power.
 
-The problem is compiled once per fleet size (cvxpy Parameters, DPP) with one row per EV of the
-population plus n_eva x K block rows and re-solved every slot with Clarabel (OSQP, warm-started slot
-to slot, stalled on these degenerate problems: the per-EV split is decided by the tie-break alone).
+Each slot's problem holds the plugged EVs and the expected blocks as rows and the slots from k on
+(the slots before, fixed, are constants of sigma^2), its sizes rounded up (ROW_BUCKET rows,
+HORIZON_BUCKET_SLOTS slots) so that a few compiled problems (cvxpy Parameters, DPP) serve every slot
+and day of a fleet; each is solved by Clarabel (OSQP, warm-started slot to slot, stalled on these
+problems: the per-EV split is decided by the tie-break alone).
 Surrogate price of F3: degradation_cost_per_discharged_kwh of a fleet drawn from the same statistics
 (CALIBRATION_SEED), once per day: no knowledge of the day's EVs.
 
-Time (bench/bench_mpc.py: the default day, 509 EVs, 2-core machine shared with other jobs): see
-BENCHMARKS.md, row "MPC, 509 EVs".
+Time at 509 EVs (`.venv/bin/python bench/bench_mpc.py`, BENCHMARKS.md): 19.7 s for the default day
+including the compiles, 14.7 s for the next day, nearly all of it in the 20 solves, measured on the
+2-core machine while shared (load average ~14).
 """
 
 from __future__ import annotations
@@ -60,6 +63,9 @@ from v2g_ros.core.baselines.uncontrolled import reachable_departure_energy_kwh
 from v2g_ros.core.scenario import Fleet, Scenario, TimeAxis, sample_fleet
 
 MPC_SPEC = StrategySpec("MPC", "optimum", allow_discharge=True, departure_rule="target", solver=cp.CLARABEL)
+# Problem sizes are rounded up to these steps (rows, slots): one compiled problem serves many slots.
+ROW_BUCKET = 64
+HORIZON_BUCKET_SLOTS = 5
 # Seed of the fleet drawn from the config's statistics to price the F3 surrogate (evaluation days use
 # config.seed + d for small d; this one is far from them).
 CALIBRATION_SEED = 2**31 - 1
@@ -207,25 +213,40 @@ def known_ev_scenario(scenario: Scenario, k: int, plugged: np.ndarray, energy_kw
     return dataclasses.replace(scenario, fleet=known)
 
 
+def _bucket(value: int, step: int, most: int | None = None) -> int:
+    """value rounded up to a multiple of step (at least step), capped at most."""
+    rounded = max(-(-value // step), 1) * step
+    return rounded if most is None else min(rounded, most)
+
+
 class MpcPlanner:
-    """The slot-by-slot planner of one day (state: the compiled problem's warm start, the arrivals seen)."""
+    """The slot-by-slot planner of one day (state: the arrivals seen so far, the solve time)."""
 
     def __init__(self, scenario: Scenario, fleet_config, battery_params: battery.BatteryParams,
                  degradation_price: float | None = None):
         self.scenario = scenario
         self.battery_params = battery_params
         self.stats = fleet_statistics(fleet_config, scenario.time)
-        n_eva, n_slots = self.stats.enrolled_per_eva.size, scenario.time.n_slots
         if degradation_price is None:
             calibration = dataclasses.replace(scenario, fleet=_calibration_fleet(fleet_config, scenario))
             degradation_price = degradation_cost_per_discharged_kwh(calibration, battery_params)
         self.degradation_price = degradation_price
-        real_rho = sop_headroom_fractions(scenario, battery_params)
-        block_rho = sop_headroom_fractions(_representative_scenario(scenario, self.stats, 1), battery_params)
-        rho = tuple(np.concatenate([real, np.repeat(block, n_eva * n_slots)]) for real, block in zip(real_rho, block_rho))
-        self.problem = compiled_problem(MPC_SPEC, scenario, rho)
+        # One SOP headroom fraction for every row (the smallest of the day's EVs and the statistics'
+        # EV): a row's plan then does not depend on which EV it holds, and the compiled problems only
+        # on their size. Slot k itself is capped by each EV's exact SOP.
+        real = sop_headroom_fractions(scenario, battery_params)
+        block = sop_headroom_fractions(_representative_scenario(scenario, self.stats, 1), battery_params)
+        self.rho = tuple(float(min(r.min(initial=1.0), b.min())) for r, b in zip(real, block))
         self.arrived = np.zeros(scenario.fleet.n_ev, dtype=bool)
         self.solve_time_s = 0.0
+
+    def problem(self, n_rows: int, k: int):
+        """The compiled problem for at least n_rows rows from slot k on (sizes in buckets: few compiles per fleet)."""
+        n_slots = self.scenario.time.n_slots
+        rows = _bucket(n_rows, ROW_BUCKET)
+        horizon = _bucket(n_slots - k, HORIZON_BUCKET_SLOTS, n_slots)
+        rho = tuple(np.full(rows, value) for value in self.rho)
+        return compiled_problem(MPC_SPEC, self.scenario, rho, n_fixed_slots=n_slots - horizon), rows, n_slots - horizon
 
     def propose_kw(self, k: int, plugged: np.ndarray, energy_kwh: np.ndarray, realised_fleet_kw: np.ndarray) -> np.ndarray:
         """(G,) EVA powers for slot k: plugged (N,) and energy_kwh (N,) now, realised_fleet_kw (k,) so far."""
@@ -245,34 +266,46 @@ class MpcPlanner:
             limits = energy_limits(known, reachable_departure_energy_kwh(known, self.battery_params), "target", "MPC",
                                    charge_cap, discharge_cap)
         arrived_per_eva = np.bincount(fleet.eva_index[self.arrived], minlength=n_eva).astype(float)
-        blocks = block_rows(stats, expected_arrivals(stats, arrived_per_eva, k), scenario.eta_charge,
-                            scenario.time.slot_hours)
+        count = expected_arrivals(stats, arrived_per_eva, k)
+        blocks = block_rows(stats, count, scenario.eta_charge, scenario.time.slot_hours)
+        # Rows: the plugged EVs, the expected blocks, empty rows up to the problem's size; slots from
+        # `first` on (those before k and after `first` are realised: zero caps, their load fixed).
+        real, expected = np.flatnonzero(plugged), np.flatnonzero(count.reshape(-1) > 0)
+        problem, n_rows, first = self.problem(real.size + expected.size, k)
+
+        def rows(real_values, block_values):
+            stacked = np.concatenate([real_values[real], block_values[expected]])
+            padded = np.zeros((n_rows,) + stacked.shape[1:])
+            padded[:stacked.shape[0]] = stacked
+            return padded[:, first:] if padded.ndim == 2 else padded
+
         realised = np.zeros(scenario.time.n_slots)
         realised[:k] = realised_fleet_kw
         net_load = scenario.profiles.net_exogenous_kw() + realised
         # Realised slots are constants: their eq. (6) bounds are widened to what happened.
         past = np.arange(scenario.time.n_slots) < k
         plan = PlanData(
-            start_energy_kwh=np.concatenate([limits.arrival_energy_kwh, blocks.start_energy_kwh]),
-            min_energy_kwh=np.concatenate([known.fleet.soc_min * fleet.capacity_kwh, blocks.min_energy_kwh]),
-            max_energy_kwh=np.concatenate([known.fleet.soc_max * fleet.capacity_kwh, blocks.max_energy_kwh]),
-            charge_cap_kw=np.vstack([charge_cap, blocks.charge_cap_kw]),
-            discharge_cap_kw=np.vstack([discharge_cap, blocks.discharge_cap_kw]),
-            delta_low_kwh=np.vstack([limits.delta_low_kwh, blocks.delta_low_kwh]),
-            delta_high_kwh=np.vstack([limits.delta_high_kwh, blocks.delta_high_kwh]),
-            net_exogenous_kw=net_load,
-            grid_min_kw=np.where(past, np.minimum(net_load, scenario.grid.tie_line_min_kw), scenario.grid.tie_line_min_kw),
+            start_energy_kwh=rows(limits.arrival_energy_kwh, blocks.start_energy_kwh),
+            min_energy_kwh=rows(known.fleet.soc_min * fleet.capacity_kwh, blocks.min_energy_kwh),
+            max_energy_kwh=rows(known.fleet.soc_max * fleet.capacity_kwh, blocks.max_energy_kwh),
+            charge_cap_kw=rows(charge_cap, blocks.charge_cap_kw),
+            discharge_cap_kw=rows(discharge_cap, blocks.discharge_cap_kw),
+            delta_low_kwh=rows(limits.delta_low_kwh, blocks.delta_low_kwh),
+            delta_high_kwh=rows(limits.delta_high_kwh, blocks.delta_high_kwh),
+            net_exogenous_kw=net_load[first:],
+            grid_min_kw=np.where(past, np.minimum(net_load, scenario.grid.tie_line_min_kw), scenario.grid.tie_line_min_kw)[first:],
             grid_max_kw=np.where(past, np.maximum(net_load, scenario.grid.transformer_limit_kw),
-                                 scenario.grid.transformer_limit_kw),
-            tariff_per_kwh=scenario.profiles.tariff_per_kwh,
+                                 scenario.grid.transformer_limit_kw)[first:],
+            tariff_per_kwh=scenario.profiles.tariff_per_kwh[first:],
             psi_per_kw=scenario.costs.psi_per_kw,
             alpha_per_kw2=scenario.costs.alpha_per_kw2,
             degradation_price=self.degradation_price,
+            fixed_load_kw=net_load[:first],
         )
-        power, _, _, elapsed, _ = self.problem.solve_plan(plan, scenario.seed)
+        power, _, _, elapsed, _ = problem.solve_plan(plan, scenario.seed)
         self.solve_time_s += elapsed
-        self.last_plan_kw = power
-        return np.bincount(fleet.eva_index, weights=power[:fleet.n_ev, k], minlength=n_eva)
+        self.last_plan_kw, self.last_block_rows = power, expected.size  # rows: plugged EVs, blocks, padding
+        return np.bincount(fleet.eva_index[real], weights=power[:real.size, k - first], minlength=n_eva)
 
 
 def _calibration_fleet(fleet_config, scenario: Scenario) -> Fleet:

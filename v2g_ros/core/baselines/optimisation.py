@@ -121,6 +121,7 @@ class PlanData:
     psi_per_kw: float
     alpha_per_kw2: float
     degradation_price: float = 0.0
+    fixed_load_kw: np.ndarray = field(default_factory=lambda: np.zeros(0))  # grid load of the day's slots before the plan's
 
     @classmethod
     def of_day(cls, scenario: Scenario, charge_cap_kw: np.ndarray, discharge_cap_kw: np.ndarray,
@@ -143,11 +144,15 @@ class PlanData:
 
 
 class FleetProblem:
-    """A compiled cvxpy problem of one strategy for R rows (EVs) and K slots; `solve` sets a day's parameters."""
+    """A compiled cvxpy problem of one strategy for R rows (EVs) and K slots; `solve` sets a day's parameters.
+
+    n_fixed_slots > 0 (the MPC, late in the day): the day has n_fixed_slots more slots before the
+    plan's K, whose grid load (PlanData.fixed_load_kw) enters sigma^2 and f1's mean as constants.
+    """
 
     def __init__(self, spec: StrategySpec, n_ev: int, n_slots: int, eta_charge: float, eta_discharge: float,
                  dt_h: float, load_scale_kw: float, alpha_per_kw2: float,
-                 headroom_fraction: tuple[np.ndarray, np.ndarray]):
+                 headroom_fraction: tuple[np.ndarray, np.ndarray], n_fixed_slots: int = 0):
         self.spec = spec
         self.shape = (n_ev, n_slots)
         self.eta_charge, self.eta_discharge, self.dt_h = eta_charge, eta_discharge, dt_h
@@ -210,9 +215,15 @@ class FleetProblem:
         ]
         # Variance in (kW / load_scale)^2 keeps the QP well scaled; objective_value undoes it. The
         # centred load is a variable of its own so the quadratic term holds no Parameter.
-        centred = cp.Variable(n_slots, name="centred_grid_load")
-        constraints.append(centred == (grid - cp.sum(grid) / n_slots) / load_scale_kw)
-        variance_scaled = cp.sum_squares(centred) / n_slots
+        day_slots = n_fixed_slots + n_slots
+        if n_fixed_slots:
+            self.fixed_load = cp.Parameter(n_fixed_slots, name="fixed_load_kw")
+            day_grid = cp.hstack([self.fixed_load, grid])
+        else:
+            self.fixed_load, day_grid = None, grid
+        centred = cp.Variable(day_slots, name="centred_grid_load")
+        constraints.append(centred == (day_grid - cp.sum(day_grid) / day_slots) / load_scale_kw)
+        variance_scaled = cp.sum_squares(centred) / day_slots
         self.variance_unit = load_scale_kw ** 2
         self.tie_break_price = cp.Parameter(nonneg=True, name="tie_break_per_kwh")
         tie_break = self.tie_break_price * dt_h * cp.sum(fleet_throughput)
@@ -233,7 +244,7 @@ class FleetProblem:
             # it is part of the cache key. alpha * sigma^2 in dollars = alpha * unit * scaled variance.
             quadratic = alpha_per_kw2 * self.variance_unit * variance_scaled
             priced = (
-                self.psi * cp.sum(self.fleet_power) / n_slots
+                self.psi * cp.sum(self.fleet_power) / day_slots
                 + dt_h * (self.tariff @ self.fleet_power)
                 + self.degradation_price * dt_h * cp.sum(fleet_discharge)
             )
@@ -271,6 +282,8 @@ class FleetProblem:
         self.net_exogenous.value = plan.net_exogenous_kw
         self.grid_min.value = plan.grid_min_kw
         self.grid_max.value = plan.grid_max_kw
+        if self.fixed_load is not None:
+            self.fixed_load.value = plan.fixed_load_kw
         if self.spec.kind in ("cost", "optimum"):
             self.tariff.value = plan.tariff_per_kwh
         if self.spec.kind == "optimum":
@@ -345,16 +358,18 @@ def fleet_problem(spec: StrategySpec, scenario: Scenario, battery_params: batter
     return compiled_problem(spec, scenario, sop_headroom_fractions(scenario, battery_params))
 
 
-def compiled_problem(spec: StrategySpec, scenario: Scenario, rho: tuple[np.ndarray, np.ndarray]) -> FleetProblem:
-    """The compiled problem for one row per entry of rho (the rows' SOP headroom fractions) on the
-    scenario's time axis, efficiencies and alpha (cached: DPP re-solves)."""
+def compiled_problem(spec: StrategySpec, scenario: Scenario, rho: tuple[np.ndarray, np.ndarray],
+                     n_fixed_slots: int = 0) -> FleetProblem:
+    """The compiled problem for one row per entry of rho (the rows' SOP headroom fractions) over the
+    scenario's last K - n_fixed_slots slots, with its efficiencies and alpha (cached: DPP re-solves)."""
     n_rows = rho[0].shape[0]
-    key = (spec.name, n_rows, scenario.time.n_slots, scenario.eta_charge, scenario.eta_discharge,
+    n_slots = scenario.time.n_slots - n_fixed_slots
+    key = (spec.name, n_rows, n_slots, n_fixed_slots, scenario.eta_charge, scenario.eta_discharge,
            scenario.time.slot_hours, scenario.costs.alpha_per_kw2, rho[0].tobytes(), rho[1].tobytes())
     if key not in _PROBLEM_CACHE:
         _PROBLEM_CACHE[key] = FleetProblem(
-            spec, n_rows, scenario.time.n_slots, scenario.eta_charge, scenario.eta_discharge,
-            scenario.time.slot_hours, VARIANCE_SCALE_KW, scenario.costs.alpha_per_kw2, rho,
+            spec, n_rows, n_slots, scenario.eta_charge, scenario.eta_discharge, scenario.time.slot_hours,
+            VARIANCE_SCALE_KW, scenario.costs.alpha_per_kw2, rho, n_fixed_slots,
         )
     return _PROBLEM_CACHE[key]
 
