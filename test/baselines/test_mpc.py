@@ -42,6 +42,17 @@ def test_statistics_of_the_default_fleet_on_the_paper_day():
     assert stats.soc_target_mean == pytest.approx(0.8)
 
 
+def test_statistics_without_spread_are_point_masses():
+    from v2g_ros.core.config import ClippedNormal
+
+    fleet = load_config().fleet
+    fleet = dataclasses.replace(fleet, arrival_hour=ClippedNormal(18.0, 0.0, 15.0, 21.0),
+                                departure_hour=ClippedNormal(8.0, 0.0, 6.0, 10.0))
+    stats = fleet_statistics(fleet, TimeAxis())
+    assert stats.arrival_slot_pmf[3] == 1.0 and stats.arrival_slot_pmf.sum() == 1.0  # 18:00 is slot 3
+    assert (stats.departure_slot_cdf[16], stats.departure_slot_cdf[17]) == (0.0, 1.0)  # 08:00 is slot 17
+
+
 def test_expected_arrivals_are_the_ones_still_to_come():
     stats = fleet_statistics(load_config().fleet, TimeAxis())
     arrived = np.array([70.0, 127.0, 0.0, 130.0])  # EVA 3 saw more EVs than enrolled: none expected

@@ -29,14 +29,16 @@ allocator (V2GVecEnv.step_power_kw), as an agent in the graph proposes its EVA p
 Each slot's problem holds the plugged EVs and the expected blocks as rows and the slots from k on
 (the slots before, fixed, are constants of sigma^2), its sizes rounded up (ROW_BUCKET rows,
 HORIZON_BUCKET_SLOTS slots) so that a few compiled problems (cvxpy Parameters, DPP) serve every slot
-and day of a fleet; each is solved by Clarabel (OSQP, warm-started slot to slot, stalled on these
+and day of a fleet. So every row takes one SOP headroom fraction (optimisation.sop_headroom_fractions:
+the smallest of the day's EVs and the statistics' EV), conservative for the slots after k. Each is
+solved by Clarabel (OSQP, warm-started slot to slot, stalled on these
 problems: the per-EV split is decided by the tie-break alone).
 Surrogate price of F3: degradation_cost_per_discharged_kwh of a fleet drawn from the same statistics
 (CALIBRATION_SEED), once per day: no knowledge of the day's EVs.
 
-Time at 509 EVs (`.venv/bin/python bench/bench_mpc.py`, BENCHMARKS.md): 19.7 s for the default day
-including the compiles, 14.7 s for the next day, nearly all of it in the 20 solves, measured on the
-2-core machine while shared (load average ~14).
+Time at 509 EVs (`.venv/bin/python bench/bench_mpc.py`, BENCHMARKS.md): 15.3 s for the default day
+including the compiles, 13.5 s for the next day, nearly all of it in the 20 solves, measured on the
+2-core machine while shared (load average ~8).
 """
 
 from __future__ import annotations
@@ -90,7 +92,10 @@ class FleetStatistics:
 def _clipped_normal_cdf(dist, x: np.ndarray, strict: bool = False) -> np.ndarray:
     """P(X <= x) (P(X < x) when strict) for X = N(mean, std^2) clipped to [low, high] (atoms at the ends)."""
     x = np.asarray(x, dtype=float)
-    inner = ndtr((x - dist.mean) / dist.std) if dist.std > 0 else (x >= dist.mean).astype(float)
+    if dist.std > 0:
+        inner = ndtr((x - dist.mean) / dist.std)
+    else:  # a point mass at the mean
+        inner = ((x > dist.mean) if strict else (x >= dist.mean)).astype(float)
     below_low = x <= dist.low if strict else x < dist.low
     above_high = x > dist.high if strict else x >= dist.high
     return np.where(below_low, 0.0, np.where(above_high, 1.0, inner))
