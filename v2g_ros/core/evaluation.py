@@ -11,9 +11,10 @@ eq. 4 from the SOH the battery model gives for the day) and reports:
   - the DSO cost decomposition of Table II: charging F2, degradation F3 (the day's SOH loss priced),
     load fluctuation alpha sigma^2, DSO = their sum; EV cost (Table I) = charging + degradation;
   - every EV's departure SOC (min, mean), constraint violations per kind, tracking error (online);
-  - J = F1 + F2 + F3 (objective_total; F1 = alpha sigma^2 + psi f1) and the energy delivered to the
-    EVs (battery side, departure minus arrival energy).
-The share of the gap closed, gap_closed: G = (J_zero - J_X) / (J_zero - J_OPT) on the DSO cost J.
+  - the objective of eqs. (1)-(4), objective_total = the DSO cost + psi f1, and the energy delivered
+    to the EVs (battery side, departure minus arrival energy).
+The share of the gap closed, gap_closed: G = (J_zero - J_X) / (J_zero - J_OPT) on J = the DSO cost
+(Table II's F1 + F2 + F3, F1 without the psi f1 term, as the issue's and Table II's figures read).
 
 Strategies by name (STRATEGY_NAMES, one registry for `v2g simulate` and `v2g evaluate`):
   zero     every EVA asks 0 kW through the environment (the safety layer still charges what the EVs
