@@ -14,7 +14,7 @@ eq. 4 from the SOH the battery model gives for the day) and reports:
   - the objective of eqs. (1)-(4), objective_total = the DSO cost + psi f1, and the energy delivered
     to the EVs (battery side, departure minus arrival energy).
 The share of the gap closed, gap_closed: G = (J_zero - J_X) / (J_zero - J_OPT) on J = the DSO cost
-(Table II's F1 + F2 + F3, F1 without the psi f1 term, as the issue's and Table II's figures read).
+(Table II's F1 + F2 + F3: F1 without the psi f1 term).
 
 Strategies by name (STRATEGY_NAMES, one registry for `v2g simulate` and `v2g evaluate`):
   zero     every EVA asks 0 kW through the environment (the safety layer still charges what the EVs
