@@ -36,9 +36,10 @@ problems: the per-EV split is decided by the tie-break alone).
 Surrogate price of F3: degradation_cost_per_discharged_kwh of a fleet drawn from the same statistics
 (CALIBRATION_SEED), once per day: no knowledge of the day's EVs.
 
-Time at 509 EVs (`.venv/bin/python bench/bench_mpc.py`, BENCHMARKS.md): 15.3 s for the default day
-including the compiles, 13.5 s for the next day, nearly all of it in the 20 solves, measured on the
-2-core machine while shared (load average ~8).
+Time at 509 EVs (`.venv/bin/python bench/bench_mpc.py`, BENCHMARKS.md): 11.4 s for the default day
+including the compiles, 10.0 s for the next day, nearly all of it in the 20 solves, on the 2-core
+machine while shared (load average ~9; 6-15 s a day between its quieter and busier moments). The
+compiled problems of a 509-EV fleet (about a dozen) hold ~0.35 GB.
 """
 
 from __future__ import annotations
