@@ -42,6 +42,17 @@ def test_statistics_of_the_default_fleet_on_the_paper_day():
     assert stats.soc_target_mean == pytest.approx(0.8)
 
 
+def test_statistics_without_spread_are_point_masses():
+    from v2g_ros.core.config import ClippedNormal
+
+    fleet = load_config().fleet
+    fleet = dataclasses.replace(fleet, arrival_hour=ClippedNormal(18.0, 0.0, 15.0, 21.0),
+                                departure_hour=ClippedNormal(8.0, 0.0, 6.0, 10.0))
+    stats = fleet_statistics(fleet, TimeAxis())
+    assert stats.arrival_slot_pmf[3] == 1.0 and stats.arrival_slot_pmf.sum() == 1.0  # 18:00 is slot 3
+    assert (stats.departure_slot_cdf[16], stats.departure_slot_cdf[17]) == (0.0, 1.0)  # 08:00 is slot 17
+
+
 def test_expected_arrivals_are_the_ones_still_to_come():
     stats = fleet_statistics(load_config().fleet, TimeAxis())
     arrived = np.array([70.0, 127.0, 0.0, 130.0])  # EVA 3 saw more EVs than enrolled: none expected
@@ -99,8 +110,8 @@ def test_with_every_ev_plugged_from_the_start_the_first_slot_plan_is_the_optimum
     planner = MpcPlanner(scenario, config.fleet, config.battery_params, optimum.degradation_price_per_kwh)
     energy = scenario.fleet.soc_arrival * scenario.fleet.capacity_kwh
     proposal = planner.propose_kw(0, np.ones(n_ev, dtype=bool), energy, np.zeros(0))
-    planned_fleet_kw = planner.last_plan_kw.sum(axis=0)
-    assert abs(planner.last_plan_kw[n_ev:]).max() == 0.0  # no arrival blocks: nobody is left to come
+    planned_fleet_kw = planner.last_plan_kw.sum(axis=0)  # the plugged EVs' rows (and empty padding rows)
+    assert planner.last_block_rows == 0  # no arrival blocks: nobody is left to come
     np.testing.assert_allclose(planned_fleet_kw, optimum.power_kw.sum(axis=0), atol=1e-3)
     assert proposal.sum() == pytest.approx(optimum.power_kw[:, 0].sum(), abs=1e-3)
     assert optimum.power_kw[:, 0].sum() > 10.0  # the first slot charges into the valley
