@@ -19,8 +19,8 @@ def test_seeds_refuse_training_seeds():
         heldout_seeds(0)
 
 
-def row(objective, violations=0):
-    return DayRow(objective, objective, 0.0, 0.0, 0.0, 0.0, violations, 0, 100.0)
+def row(dso_cost, violations=0):
+    return DayRow(dso_cost + 1.0, dso_cost, 0.0, 0.0, 0.0, 0.0, violations, 0, 100.0)  # psi f1 = 1 apart
 
 
 def test_gap_closed_and_ratio_per_day():

@@ -10,10 +10,11 @@ Every day starts from the paper's initial aging state (w = 50) and every schedul
 core.evaluation.evaluate_day (the physics, constraint checks and prices of `v2g evaluate`); learned
 policies and MPC run online through the env's safety layer and allocator.
 
-Per day and strategy: J = F1 + F2 + F3 (eqs. 1-4; DayIndices.objective_total), the DSO cost of
-Table II, violations after the safety layer and EVs leaving short of their target; with `zero` and
-`OPT` among the strategies also G = (J_zero - J_X) / (J_zero - J_OPT) (core.evaluation.gap_closed:
-1 = optimal, 0 = no better than doing nothing, < 0 = worse) and J_X / J_OPT.
+Per day and strategy: the DSO cost J of Table II (charging F2 + degradation F3 + load fluctuation
+alpha sigma^2, the J of `v2g evaluate`'s gap table), F1 + F2 + F3 with psi f1 included
+(DayIndices.objective_total), violations after the safety layer and EVs leaving short of their
+target; with `zero` and `OPT` among the strategies also G = (J_zero - J_X) / (J_zero - J_OPT)
+(core.evaluation.gap_closed: 1 = optimal, 0 = no better than doing nothing, < 0 = worse) and J_X / J_OPT.
 
 Run: python -m v2g_ros.rl.heldout --policy MHVCS=checkpoints/macpo_default.pt
          --policy BL5=checkpoints/ppo_bl5_default.pt --strategies zero,OPT,MPC --days 100
@@ -44,8 +45,8 @@ ROW_KEYS = ("objective", "dso_cost", "charging_cost", "degradation_cost", "load_
 class DayRow:
     """One strategy's indices on one day."""
 
-    objective: float  # J = F1 + F2 + F3
-    dso_cost: float  # charging + degradation + load fluctuation (Table II)
+    objective: float  # F1 + F2 + F3 (F1 with psi f1)
+    dso_cost: float  # J: charging + degradation + load fluctuation (Table II)
     charging_cost: float
     degradation_cost: float
     load_fluctuation_cost: float
@@ -135,8 +136,8 @@ def per_day_table(results: dict[str, dict[str, DayRow]]) -> dict[str, dict[str, 
         for name, row in by_strategy.items():
             values = asdict(row)
             if zero is not None and optimum is not None:
-                values["gap_closed"] = gap_closed(zero.objective, row.objective, optimum.objective)
-                values["ratio_to_opt"] = row.objective / optimum.objective if optimum.objective != 0 else float("nan")
+                values["gap_closed"] = gap_closed(zero.dso_cost, row.dso_cost, optimum.dso_cost)
+                values["ratio_to_opt"] = row.dso_cost / optimum.dso_cost if optimum.dso_cost != 0 else float("nan")
             table.setdefault(name, {})[label] = values
     return table
 
@@ -158,7 +159,7 @@ def summarize(per_day: dict[str, dict[str, float]], exclude: tuple[str, ...] = (
             if finite.size:
                 out.update(gap_median=float(np.median(finite)), gap_p5=float(np.percentile(finite, 5)),
                            gap_min=float(finite.min()), gap_mean=float(finite.mean()),
-                           days_worse_than_zero=int((finite <= 0).sum()),
+                           days_worse_than_zero=int((finite < 0).sum()),
                            ratio_to_opt_median=float(np.nanmedian(column["ratio_to_opt"])))
     if PAPER_DAY_LABEL in per_day:
         paper = per_day[PAPER_DAY_LABEL]
