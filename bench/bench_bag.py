@@ -156,7 +156,7 @@ def topic_round_trips(transitions_by_episode: list[list], n_days: int, n_agents:
     import v2g_interfaces.msg as msgs
 
     trainer = subprocess.Popen(
-        [sys.executable, "-m", "v2g_ros.bag.trainer_node", "--graph-ids", *[f"graph_{d}" for d in range(n_days)],
+        [sys.executable, "-m", "v2g_ros.training.trainer_node", "--graph-ids", *[f"graph_{d}" for d in range(n_days)],
          "--state-dim", str(state_dim), "--n-agents", str(n_agents), "--episodes", str(len(transitions_by_episode))],
         env=_env(), cwd=REPO, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     os.environ.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
@@ -191,7 +191,7 @@ def topic_round_trips(transitions_by_episode: list[list], n_days: int, n_agents:
 def trainer_figures(episodes: int = 5) -> list[dict]:
     import torch
 
-    from v2g_ros.bag.trainer import TopicTrainer, Transition
+    from v2g_ros.training.trainer import TopicTrainer, Transition
     from v2g_ros.rl.buffer import EpisodeBatch
     from v2g_ros.rl.config import load_train_config
     from v2g_ros.rl.macpo import MACPO
@@ -252,7 +252,7 @@ def graph_training_figures(days: int = 2) -> list[dict]:
     """`v2g bringup --train --days N` on an 8-EV scenario (one graph) against the same episodes in process."""
     import yaml
 
-    from v2g_ros.bag.training_check import compare, in_process_run, read_trainer_bag
+    from v2g_ros.training.training_check import compare, in_process_run, read_trainer_bag
     from v2g_ros.rl.config import load_train_config
 
     with tempfile.TemporaryDirectory(prefix="bench_bag_graph_") as tmp:

@@ -75,7 +75,7 @@ def random_days(seed: int, n_agents=2, obs_dim=28, state_dim=6, n_slots=4):
 
 def rollout_transitions(days, day=0, version=0):
     """Transitions of every graph's day, the day-end record (timeslot K) included."""
-    from v2g_ros.bag.trainer import Transition
+    from v2g_ros.training.trainer import Transition
 
     out = []
     for graph, d in days.items():

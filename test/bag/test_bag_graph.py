@@ -96,7 +96,7 @@ def test_bag_bringup_record_info_export_and_lockstep_replay_into_eva_agent(procs
 
 
 def test_bag_bringup_train_over_topics_equals_in_process_training(procs, tmp_path):
-    from v2g_ros.bag.training_check import compare, in_process_run, read_trainer_bag
+    from v2g_ros.training.training_check import compare, in_process_run, read_trainer_bag
     from v2g_ros.rl.config import load_train_config
 
     scenario = small_scenario(tmp_path)

@@ -10,7 +10,7 @@ import torch
 
 from bag_test_support import GRAPHS, random_days, rollout_transitions, small_train_config
 
-from v2g_ros.bag.trainer import Transition, TopicTrainer, load_release
+from v2g_ros.training.trainer import Transition, TopicTrainer, load_release
 from v2g_ros.rl.buffer import EpisodeBatch
 from v2g_ros.rl.checkpoint import load_policy
 from v2g_ros.rl.macpo import MACPO

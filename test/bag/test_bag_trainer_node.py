@@ -18,7 +18,7 @@ from bag_test_support import (GRAPHS, TRAINER_DIMS, Processes, fresh_domain_id, 
                               rollout_transitions, small_train_config)
 
 from v2g_ros.bag.reader import decode_cdr, open_bag  # noqa: E402
-from v2g_ros.bag.trainer import TopicTrainer, load_release  # noqa: E402
+from v2g_ros.training.trainer import TopicTrainer, load_release  # noqa: E402
 
 
 @pytest.fixture
@@ -34,7 +34,7 @@ def test_bag_trainer_node_learns_from_topics_like_in_process(procs, tmp_path):
     config_path.write_text(yaml.safe_dump({k: list(v) if isinstance(v, tuple) else v
                                            for k, v in cfg.to_dict().items()}))
     bag_dir = tmp_path / "training"
-    trainer = procs.start("-m", "v2g_ros.bag.trainer_node", "--graph-ids", *GRAPHS,
+    trainer = procs.start("-m", "v2g_ros.training.trainer_node", "--graph-ids", *GRAPHS,
                           "--state-dim", str(TRAINER_DIMS["state_dim"]), "--n-agents", str(TRAINER_DIMS["n_agents"]),
                           "--n-slots", str(TRAINER_DIMS["n_slots"]), "--episodes", "1",
                           "--train-config", str(config_path), "--bag", str(bag_dir))

@@ -189,7 +189,7 @@ def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path)
     from v2g_ros.commands import bringup
     from v2g_ros.graph.ev_logic import EvBatteries
     from v2g_ros.graph.messages import ev_state_messages
-    from v2g_ros.graph.physics import build_day
+    from v2g_ros.graph.slot_steps import build_day
 
     config_path = small_config(tmp_path)
     log_dir = tmp_path / "logs"

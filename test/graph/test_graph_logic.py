@@ -11,7 +11,7 @@ from v2g_ros.core import battery
 from v2g_ros.core.config import load_config
 from v2g_ros.core.env import V2GVecEnv
 from v2g_ros.core.pos import consensus
-from v2g_ros.graph import physics
+from v2g_ros.graph import slot_steps
 from v2g_ros.graph.agent_node import GraphPolicy
 from v2g_ros.graph.ev_logic import EvBatteries
 from v2g_ros.graph.pos_participant import Call, PosParticipant, SlotContextCache, VoteOut, slot_context
@@ -26,17 +26,17 @@ def config_path(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def day(config_path):
-    return physics.build_day(config_path, SEED)
+    return slot_steps.build_day(config_path, SEED)
 
 
 def test_day_file_round_trips_the_day(day, tmp_path):
-    physics.save_day(day, tmp_path / "day.npz")
-    loaded = physics.load_day(tmp_path / "day.npz")
-    for name in physics.FLEET_ARRAYS:
+    slot_steps.save_day(day, tmp_path / "day.npz")
+    loaded = slot_steps.load_day(tmp_path / "day.npz")
+    for name in slot_steps.FLEET_ARRAYS:
         np.testing.assert_array_equal(getattr(loaded.scenario.fleet, name), getattr(day.scenario.fleet, name))
-    for name in physics.PROFILE_ARRAYS:
+    for name in slot_steps.PROFILE_ARRAYS:
         np.testing.assert_array_equal(getattr(loaded.scenario.profiles, name), getattr(day.scenario.profiles, name))
-    for name in physics.DAY_ARRAYS:
+    for name in slot_steps.DAY_ARRAYS:
         np.testing.assert_array_equal(getattr(loaded, name), getattr(day, name))
     assert (loaded.battery_params, loaded.pos_params) == (day.battery_params, day.pos_params)
     assert (loaded.scenario.time, loaded.scenario.grid, loaded.scenario.costs) == (
@@ -103,7 +103,7 @@ def test_agent_observation_equals_the_environment_observation(day, config_path):
         moved = env.eva_energy_moved_kwh[0]
         energy = env._eva_energy_kwh()[0]
         for g in range(env.n_agents):
-            row = physics.agent_observation(window, float(env.tariff[0, k]), float(energy[g]), float(moved[g]))
+            row = slot_steps.agent_observation(window, float(env.tariff[0, k]), float(energy[g]), float(moved[g]))
             np.testing.assert_array_equal(row, obs[0, g])
         obs, *_ = env.step(np.full((1, env.n_agents), 0.3))
 

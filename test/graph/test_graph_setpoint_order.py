@@ -188,9 +188,9 @@ class Captured:
 def day(tmp_path_factory):
     from graph_harness import small_config
 
-    from v2g_ros.graph import physics
+    from v2g_ros.graph import slot_steps
 
-    return physics.build_day(small_config(tmp_path_factory.mktemp("cfg")), 3)
+    return slot_steps.build_day(small_config(tmp_path_factory.mktemp("cfg")), 3)
 
 
 @pytest.fixture
@@ -199,7 +199,7 @@ def allocator(day):
     import rclpy
 
     from v2g_ros.graph.allocator_node import PosAllocatorNode
-    from v2g_ros.nodes._common import lean_node_options
+    from v2g_ros.graph.entry import lean_node_options
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -388,7 +388,7 @@ def test_a_repeated_ev_id_in_a_setpoint_array_counts_its_first_entry_in_both_pat
 
     from v2g_ros.graph.ev_nodes import EvFleetNode, SharedSlotData
     from v2g_ros.graph.lockstep import Diagnostics
-    from v2g_ros.nodes._common import lean_node_options
+    from v2g_ros.graph.entry import lean_node_options
 
     context = rclpy.Context()
     rclpy.init(context=context)

@@ -56,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shutdown-timeout-s", type=float, default=10.0,
                         help="wait this long after SIGINT (then SIGTERM, then SIGKILL)")
     parser.add_argument("--json", action="store_true", help="print the indices as JSON")
-    # Several days, recording and training over topics (v2g_ros.bag.session, docs/bags.md; engineer BAGS).
+    # Several days, recording and training over topics (v2g_ros.commands.session, docs/bags.md; engineer BAGS).
     parser.add_argument("--days", type=int, default=1, help="run this many days in sequence (day d: seed + d)")
     parser.add_argument("--record", default="", metavar="BAG_DIR",
                         help="record every v2g_interfaces topic into this new bag (recorder started first)")
@@ -185,7 +185,7 @@ def format_indices(indices: dict) -> str:
 def prepare(args: argparse.Namespace, log_dir: Path) -> int:
     """Build the day once and write it for the nodes into log_dir; the number of EVAs."""
     from v2g_ros.core.config import load_config
-    from v2g_ros.graph.physics import build_day, save_day
+    from v2g_ros.graph.slot_steps import build_day, save_day
 
     config = load_config(args.config or None)
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -196,7 +196,7 @@ def prepare(args: argparse.Namespace, log_dir: Path) -> int:
 
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "days", 1) != 1 or getattr(args, "record", "") or getattr(args, "train", False):
-        from v2g_ros.bag.session import run_session
+        from v2g_ros.commands.session import run_session
 
         return run_session(args)
     log_dir = Path(args.log_dir) if args.log_dir else Path(tempfile.mkdtemp(prefix="v2g_bringup_"))

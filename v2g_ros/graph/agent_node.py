@@ -8,12 +8,12 @@ projection keeps every EV in its envelope) need no checkpoint. The choice is log
 policy_version (0 for the fallbacks), never taken silently.
 
 Training over topics (parameter `trainer` true; docs/bags.md "Training over topics"): the agent
-acts with the trainer's current PolicyUpdate instead, stochastically (v2g_ros.bag.rollout.
+acts with the trainer's current PolicyUpdate instead, stochastically (v2g_ros.training.rollout.
 ExplorationPolicy: the in-process run's normalisation and its seeded noise stream), waits before
 slot 0 until it holds a version >= `min_policy_version`, keeps a version that arrives during the
 day pending until the day boundary, reports the version it acts with in EvaSetpoint.policy_version,
 and publishes one RolloutTransition per slot (reward, cost and global state derived from the
-graph's own messages by v2g_ros.bag.rollout.GraphRollout) plus the day-end record.
+graph's own messages by v2g_ros.training.rollout.GraphRollout) plus the day-end record.
 """
 
 from __future__ import annotations
@@ -28,14 +28,14 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from v2g_interfaces.msg import DsoIndices, EvaSetpoint, EvStateArray, GridState, PolicyUpdate, RolloutTransition
 
-from v2g_ros.graph import physics, topics
+from v2g_ros.graph import slot_steps, topics
 from v2g_ros.graph.lockstep import Diagnostics
 from v2g_ros.graph.messages import ledger_arrays, now_ns
 from v2g_ros.graph.validation import Rejection, validate_grid_state
-from v2g_ros.nodes._common import NodeParameter
+from v2g_ros.graph.entry import NodeParameter
 
 FALLBACK_ACTIONS = {"zero": 0.0, "uncontrolled": 1.0}
-# Trainer topics and QoS (v2g_ros.bag.trainer_node, docs/bags.md): transitions are a reliable stream
+# Trainer topics and QoS (v2g_ros.training.trainer_node, docs/bags.md): transitions are a reliable stream
 # the trainer must not lose; the policy is latched so an agent that starts late gets the current one.
 TRANSITIONS_TOPIC, POLICY_TOPIC = topics.TRAINER_TRANSITIONS, topics.TRAINER_POLICY
 TRANSITIONS_QOS_DEPTH = 10_000
@@ -97,7 +97,7 @@ def default_checkpoint_path() -> Path:
 class GraphPolicy:
     """Action of one agent from its observation inputs; the MACPO policy or a documented fallback."""
 
-    def __init__(self, day: physics.DayModel, eva_id: int, policy: str, checkpoint: str):
+    def __init__(self, day: slot_steps.DayModel, eva_id: int, policy: str, checkpoint: str):
         self.day, self.eva_id, self.kind = day, eva_id, policy
         self.version = 0
         self._policy: Callable | None = None
@@ -125,7 +125,7 @@ class GraphPolicy:
 
 
 class EvaAgentNode(Node):
-    def __init__(self, day: physics.DayModel, eva_id: int, policy: GraphPolicy, **node_options):
+    def __init__(self, day: slot_steps.DayModel, eva_id: int, policy: GraphPolicy, **node_options):
         super().__init__("eva_agent", namespace=topics.eva_namespace(eva_id), **node_options)
         self.day, self.eva_id, self.policy = day, eva_id, policy
         self.name = self.get_fully_qualified_name()
@@ -187,14 +187,14 @@ class EvaAgentNode(Node):
             return  # no policy version to act with yet: try_act runs again when one arrives
         k = grid.timeslot
         self.acted_for = k
-        aggregate = physics.eva_aggregate(self.day, ledger_arrays(ledger))
+        aggregate = slot_steps.eva_aggregate(self.day, ledger_arrays(ledger))
         # |E^k - E^{k-1}|: battery energy all the EVA's EVs moved in slot k-1 (0 before the first slot,
         # and for the first slot after a restart, when the previous ledger is unknown).
         moved_kwh = (float(np.sum(ledger.energy_kwh)) - self.previous_energy_kwh
                      if k > 0 and self.previous_timeslot == k - 1 else 0.0)
 
         def observation() -> np.ndarray:
-            return physics.agent_observation(grid.grid_load_history_kw, grid.tariff_per_kwh, aggregate.energy_kwh,
+            return slot_steps.agent_observation(grid.grid_load_history_kw, grid.tariff_per_kwh, aggregate.energy_kwh,
                                              moved_kwh)
 
         if self.training is None:
@@ -204,7 +204,7 @@ class EvaAgentNode(Node):
         msg = EvaSetpoint()
         msg.timeslot, msg.stamp_ns, msg.sender, msg.eva_id, msg.day = k, now_ns(), self.name, self.eva_id, grid.day
         msg.action = action
-        msg.power_kw = physics.action_to_power_kw(action, aggregate.power_min_kw, aggregate.power_max_kw)
+        msg.power_kw = slot_steps.action_to_power_kw(action, aggregate.power_min_kw, aggregate.power_max_kw)
         msg.policy_version = version
         self.setpoint_pub.publish(msg)
         self.diagnostics.count("setpoints_sent")
@@ -216,7 +216,7 @@ class TrainingSession:
     """The eva_agent's training side: policy versions in, RolloutTransitions out (docs/bags.md)."""
 
     def __init__(self, agent: EvaAgentNode, settings: TrainingSettings):
-        from v2g_ros.bag.rollout import GraphRollout
+        from v2g_ros.training.rollout import GraphRollout
 
         self.agent, self.settings = agent, settings
         self.rollout = GraphRollout(agent.day, settings.reward_scale)
@@ -248,8 +248,8 @@ class TrainingSession:
 
     # ---- policy versions -----------------------------------------------------------------------
     def on_policy(self, msg: PolicyUpdate) -> None:
-        from v2g_ros.bag.rollout import ExplorationPolicy
-        from v2g_ros.bag.trainer import WEIGHTS_FORMAT, load_release
+        from v2g_ros.training.rollout import ExplorationPolicy
+        from v2g_ros.training.trainer import WEIGHTS_FORMAT, load_release
 
         held = self.pending or self.explorer
         if held is not None and msg.version <= held.version:

@@ -27,7 +27,7 @@ from v2g_interfaces.msg import (EvaSetpoint, EvaState, EvSetpointArray, EvState,
                                 GridState, NodeDiagnostics, PosCommit, PosProposal, PosVote)
 
 from v2g_ros.core.pos.consensus import NO_DIGEST, Commit, SlotConsensus, Vote, VoteReason, make_proposal
-from v2g_ros.graph import physics, topics
+from v2g_ros.graph import slot_steps, topics
 from v2g_ros.graph.pos_participant import slot_context
 from v2g_ros.graph.lockstep import Diagnostics, SetpointGate, SlotBudget, SlotCollector
 from v2g_ros.graph.messages import (LEDGER_FIELDS, diagnostics_message, ev_state_array, find_sorted_ids, ledger_arrays,
@@ -42,7 +42,7 @@ LEDGER_ROW = operator.attrgetter(*LEDGER_FIELDS)  # an EvState's LEDGER_FIELDS v
 
 
 class PosAllocatorNode(Node):
-    def __init__(self, day: physics.DayModel, eva_id: int, batched: bool, ev_timeout_s: float,
+    def __init__(self, day: slot_steps.DayModel, eva_id: int, batched: bool, ev_timeout_s: float,
                  agent_timeout_s: float, result_path: str = "", consensus_mode: str = "topics",
                  pos_round_timeout_s: float = 5.0, startup_timeout_s: float = 120.0, **node_options):
         super().__init__("pos_allocator", namespace=topics.eva_namespace(eva_id), **node_options)
@@ -83,7 +83,7 @@ class PosAllocatorNode(Node):
         # The last accepted state of each EV as a row of LEDGER_FIELDS values.
         self.last_state: dict[int, tuple] = {}
         self.ledger: dict[str, np.ndarray] | None = None
-        self.aggregate: physics.EvaAggregate | None = None
+        self.aggregate: slot_steps.EvaAggregate | None = None
         self.gate = SetpointGate(topics.agent_name(eva_id))  # the slot's opening, setpoint and budget
         self.gate.open(0)
         self.held_setpoint_kw = 0.0
@@ -210,7 +210,7 @@ class PosAllocatorNode(Node):
             rows.append(row)
         self.collector.close()  # collection of slot k done; the next opens with the setpoints
         self.ledger = ledger_of_rows(rows)
-        self.aggregate = physics.eva_aggregate(self.day, self.ledger)
+        self.aggregate = slot_steps.eva_aggregate(self.day, self.ledger)
         row = np.arange(len(self.ev_ids))
         self.energy_log[row, k] = self.ledger["energy_kwh"]
         self.available_log[row, k] = self.ledger["available"].astype(bool)
@@ -326,7 +326,7 @@ class PosAllocatorNode(Node):
         msg = EvaSetpoint()
         msg.timeslot, msg.stamp_ns, msg.sender, msg.eva_id = self.timeslot, now_ns(), self.name, self.eva_id
         msg.power_kw = hold_kw
-        msg.action = physics.power_to_action(hold_kw, agg.power_min_kw, agg.power_max_kw)
+        msg.action = slot_steps.power_to_action(hold_kw, agg.power_min_kw, agg.power_max_kw)
         msg.policy_version = 0
         self.gate.hold()
         self.setpoint_pub.publish(msg)
@@ -439,7 +439,7 @@ class PosAllocatorNode(Node):
 
     def apply_commit(self, commit: Commit) -> None:
         k = self.timeslot
-        active = physics.participating(self.ledger)
+        active = slot_steps.participating(self.ledger)
         power = np.asarray(commit.power_kw, dtype=float)
         if commit.reason == "local":
             self.rounds_log[k] = 0

@@ -27,7 +27,7 @@ from rclpy.node import Node
 from v2g_interfaces.msg import DsoIndices, EvaSetpoint, EvaState, EvStateArray, GridState, NodeDiagnostics
 
 from v2g_ros.core import objective
-from v2g_ros.graph import physics, topics
+from v2g_ros.graph import slot_steps, topics
 from v2g_ros.graph.lockstep import Diagnostics, SlotCollector
 from v2g_ros.graph.messages import diagnostics_message, ledger_arrays, now_ns
 from v2g_ros.graph.validation import Rejection, validate_eva_setpoint, validate_eva_state
@@ -36,7 +36,7 @@ HISTORY_SLOTS = 24
 
 
 class DsoGridNode(Node):
-    def __init__(self, day: physics.DayModel, slot_timeout_s: float, startup_timeout_s: float,
+    def __init__(self, day: slot_steps.DayModel, slot_timeout_s: float, startup_timeout_s: float,
                  result_path: str = "", day_index: int = 0, slot_period_s: float = 0.0, **node_options):
         super().__init__("dso_grid", **node_options)
         self.day, self.day_index = day, day_index
@@ -184,9 +184,9 @@ class DsoGridNode(Node):
         for g in range(n_eva):
             ledger = self.latest_ledger.get(g)
             if ledger is not None and g in self.ledgers.received:
-                aggregate = physics.eva_aggregate(self.day, ledger)
+                aggregate = slot_steps.eva_aggregate(self.day, ledger)
                 low[g], high[g] = aggregate.feasible_low_kw, aggregate.feasible_high_kw
-        projection = physics.project_eva_power(self.day, k, proposed, low, high)
+        projection = slot_steps.project_eva_power(self.day, k, proposed, low, high)
         violation = projection.raw_violation[0]
         self.violations[:, k] = violation
         self.diagnostics.count("violations", int(violation.sum()))

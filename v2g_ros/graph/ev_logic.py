@@ -3,7 +3,7 @@
 An EvBatteries object holds the state of the EVs one process simulates (one per per-EV node, or
 all EVs of an EVA in batched mode) and steps them slot by slot with the core models only:
 - energy by energy counting with efficiency (core battery.apply_power_kwh; DEVELOPERS.md convention),
-- SOP limits for the slot (core physics.slot_power_limits_kw: battery SOP of Appendix B capped by
+- SOP limits for the slot (core slot_steps.slot_power_limits_kw: battery SOP of Appendix B capped by
   the charger), which the EV applies to its setpoint itself (eq. 24's clip, done by the EV),
 - energy envelope e_min/e_max at the next boundary (core envelopes.energy_envelopes_kwh),
 - SOH after the day (core battery.age_over_trajectory on the day's SOC trajectory),
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from v2g_ros.graph import physics
+from v2g_ros.graph import slot_steps
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ class EvReport:
 class EvBatteries:
     """State of the EVs at `ev_index` (positions in the scenario's fleet) through one day."""
 
-    def __init__(self, day: physics.DayModel, ev_index: np.ndarray):
+    def __init__(self, day: slot_steps.DayModel, ev_index: np.ndarray):
         self.day = day
         self.index = np.asarray(ev_index, dtype=np.int64)
         fleet = day.scenario.fleet
@@ -74,7 +74,7 @@ class EvBatteries:
         self.soh_before_pct = day.initial_soh_pct[self.index]
         self.soh_pct = self.soh_before_pct.copy()
         self.equivalent_full_cycles = day.initial_equivalent_full_cycles[self.index]
-        self.stake_kwh = physics.stake_kwh(day, self.index)  # locked at arrival: fixed for the day
+        self.stake_kwh = slot_steps.stake_kwh(day, self.index)  # locked at arrival: fixed for the day
 
     @property
     def n_ev(self) -> int:
@@ -99,7 +99,7 @@ class EvBatteries:
         if self._limits_slot != self.timeslot:
             plugged = self.plugged()
             if plugged.any():
-                charge, discharge = physics.slot_power_limits_kw(self.day, self.index, self.energy_kwh)
+                charge, discharge = slot_steps.slot_power_limits_kw(self.day, self.index, self.energy_kwh)
                 self._limits = np.where(plugged, charge, 0.0), np.where(plugged, discharge, 0.0)
             else:  # nobody plugged in (most single-EV nodes most of the day): no SOP to evaluate
                 self._limits = np.zeros(self.n_ev), np.zeros(self.n_ev)
@@ -135,12 +135,12 @@ class EvBatteries:
         charge, discharge = self.power_limits_kw()
         applied = np.clip(np.asarray(power_kw, dtype=float), -discharge, charge)
         k = self.timeslot
-        self.energy_kwh = physics.next_energy_kwh(self.day, self.energy_kwh, applied)
+        self.energy_kwh = slot_steps.next_energy_kwh(self.day, self.energy_kwh, applied)
         self.applied_power_kw = applied
         self.power_trajectory_kw[:, k] = applied
         self.timeslot = k + 1
         self._record_boundary()
         if self.day_over:
-            self.soh_pct, self.equivalent_full_cycles = physics.soh_after_day(
+            self.soh_pct, self.equivalent_full_cycles = slot_steps.soh_after_day(
                 self.day, self.index, self.energy_trajectory_kwh)
         return applied

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from v2g_ros.core.pos import behaviour, consensus
-from v2g_ros.graph import physics
+from v2g_ros.graph import slot_steps
 
-def slot_context(day: physics.DayModel, eva_id: int, timeslot: int, setpoint_kw: float,
+def slot_context(day: slot_steps.DayModel, eva_id: int, timeslot: int, setpoint_kw: float,
                  ledger: dict[str, np.ndarray]) -> consensus.SlotContext:
     """The SlotContext every participant and the allocator build from the same ledger."""
     return consensus.SlotContext(
@@ -30,7 +30,7 @@ def slot_context(day: physics.DayModel, eva_id: int, timeslot: int, setpoint_kw:
         ev_ids=ledger["ev_id"].astype(np.int64), energy_kwh=ledger["energy_kwh"],
         e_min_next_kwh=ledger["e_min_kwh"], e_max_next_kwh=ledger["e_max_kwh"],
         p_charge_max_kw=ledger["p_charge_max_kw"], p_discharge_max_kw=ledger["p_discharge_max_kw"],
-        plugged=physics.participating(ledger), stake_kwh=ledger["stake_kwh"], soh_pct=ledger["soh_pct"],
+        plugged=slot_steps.participating(ledger), stake_kwh=ledger["stake_kwh"], soh_pct=ledger["soh_pct"],
         eta_charge=day.scenario.eta_charge, eta_discharge=day.scenario.eta_discharge, dt_h=day.dt_h,
         seed=int(day.scenario.seed or 0), params=day.pos_params)
 
@@ -64,7 +64,7 @@ class SlotContextCache:
     verdict), on the block it received. The ledger is compared by identity (the process's EV nodes
     share one decoded ledger per broadcast, ev_nodes.SharedSlotData), a block by its content."""
 
-    def __init__(self, day: physics.DayModel, eva_id: int):
+    def __init__(self, day: slot_steps.DayModel, eva_id: int):
         self.day, self.eva_id = day, eva_id
         self._ledger: dict[str, np.ndarray] | None = None
         self._key: tuple[int, float] | None = None
@@ -99,7 +99,7 @@ class PosParticipant:
     """One EV's round logic; feed it messages, publish what it returns. `shared`: the process's
     SlotContextCache (default: one of its own)."""
 
-    def __init__(self, day: physics.DayModel, eva_id: int, ev_id: int, byzantine: bool = False,
+    def __init__(self, day: slot_steps.DayModel, eva_id: int, ev_id: int, byzantine: bool = False,
                  shared: SlotContextCache | None = None):
         self.day, self.eva_id, self.ev_id = day, eva_id, ev_id
         self.behaviour = (behaviour.ByzantineEv(rng=np.random.default_rng([int(day.scenario.seed or 0), ev_id]))

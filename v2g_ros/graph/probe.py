@@ -148,7 +148,7 @@ def _child() -> int:
     from v2g_interfaces.msg import GridState
 
     from v2g_ros.graph import topics
-    from v2g_ros.nodes._common import lean_node_options
+    from v2g_ros.graph.entry import lean_node_options
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=int(os.environ["ROS_DOMAIN_ID"]))

@@ -17,12 +17,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from v2g_ros.nodes._common import NodeParameter, lean_node_options, parse_node_args
+from v2g_ros.graph.entry import NodeParameter, lean_node_options, parse_node_args
 
 COMMON_PARAMETERS = (
     NodeParameter("config", "", "scenario YAML (empty: the package's config/scenario_default.yaml)"),
     NodeParameter("seed", -1, "day seed for sample_scenario (-1: the config's seed)"),
-    NodeParameter("day_file", "", "the day as .npz (physics.save_day, written by v2g bringup); empty: build it "
+    NodeParameter("day_file", "", "the day as .npz (slot_steps.save_day, written by v2g bringup); empty: build it "
                                   "from config and seed"),
 )
 # The waits that must nest (lockstep.check_timeout_nesting): the DSO and every allocator declare all
@@ -52,7 +52,7 @@ def _read_parameters(node, parameters: Sequence[NodeParameter]) -> dict[str, Any
 
 def _build_day(values: dict[str, Any]):
     from v2g_ros.core.config import load_config
-    from v2g_ros.graph.physics import build_day, load_day
+    from v2g_ros.graph.slot_steps import build_day, load_day
 
     if values["day_file"]:
         return load_day(values["day_file"])

@@ -56,7 +56,7 @@ COLLECT_QOS = QoSProfile(
     depth=COLLECT_DEPTH,
 )
 
-# Training over topics (v2g_ros.bag.trainer_node, the eva_agents with trainer:=true; docs/bags.md).
+# Training over topics (v2g_ros.training.trainer_node, the eva_agents with trainer:=true; docs/bags.md).
 TRAINER_TRANSITIONS = "/trainer/transitions"
 TRAINER_POLICY = "/trainer/policy"
 TRAINER_METRICS = "/trainer/metrics"

@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from v2g_ros.nodes._common import parse_node_args
+from v2g_ros.graph.entry import parse_node_args
 
 NODE_NAME = "player"
 DESCRIPTION = (

@@ -2,7 +2,7 @@
 
 Collects each graph's day (graph_id = one parallel environment), runs the same MACPO update as
 `v2g train`, publishes PolicyUpdate (checkpoint bytes, sha256, version) and metrics, and can bag
-transitions, updates and metrics to MCAP (v2g_ros.bag.trainer, v2g_ros.bag.trainer_node). The
+transitions, updates and metrics to MCAP (v2g_ros.training.trainer, v2g_ros.training.trainer_node). The
 protocol the eva_agent nodes follow is in docs/bags.md.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from v2g_ros.nodes._common import parse_node_args
+from v2g_ros.graph.entry import parse_node_args
 
 NODE_NAME = "trainer"
 DESCRIPTION = (
@@ -23,7 +23,7 @@ EXIT_BAD_INPUT = 2
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from v2g_ros.bag.trainer_node import add_trainer_options, run_from_options
+    from v2g_ros.training.trainer_node import add_trainer_options, run_from_options
     from v2g_ros.rl.config import TrainConfigError
 
     parsed = parse_node_args(argv, DESCRIPTION, prog=NODE_NAME, add_options=add_trainer_options)

@@ -28,7 +28,7 @@ import numpy as np
 
 from v2g_ros.core import objective
 from v2g_ros.core.env import HISTORY_SLOTS  # loads in GridState.grid_load_history_kw
-from v2g_ros.graph import physics
+from v2g_ros.graph import slot_steps
 
 REALISED_PREVIOUS = HISTORY_SLOTS - 2  # index of P^{k-1} in the window of slot k (the last entry is exogenous)
 
@@ -97,7 +97,7 @@ class ExplorationPolicy:
 class EvaSlot:
     """One EVA's numbers of slot k from its ledger."""
 
-    aggregate: physics.EvaAggregate | None  # None in the day report (k = K): no slot left to act in
+    aggregate: slot_steps.EvaAggregate | None  # None in the day report (k = K): no slot left to act in
     total_energy_kwh: float  # every EV of the EVA, plugged or not: differences are the energy moved
     deficit_kwh: float  # battery energy its present EVs still need for their departure targets
 
@@ -105,7 +105,7 @@ class EvaSlot:
 class GraphRollout:
     """Collects one day's published messages and answers global state, reward and cost per slot."""
 
-    def __init__(self, day: physics.DayModel, reward_scale: float):
+    def __init__(self, day: slot_steps.DayModel, reward_scale: float):
         scenario = day.scenario
         fleet, profiles = scenario.fleet, scenario.profiles
         self.day, self.reward_scale = day, float(reward_scale)
@@ -131,8 +131,8 @@ class GraphRollout:
         if (eva_id, k) in self.slots:
             return
         in_day = k < self.n_slots
-        aggregate = physics.eva_aggregate(self.day, ledger) if in_day else None
-        present = physics.participating(ledger) if in_day else np.zeros(ledger["ev_id"].size, dtype=bool)
+        aggregate = slot_steps.eva_aggregate(self.day, ledger) if in_day else None
+        present = slot_steps.participating(ledger) if in_day else np.zeros(ledger["ev_id"].size, dtype=bool)
         target = np.array([self.target_kwh.get(int(e), 0.0) for e in ledger["ev_id"]])
         deficit = float(np.sum(np.where(present, np.maximum(target - ledger["energy_kwh"], 0.0), 0.0)))
         self.slots[(eva_id, k)] = EvaSlot(aggregate, float(np.sum(ledger["energy_kwh"])), deficit)
@@ -177,7 +177,7 @@ class GraphRollout:
             return None
         low = np.array([s.aggregate.feasible_low_kw for s in slots])
         high = np.array([s.aggregate.feasible_high_kw for s in slots])
-        projection = physics.project_eva_power(self.day, k, np.array(proposed), low, high)
+        projection = slot_steps.project_eva_power(self.day, k, np.array(proposed), low, high)
         return float(projection.cost[0, eva_id])
 
     def reward(self, k: int) -> float | None:

@@ -15,7 +15,7 @@ v2g_ros.rl.checkpoint policy file (weights, config, observation normaliser, vers
 metadata) with their SHA-256. Agents verify the hash and swap to the new version at their next day
 boundary; each transition reports the version that acted.
 
-With one graph (B = 1) the agents reproduce the in-process rollout exactly (v2g_ros.bag.rollout:
+With one graph (B = 1) the agents reproduce the in-process rollout exactly (v2g_ros.training.rollout:
 each agent updates its own row of the version's observation normaliser slot by slot, which is what
 the in-process normaliser does to that row, and draws its element of the in-process noise stream),
 so training over topics follows `v2g train` for the same seeds up to float32 rounding of the

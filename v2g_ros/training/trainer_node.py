@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from v2g_ros.bag.trainer import WEIGHTS_FORMAT, TopicTrainer, Transition
+from v2g_ros.training.trainer import WEIGHTS_FORMAT, TopicTrainer, Transition
 from v2g_ros.bag.writer import BagWriter, TopicSpec
 from v2g_ros.graph.topics import TRAINER_METRICS as METRICS_TOPIC
 from v2g_ros.graph.topics import TRAINER_POLICY as POLICY_TOPIC

@@ -1,6 +1,6 @@
 """Training over topics against `v2g train`: read a trainer bag, rerun the same episodes in process.
 
-``read_trainer_bag`` decodes what the trainer node bagged (v2g_ros.bag.trainer_node: the
+``read_trainer_bag`` decodes what the trainer node bagged (v2g_ros.training.trainer_node: the
 transitions as received, every PolicyUpdate, the metrics); ``in_process_run`` runs the loop of
 v2g_ros.rl.train.train (run_episode, then MACPO.update) for the same training config and returns,
 per episode, the rollout batch's raw ingredients and the policy weights after the update;
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from v2g_ros.bag.trainer import Transition, load_release
+from v2g_ros.training.trainer import Transition, load_release
 from v2g_ros.graph import topics
 
 

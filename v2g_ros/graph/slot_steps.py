@@ -80,7 +80,7 @@ def load_day(path: str | Path) -> DayModel:
         expected = [f"fleet_{n}" for n in FLEET_ARRAYS] + [f"profiles_{n}" for n in PROFILE_ARRAYS] + list(DAY_ARRAYS)
         missing = [name for name in expected + ["meta_json"] if name not in data]
         if missing:
-            raise ValueError(f"day file {path}: arrays {missing} missing (not written by physics.save_day?)")
+            raise ValueError(f"day file {path}: arrays {missing} missing (not written by slot_steps.save_day?)")
         meta = json.loads(str(data["meta_json"]))
         fleet = Fleet(**{name: data[f"fleet_{name}"] for name in FLEET_ARRAYS})
         profiles = Profiles(**{name: data[f"profiles_{name}"] for name in PROFILE_ARRAYS},

@@ -6,7 +6,7 @@
 - ``--record BAG``: the recorder node starts before the first day's graph (bringup waits until it
   runs), records every v2g_interfaces topic of every day, the trainer's included, and is stopped
   with SIGINT after the last day, which closes the bag.
-- ``--train``: a trainer node (v2g_ros.bag.trainer_node) starts first; the eva_agent nodes run with
+- ``--train``: a trainer node (v2g_ros.training.trainer_node) starts first; the eva_agent nodes run with
   parameter trainer:=true (v2g_ros.graph.agent_node) and ``min_policy_version`` = d on day d, so
   day d acts with the policy the trainer published after learning from days 0..d-1. The scenario
   of day d is the one V2GVecEnv.reset(cfg.day_seed(d)) samples for this graph's row b of B
