@@ -35,6 +35,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from v2g_ros.commands import bringup  # noqa: E402
+from v2g_ros.core.config import load_config  # noqa: E402
+from v2g_ros.graph import launch  # noqa: E402
 from v2g_ros.graph.run import cpu_seconds  # noqa: E402
 
 CASES = {  # name: (EVs per EVA, batched, extra node parameters)
@@ -99,7 +101,7 @@ def run_case(name: str, phases: bool = False) -> dict:
     from v2g_ros.graph.probe import GraphProbe
 
     eva_sizes, batched, parameters = CASES[name]
-    domain_id = bringup.claim_domain_id()
+    domain_id = launch.claim_domain_id()
     work = Path(tempfile.mkdtemp(prefix=f"bench_graph_{name}_"))
     params_file = work / "nodes.yaml"
     params_file.write_text(yaml.safe_dump({"/**": {"ros__parameters": parameters}}))
@@ -109,8 +111,10 @@ def run_case(name: str, phases: bool = False) -> dict:
     argv = ["--config", str(_config(work, eva_sizes)), "--policy", policy, "--log-dir", str(work / "logs"),
             "--domain-id", str(domain_id), "--day-timeout-s", "1800", "--params-file", str(params_file)]
     args = parser.parse_args(argv + (["--batched"] if batched else []))
-    processes = bringup.graph_processes(args, bringup.prepare(args, Path(args.log_dir)), Path(args.log_dir))
-    env = bringup.graph_environment(domain_id)
+    config = load_config(args.config)
+    n_eva = launch.prepare(config, args.seed if args.seed >= 0 else config.seed, Path(args.log_dir))
+    processes = launch.graph_processes(args, n_eva, Path(args.log_dir))
+    env = launch.graph_environment(domain_id)
     probe = GraphProbe(domain_id, phase_evas=len(eva_sizes) if phases else 0)
     peak_rss_kb, peak_pss_kb, error = 0, 0, None
     cpu_s: dict[str, float] = {}
@@ -119,7 +123,7 @@ def run_case(name: str, phases: bool = False) -> dict:
     started = time.monotonic()
     load_average = os.getloadavg()[0]
     try:
-        bringup.start(processes, env)
+        launch.start(processes, env)
         dso = processes[0].process
         while dso.poll() is None and time.monotonic() - started < args.day_timeout_s:
             probe.spin_once(0.2)
@@ -140,7 +144,7 @@ def run_case(name: str, phases: bool = False) -> dict:
         if dso.returncode != 0 and error is None:
             error = f"dso_grid exited with {dso.returncode}"
     finally:
-        bringup.stop(processes, 10.0)
+        launch.stop(processes, 10.0)
         probe.close()
     opened = [probe.opened_at[k] for k in sorted(probe.opened_at)]
     steps_ms = np.diff(opened) * 1000.0 if len(opened) > 1 else np.array([np.nan])

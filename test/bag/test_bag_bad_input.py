@@ -16,6 +16,7 @@ from bag_test_support import write_sample_bag  # noqa: E402
 
 from v2g_ros.bag.reader import open_bag  # noqa: E402
 from v2g_ros.bag.recovery import reindex  # noqa: E402
+from v2g_ros.bag.exits import EXIT_BAD_INPUT  # noqa: E402
 from v2g_ros.commands import bag as bag_command  # noqa: E402
 
 
@@ -26,7 +27,7 @@ def run_cli(*argv: str) -> int:
 
 
 def expect_failure(capsys, *argv: str) -> str:
-    assert run_cli(*argv) == bag_command.EXIT_BAD_INPUT
+    assert run_cli(*argv) == EXIT_BAD_INPUT
     err = capsys.readouterr().err
     assert "Traceback" not in err
     return err

@@ -23,7 +23,7 @@ pytest.importorskip("v2g_interfaces.msg", reason="v2g_interfaces is not built (s
 from bag_test_support import REPO, Processes, fresh_domain_id  # noqa: E402
 
 from v2g_ros.bag.reader import decode_cdr, open_bag  # noqa: E402
-from v2g_ros.commands import bringup  # noqa: E402
+from v2g_ros.graph import launch  # noqa: E402
 
 N_SLOTS, N_AGENTS = 20, 4
 DAYS = 2
@@ -54,7 +54,7 @@ def procs():
 
 
 def bringup_command(procs, *args: str) -> tuple[int, str]:
-    process = procs.start("-m", "v2g_ros.commands.bringup", "--domain-id", str(bringup.claim_domain_id()),
+    process = procs.start("-m", "v2g_ros.commands.bringup", "--domain-id", str(launch.claim_domain_id()),
                           "--shutdown-timeout-s", "5", "--day-timeout-s", "300", *args)
     return procs.finish(process, timeout_s=900)
 
@@ -85,8 +85,8 @@ def test_bag_bringup_record_info_export_and_lockstep_replay_into_eva_agent(procs
     assert [float(r["power_kw"]) for r in rows] == [m.power_kw for m in setpoints]
 
     # A fresh real eva_agent for EVA 0 on the recorded day; the player stands in for the rest of the graph.
-    agent = procs.start("-m", "v2g_ros.graph", "eva_agent", "--ros-args", "-p", "eva_id:=0",
-                        "-p", f"day_file:={logs / bringup.DAY_FILE}", "-p", f"config:={scenario}")
+    agent = procs.start("-m", "v2g_ros.nodes", "eva_agent", "--ros-args", "-p", "eva_id:=0",
+                        "-p", f"day_file:={logs / launch.DAY_FILE}", "-p", f"config:={scenario}")
     procs.wait_for_lines(agent, ["policy checkpoint"])
     report = tmp_path / "replay.csv"
     code, output = procs.finish(procs.bag("replay", str(bag_dir), "--lockstep", "--wait-for", "/eva_0/setpoint",

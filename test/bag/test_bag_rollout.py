@@ -10,6 +10,7 @@ import torch
 
 from v2g_ros.training.rollout import ExplorationPolicy, GraphRollout
 from v2g_ros.core.config import load_config
+from v2g_ros.core.days import build_day
 from v2g_ros.core.env import V2GVecEnv
 from v2g_ros.graph import slot_steps
 from v2g_ros.rl.config import TrainConfig
@@ -38,7 +39,7 @@ def ledger_of(env: V2GVecEnv, eva_id: int, k: int) -> dict[str, np.ndarray]:
 
 def test_bag_rollout_global_state_reward_and_cost_equal_the_environment():
     config = load_config()
-    day = slot_steps.build_day(None, SEED)
+    day = build_day(config, SEED)
     env = V2GVecEnv(config, scenarios=[day.scenario])
     env.reset()
     rollout = GraphRollout(day, config.reward.scale)

@@ -1,5 +1,5 @@
 """Helpers for the graph tests: a reduced-fleet config, a distinct ROS domain per graph, and a
-bringup run that always stops its processes."""
+graph run (the launch plan of v2g_ros.graph.launch) that always stops its processes."""
 
 from __future__ import annotations
 
@@ -14,15 +14,17 @@ import numpy as np
 import yaml
 
 from v2g_ros.commands import bringup
+from v2g_ros.core.config import load_config
+from v2g_ros.graph import launch
 from v2g_ros.graph.probe import GraphProbe  # noqa: F401 (re-exported for the tests)
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 def next_domain_id() -> int:
-    """A fresh domain per graph, locked for the session (bringup.claim_domain_id, the convention of
-    test/conftest.py): no graph meets the leftovers of an earlier one."""
-    return bringup.claim_domain_id()
+    """A fresh domain per graph, locked for the test process (launch.claim_domain_id, as
+    test/conftest.py claims its own): no graph meets the leftovers of an earlier one."""
+    return launch.claim_domain_id()
 
 
 def small_config(directory: Path, eva_sizes=(6, 6, 6, 6)) -> Path:
@@ -82,16 +84,16 @@ def running_graph(args: argparse.Namespace):
     """Start the graph's processes; always stop them on the way out. When the DSO has not finished
     its day by then (a stall, a failure), print stall_report first (pytest shows it on failure)."""
     log_dir = Path(args.log_dir)
-    n_eva = bringup.prepare(args, log_dir)
-    processes = bringup.graph_processes(args, n_eva, log_dir)
-    env = bringup.graph_environment(args.domain_id)
+    n_eva = launch.prepare(load_config(args.config), args.seed, log_dir)
+    processes = launch.graph_processes(args, n_eva, log_dir)
+    env = launch.graph_environment(args.domain_id)
     try:
-        bringup.start(processes, env)
+        launch.start(processes, env)
         yield processes
     finally:
         if by_name(processes, "dso_grid").process.poll() != 0:
             print(stall_report(processes))
-        bringup.stop(processes, args.shutdown_timeout_s)
+        launch.stop(processes, args.shutdown_timeout_s)
 
 
 def by_name(processes, name: str):

@@ -186,10 +186,11 @@ def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path)
     msgs = _graph_modules()
     from graph_harness import GraphProbe, bringup_args, running_graph, small_config, write_params
 
-    from v2g_ros.commands import bringup
+    from v2g_ros.core.config import load_config
+    from v2g_ros.core.days import build_day
+    from v2g_ros.graph import launch
     from v2g_ros.graph.ev_logic import EvBatteries
     from v2g_ros.graph.messages import ev_state_messages
-    from v2g_ros.graph.slot_steps import build_day
 
     config_path = small_config(tmp_path)
     log_dir = tmp_path / "logs"
@@ -197,7 +198,7 @@ def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path)
     args = bringup_args(config_path, log_dir, SEED, params_files=[write_params(tmp_path, "paced.yaml",
                                                                                {"slot_period_s": 0.5})])
     # EVA 0's EVs are ids 0..5; their true slot-0 states, for well-formed copies to corrupt.
-    day = build_day(config_path, SEED)
+    day = build_day(load_config(config_path), SEED)
     true_states = ev_state_messages(EvBatteries(day, day.ev_index_of_eva(0)).report(),
                                     [f"/eva_0/ev_{e:04d}" for e in range(6)])
 
@@ -234,7 +235,7 @@ def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path)
         probe.publish(msgs.EvaSetpoint, "/eva_2/setpoint", eva_setpoint(2, power_kw=1e6))
         with running_graph(args) as processes:
             probe.wait_for_slot(0, processes=processes)
-            error = bringup.wait_for_day(processes, args.day_timeout_s)
+            error = launch.wait_for_day(processes, args.day_timeout_s)
     finally:
         probe.close()
     assert error is None, error
@@ -305,7 +306,7 @@ def test_killed_agent_is_covered_by_a_held_setpoint_and_resumes_after_restart(tm
     from graph_harness import (GraphProbe, bringup_args, by_name, day_results, restart, running_graph,
                                small_config, wait_for_dso, write_params)
 
-    from v2g_ros.commands import bringup
+    from v2g_ros.graph import launch
 
     config_path = small_config(tmp_path)
     log_dir = tmp_path / "logs"
@@ -319,7 +320,7 @@ def test_killed_agent_is_covered_by_a_held_setpoint_and_resumes_after_restart(tm
             agent.process.send_signal(signal.SIGKILL)
             agent.process.wait(timeout=10)
             probe.wait_for_slot(restart_slot, processes=[p for p in processes if p is not agent])
-            restart(agent, bringup.graph_environment(args.domain_id))
+            restart(agent, launch.graph_environment(args.domain_id))
             assert wait_for_dso(processes, args.day_timeout_s) == 0
     finally:
         probe.close()
@@ -345,7 +346,7 @@ def test_byzantine_ev_cannot_get_an_invalid_allocation_committed(tmp_path):
     _graph_modules()
     from graph_harness import bringup_args, running_graph, small_config, write_params
 
-    from v2g_ros.commands import bringup
+    from v2g_ros.graph import launch
 
     config_path = small_config(tmp_path)
     log_dir = tmp_path / "logs"
@@ -353,7 +354,7 @@ def test_byzantine_ev_cannot_get_an_invalid_allocation_committed(tmp_path):
     params = write_params(tmp_path, "byzantine.yaml", dict(FAST_TIMEOUTS, byzantine_ev_ids=byzantine))
     args = bringup_args(config_path, log_dir, SEED, params_files=[params])
     with running_graph(args) as processes:
-        error = bringup.wait_for_day(processes, args.day_timeout_s)
+        error = launch.wait_for_day(processes, args.day_timeout_s)
     assert error is None, error
     # Every committed allocation is the rule's (the honest in-process day), though Byzantine
     # proposers were selected: their rounds were rejected and another proposer committed.

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from graph_harness import small_config
-from v2g_ros.core import battery
+from v2g_ros.core import battery, days
 from v2g_ros.core.config import load_config
 from v2g_ros.core.env import V2GVecEnv
 from v2g_ros.core.pos import consensus
@@ -26,17 +26,17 @@ def config_path(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def day(config_path):
-    return slot_steps.build_day(config_path, SEED)
+    return days.build_day(load_config(config_path), SEED)
 
 
 def test_day_file_round_trips_the_day(day, tmp_path):
-    slot_steps.save_day(day, tmp_path / "day.npz")
-    loaded = slot_steps.load_day(tmp_path / "day.npz")
-    for name in slot_steps.FLEET_ARRAYS:
+    days.save_day(day, tmp_path / "day.npz")
+    loaded = days.load_day(tmp_path / "day.npz")
+    for name in days.FLEET_ARRAYS:
         np.testing.assert_array_equal(getattr(loaded.scenario.fleet, name), getattr(day.scenario.fleet, name))
-    for name in slot_steps.PROFILE_ARRAYS:
+    for name in days.PROFILE_ARRAYS:
         np.testing.assert_array_equal(getattr(loaded.scenario.profiles, name), getattr(day.scenario.profiles, name))
-    for name in slot_steps.DAY_ARRAYS:
+    for name in days.DAY_ARRAYS:
         np.testing.assert_array_equal(getattr(loaded, name), getattr(day, name))
     assert (loaded.battery_params, loaded.pos_params) == (day.battery_params, day.pos_params)
     assert (loaded.scenario.time, loaded.scenario.grid, loaded.scenario.costs) == (

@@ -10,7 +10,7 @@ pytest.importorskip("v2g_interfaces.msg", reason="v2g_interfaces not built (scri
 
 from graph_harness import bringup_args, day_results, running_graph  # noqa: E402
 
-from v2g_ros.commands import bringup  # noqa: E402
+from v2g_ros.graph import launch  # noqa: E402
 from v2g_ros.core.config import load_config  # noqa: E402
 from v2g_ros.core.env import run_policy_day  # noqa: E402
 from v2g_ros.core.scenario import sample_scenario  # noqa: E402
@@ -33,7 +33,7 @@ def test_graph_day_equals_in_process_day(tmp_path, policy, batched):
     config_path = small_config(tmp_path)
     args = bringup_args(config_path, tmp_path / "logs", SEED, policy=policy, batched=batched)
     with running_graph(args) as processes:
-        error = bringup.wait_for_day(processes, args.day_timeout_s)
+        error = launch.wait_for_day(processes, args.day_timeout_s)
     assert error is None, error
     dso, evas = day_results(tmp_path / "logs")
     scenario, expected = in_process_day(config_path, policy)

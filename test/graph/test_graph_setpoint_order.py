@@ -188,9 +188,10 @@ class Captured:
 def day(tmp_path_factory):
     from graph_harness import small_config
 
-    from v2g_ros.graph import slot_steps
+    from v2g_ros.core.config import load_config
+    from v2g_ros.core.days import build_day
 
-    return slot_steps.build_day(small_config(tmp_path_factory.mktemp("cfg")), 3)
+    return build_day(load_config(small_config(tmp_path_factory.mktemp("cfg"))), 3)
 
 
 @pytest.fixture

@@ -19,8 +19,9 @@ import json
 import sys
 from pathlib import Path
 
-EXIT_BAD_INPUT = 2
-EXIT_MISMATCH = 1
+from v2g_ros.bag.exits import run_bag_command
+from v2g_ros.nodes.player import add_replay_options, replay
+from v2g_ros.nodes.recorder import add_record_options, record
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,40 +42,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_record_options(sub.add_parser("record", help="record topics of the running graph"))
     reindex = sub.add_parser("reindex", help="make a killed or damaged recording complete again")
     reindex.add_argument("bag", type=Path)
-
-
-def add_replay_options(parser: argparse.ArgumentParser) -> None:
-    """Options of `v2g bag replay` and of the player node."""
-    parser.add_argument("bag", type=Path)
-    parser.add_argument("--rate", type=float, default=1.0, help="speed factor of the recorded timing (default 1)")
-    parser.add_argument("--start-s", type=float, default=None, help="start this many seconds after the first message")
-    parser.add_argument("--end-s", type=float, default=None, help="stop after this many seconds from the first message")
-    parser.add_argument("--topics", nargs="+", default=[], help="replay only these topics")
-    parser.add_argument("--exclude", nargs="+", default=[], help="do not replay these topics")
-    parser.add_argument("--remap", nargs="+", default=[], metavar="FROM:=TO", help="publish topic FROM as TO")
-    parser.add_argument("--loop", action="store_true", help="start again at the end (timed mode; Ctrl-C stops)")
-    parser.add_argument("--lockstep", action="store_true",
-                        help="deterministic: wait for the consumer's outputs (--wait-for) before each slot goes on")
-    parser.add_argument("--wait-for", nargs="+", default=[], metavar="TOPIC",
-                        help="output topics of the consumer under test (recorded copies are not replayed)")
-    parser.add_argument("--slot-timeout-s", type=float, default=30.0, help="lockstep: give up after this wait")
-    parser.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
-                        help="start only when every replayed topic has N matched subscribers (default: those "
-                             "already discovered)")
-    parser.add_argument("--report-csv", type=Path, default=None,
-                        help="lockstep: write recorded vs live outputs per slot to this CSV")
-
-
-def add_record_options(parser: argparse.ArgumentParser) -> None:
-    """Options of `v2g bag record` and of the recorder node."""
-    parser.add_argument("-o", "--output", type=Path, required=True, help="bag directory to create (never overwritten)")
-    parser.add_argument("--topics", nargs="+", default=[], help="topics to record (default: all of v2g_interfaces)")
-    parser.add_argument("--exclude", nargs="+", default=[], help="topics not to record")
-    parser.add_argument("--max-messages", type=int, default=0, help="stop after this many messages (0: until Ctrl-C)")
-    parser.add_argument("--flush-period-s", type=float, default=1.0,
-                        help="end a chunk at least this often: what a SIGKILL can lose (default 1 s)")
-    parser.add_argument("--queue-depth", type=int, default=10_000, help="subscription queue depth per topic")
-    parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
 
 
 def _stamp(ns: int | None) -> str:
@@ -132,51 +99,6 @@ def _export(args) -> int:
     return 0
 
 
-def replay(args) -> int:
-    """`v2g bag replay` / the player node."""
-    import csv
-
-    from v2g_ros.bag.player import PlaySettings, parse_remaps, run_player
-    from v2g_ros.bag.reader import open_bag
-
-    if args.lockstep != bool(args.wait_for):
-        raise ValueError("--lockstep needs --wait-for TOPIC ... (the consumer's outputs), and --wait-for needs --lockstep")
-    settings = PlaySettings(
-        rate=args.rate, start_s=args.start_s, end_s=args.end_s, topics=tuple(args.topics),
-        exclude=tuple(args.exclude), remaps=parse_remaps(args.remap), loop=args.loop,
-        wait_for=tuple(args.wait_for), slot_timeout_s=args.slot_timeout_s, min_subscribers=args.wait_subscribers,
-    )
-    report = run_player(open_bag(args.bag), settings, ros_args=getattr(args, "ros_args", None))
-    if not settings.wait_for:
-        worst_ms = max((abs(e) for e in report.timing_errors_s), default=0.0) * 1e3
-        print(f"published {report.published} messages in {report.loops} pass(es); worst timing error {worst_ms:.2f} ms")
-        return 0
-    if args.report_csv is not None:
-        with open(args.report_csv, "x", newline="", encoding="utf-8") as stream:
-            writer = csv.writer(stream)
-            writer.writerow(["day", "timeslot", "topic", "equal", "recorded", "live"])
-            for step in report.steps:
-                writer.writerow([step.day, step.timeslot, step.topic, step.equal, json.dumps(step.recorded),
-                                 json.dumps(step.live)])
-    equal = sum(step.equal for step in report.steps)
-    print(f"lockstep: published {report.published} inputs; {equal}/{len(report.steps)} outputs equal the recording")
-    for step in report.mismatches[:10]:
-        differing = sorted(k for k in step.recorded if (step.live or {}).get(k) != step.recorded[k])
-        print(f"  day {step.day} slot {step.timeslot} {step.topic}: differs in {differing}")
-    return 0 if equal == len(report.steps) else EXIT_MISMATCH
-
-
-def record(args) -> int:
-    """`v2g bag record` / the recorder node."""
-    from v2g_ros.bag.recorder import RecorderSettings, run_recorder
-
-    settings = RecorderSettings(
-        bag_dir=args.output, topics=tuple(args.topics), exclude=tuple(args.exclude), queue_depth=args.queue_depth,
-        flush_period_s=args.flush_period_s, compression=args.compression, max_messages=args.max_messages,
-    )
-    return run_recorder(settings, ros_args=getattr(args, "ros_args", None))
-
-
 def _reindex(args) -> int:
     from v2g_ros.bag.recovery import reindex
 
@@ -195,20 +117,7 @@ COMMANDS = {"info": _info, "export": _export, "replay": replay, "record": record
 
 
 def run(args: argparse.Namespace) -> int:
-    from v2g_ros.bag.reader import BagError
-    from v2g_ros.bag.writer import BagExistsError
-
-    try:
-        return COMMANDS[args.bag_command](args)
-    except (BagError, BagExistsError, ValueError, OSError) as error:
-        print(f"v2g bag {args.bag_command}: {error}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        if getattr(args, "loop", False):  # a looping replay ends by Ctrl-C
-            print(f"v2g bag {args.bag_command}: stopped")
-            return 0
-        print(f"v2g bag {args.bag_command}: interrupted", file=sys.stderr)
-        return 130
+    return run_bag_command(args.bag_command, COMMANDS[args.bag_command], args)
 
 
 def own_arguments(argv: list[str]) -> list[str]:

@@ -50,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     from v2g_ros.core import battery, report
     from v2g_ros.core.baselines import StrategyError
     from v2g_ros.core.config import ConfigError, load_config
-    from v2g_ros.core.evaluation import baseline_strategy, default_workers, evaluate_year, learned_strategy
+    from v2g_ros.core.evaluation import baseline_strategy, default_workers, evaluate_year
+    from v2g_ros.rl.strategies import learned_strategy
     from v2g_ros.core.scenario import sample_scenario
 
     console = Console()

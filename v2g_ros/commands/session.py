@@ -7,7 +7,7 @@
   runs), records every v2g_interfaces topic of every day, the trainer's included, and is stopped
   with SIGINT after the last day, which closes the bag.
 - ``--train``: a trainer node (v2g_ros.training.trainer_node) starts first; the eva_agent nodes run with
-  parameter trainer:=true (v2g_ros.graph.agent_node) and ``min_policy_version`` = d on day d, so
+  parameter trainer:=true (v2g_ros.training.session) and ``min_policy_version`` = d on day d, so
   day d acts with the policy the trainer published after learning from days 0..d-1. The scenario
   of day d is the one V2GVecEnv.reset(cfg.day_seed(d)) samples for this graph's row b of B
   parallel days (``--n-graphs`` B, ``--graph-index`` b): the days `v2g train` trains on. bringup
@@ -28,8 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from v2g_ros.commands import bringup
+from v2g_ros.commands.day_indices import format_indices
 from v2g_ros.core.env import draw_day_seeds
+from v2g_ros.graph import launch
 
 RECORDER_READY = "recording into"  # the recorder's log line once its node runs (v2g_ros.bag.recorder)
 HELPER_START_TIMEOUT_S = 120.0
@@ -42,34 +43,6 @@ def training_day_seed(train_config, day: int, n_graphs: int, graph_index: int) -
     return int(draw_day_seeds(np.random.default_rng(train_config.day_seed(day)), n_graphs)[graph_index])
 
 
-def _helper(name: str, module: str, options: list[str], log_dir: Path) -> bringup.NodeProcess:
-    return bringup.NodeProcess(name, [sys.executable, "-m", module, *options], log_dir / f"{name}.log")
-
-
-def _wait_for_line(process: bringup.NodeProcess, needle: str, timeout_s: float) -> str | None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if process.process.poll() is not None:
-            return f"{process.name} exited with {process.process.returncode} (log: {process.log_path})"
-        if process.log_path.is_file() and needle in process.log_path.read_text(errors="replace"):
-            return None
-        time.sleep(0.2)
-    return f"{process.name} did not start within {timeout_s} s (log: {process.log_path})"
-
-
-def _wait_for_exit(processes: list[bringup.NodeProcess], timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and any(p.process.poll() is None for p in processes):
-        time.sleep(0.2)
-
-
-def _add_ros_parameters(process: bringup.NodeProcess, values: dict) -> None:
-    """Append -p overrides to a graph node's command line (it ends in its --ros-args section)."""
-    for name, value in values.items():
-        text = ("true" if value else "false") if isinstance(value, bool) else str(value)
-        process.argv += ["-p", f"{name}:={text}"]
-
-
 def option_problem(args: argparse.Namespace) -> str | None:
     if args.days < 1:
         return f"--days {args.days}: must be at least 1"
@@ -80,8 +53,8 @@ def option_problem(args: argparse.Namespace) -> str | None:
     return None
 
 
-def run_session(args: argparse.Namespace) -> int:
-    from v2g_ros.core.config import load_config
+def run_session(args: argparse.Namespace, config) -> int:
+    """args: the bringup options; config: the scenario config they name, loaded (V2GConfig)."""
     from v2g_ros.core.env import GLOBAL_FIXED_DIM, GLOBAL_PER_AGENT
 
     problem = option_problem(args)
@@ -90,9 +63,8 @@ def run_session(args: argparse.Namespace) -> int:
         return 2
     log_dir = Path(args.log_dir) if args.log_dir else Path(tempfile.mkdtemp(prefix="v2g_bringup_"))
     log_dir.mkdir(parents=True, exist_ok=True)
-    config = load_config(args.config or None)
-    env = bringup.graph_environment(args.domain_id)
-    helpers: list[bringup.NodeProcess] = []
+    env = launch.graph_environment(args.domain_id)
+    helpers: list[launch.NodeProcess] = []
     train_config = None
     error = None
     print(f"v2g bringup: {args.days} day(s){', training over topics' if args.train else ''}"
@@ -104,10 +76,11 @@ def run_session(args: argparse.Namespace) -> int:
         if args.record:
             if Path(args.record).exists():
                 raise FileExistsError(f"--record {args.record}: exists; the recorder never overwrites a bag")
-            recorder = _helper("recorder", "v2g_ros.nodes.recorder", ["-o", str(Path(args.record).resolve())], log_dir)
+            recorder = launch.helper_process("recorder", "v2g_ros.nodes.recorder",
+                                             ["-o", str(Path(args.record).resolve())], log_dir)
             helpers.append(recorder)
-            bringup.start([recorder], env)
-            error = _wait_for_line(recorder, RECORDER_READY, HELPER_START_TIMEOUT_S)
+            launch.start([recorder], env)
+            error = launch.wait_for_line(recorder, RECORDER_READY, HELPER_START_TIMEOUT_S)
         if args.train:
             from v2g_ros.rl.config import load_train_config
 
@@ -118,33 +91,32 @@ def run_session(args: argparse.Namespace) -> int:
                        "--n-slots", str(config.time.n_slots), "--episodes", str(args.days)]
             options += ["--train-config", str(Path(args.train_config).resolve())] if args.train_config else []
             options += ["--bag", str(Path(args.trainer_bag).resolve())] if args.trainer_bag else []
-            trainer = _helper("trainer", "v2g_ros.nodes.trainer", options, log_dir)
+            trainer = launch.helper_process("trainer", "v2g_ros.nodes.trainer", options, log_dir)
             helpers.append(trainer)
-            bringup.start([trainer], env)
+            launch.start([trainer], env)
         first_seed = args.seed if args.seed >= 0 else config.seed
         for day in range(args.days if error is None else 0):
             seed = (training_day_seed(train_config, day, args.n_graphs, args.graph_index) if args.train
                     else first_seed + day)
             day_dir = log_dir / f"day_{day:03d}" if args.days > 1 else log_dir
             day_args = argparse.Namespace(**{**vars(args), "seed": seed})
-            n_eva = bringup.prepare(day_args, day_dir)
-            processes = bringup.graph_processes(day_args, n_eva, day_dir)
-            agents = [p for p in processes if p.name.startswith("eva_agent_")]
-            _add_ros_parameters(next(p for p in processes if p.name == "dso_grid"), {"day": day})
+            n_eva = launch.prepare(config, seed, day_dir)
+            parameters = {"dso_grid": {"day": day}}
             if args.train:
-                for agent in agents:
-                    _add_ros_parameters(agent, {
-                        "trainer": True, "graph_id": args.graph_id, "train_seed": train_config.seed,
-                        "n_graphs": args.n_graphs, "graph_index": args.graph_index, "min_policy_version": day,
-                        "reward_scale": float(config.reward.scale)})
+                parameters["eva_agent"] = {
+                    "trainer": True, "graph_id": args.graph_id, "train_seed": train_config.seed,
+                    "n_graphs": args.n_graphs, "graph_index": args.graph_index, "min_policy_version": day,
+                    "reward_scale": float(config.reward.scale)}
+            processes = launch.graph_processes(day_args, n_eva, day_dir, parameters)
+            agents = [p for p in processes if p.name.startswith("eva_agent_")]
             try:
-                bringup.start(processes, env)
-                error = bringup.wait_for_day(processes, args.day_timeout_s)
+                launch.start(processes, env)
+                error = launch.wait_for_day(processes, args.day_timeout_s)
                 if error is None and args.train:
-                    _wait_for_exit(agents, AGENT_HANDOVER_TIMEOUT_S)
+                    launch.wait_for_exit(agents, AGENT_HANDOVER_TIMEOUT_S)
             finally:
-                bringup.stop(processes, args.shutdown_timeout_s)
-            failed = bringup.failed_processes(processes)
+                launch.stop(processes, args.shutdown_timeout_s)
+            failed = launch.failed_processes(processes)
             result_path = day_dir / "dso_result.json"
             if error is None and not result_path.is_file():
                 error = f"day {day}: dso_grid finished without writing its result"
@@ -152,7 +124,7 @@ def run_session(args: argparse.Namespace) -> int:
                 indices = json.loads(result_path.read_text())
                 results.append(indices)
                 print(f"day {day} (seed {seed}):", flush=True)
-                print(json.dumps(indices, indent=1) if args.json else bringup.format_indices(indices), flush=True)
+                print(json.dumps(indices, indent=1) if args.json else format_indices(indices), flush=True)
             for p in failed:
                 print(f"node {p.name} failed with exit code {p.process.returncode}; log: {p.log_path}",
                       file=sys.stderr)
@@ -160,14 +132,14 @@ def run_session(args: argparse.Namespace) -> int:
                 error = error or f"day {day}: {len(failed)} node(s) failed"
                 break
         if args.train and error is None:
-            _wait_for_exit([p for p in helpers if p.name == "trainer"], TRAINER_FINISH_TIMEOUT_S)
+            launch.wait_for_exit([p for p in helpers if p.name == "trainer"], TRAINER_FINISH_TIMEOUT_S)
     except KeyboardInterrupt:
         error = "interrupted (Ctrl-C)"
     except FileExistsError as problem:
         error = str(problem)
     finally:
-        bringup.stop(helpers, args.shutdown_timeout_s)  # SIGINT first: the recorder closes its bag
-    failed = bringup.failed_processes(helpers)
+        launch.stop(helpers, args.shutdown_timeout_s)  # SIGINT first: the recorder closes its bag
+    failed = launch.failed_processes(helpers)
     for p in failed:
         print(f"{p.name} failed with exit code {p.process.returncode}; log: {p.log_path}", file=sys.stderr)
     if error is None:

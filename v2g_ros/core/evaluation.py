@@ -249,13 +249,6 @@ def baseline_strategy(name: str, battery_params: battery.BatteryParams) -> Strat
     return BaselineStrategy(name, battery_params)
 
 
-def learned_strategy(policy_path, config) -> Strategy:
-    """MHVCS (MACPO) or BL5 (PPO) from a policy checkpoint (v2g_ros.rl.checkpoint.load_policy)."""
-    from v2g_ros.rl.checkpoint import load_policy
-
-    return policy_strategy(load_policy(policy_path), config)
-
-
 @dataclass(frozen=True)
 class PolicyStrategy:
     """An online strategy: policy_fn(obs (n_agents, 28)) -> actions, run through env.run_policy_day.

@@ -27,9 +27,10 @@ from v2g_interfaces.msg import (EvaSetpoint, EvaState, EvSetpointArray, EvState,
                                 GridState, NodeDiagnostics, PosCommit, PosProposal, PosVote)
 
 from v2g_ros.core.pos.consensus import NO_DIGEST, Commit, SlotConsensus, Vote, VoteReason, make_proposal
+from v2g_ros.core.days import DayModel
 from v2g_ros.graph import slot_steps, topics
 from v2g_ros.graph.pos_participant import slot_context
-from v2g_ros.graph.lockstep import Diagnostics, SetpointGate, SlotBudget, SlotCollector
+from v2g_ros.graph.lockstep import Diagnostics, SetpointGate, SlotBudget, SlotCollector, timer_state
 from v2g_ros.graph.messages import (LEDGER_FIELDS, diagnostics_message, ev_state_array, find_sorted_ids, ledger_arrays,
                                     ledger_of_rows, now_ns, typed_array)
 from v2g_ros.graph.validation import (EvLimits, Rejection, validate_ev_state, validate_ev_state_columns,
@@ -42,7 +43,7 @@ LEDGER_ROW = operator.attrgetter(*LEDGER_FIELDS)  # an EvState's LEDGER_FIELDS v
 
 
 class PosAllocatorNode(Node):
-    def __init__(self, day: slot_steps.DayModel, eva_id: int, batched: bool, ev_timeout_s: float,
+    def __init__(self, day: DayModel, eva_id: int, batched: bool, ev_timeout_s: float,
                  agent_timeout_s: float, result_path: str = "", consensus_mode: str = "topics",
                  pos_round_timeout_s: float = 5.0, startup_timeout_s: float = 120.0, **node_options):
         super().__init__("pos_allocator", namespace=topics.eva_namespace(eva_id), **node_options)
@@ -480,8 +481,6 @@ class PosAllocatorNode(Node):
 
     def describe(self) -> str:
         """The lockstep state in one line (run.py prints it on SIGUSR2, for stall reports)."""
-        from v2g_ros.graph.run import timer_state
-
         consensus = self.consensus
         rounds = "none" if consensus is None else (
             f"round {consensus.round}, proposal {'in' if consensus.proposal is not None else 'missing'}, "

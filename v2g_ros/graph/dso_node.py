@@ -27,8 +27,9 @@ from rclpy.node import Node
 from v2g_interfaces.msg import DsoIndices, EvaSetpoint, EvaState, EvStateArray, GridState, NodeDiagnostics
 
 from v2g_ros.core import objective
+from v2g_ros.core.days import DayModel
 from v2g_ros.graph import slot_steps, topics
-from v2g_ros.graph.lockstep import Diagnostics, SlotCollector
+from v2g_ros.graph.lockstep import Diagnostics, SlotCollector, timer_state
 from v2g_ros.graph.messages import diagnostics_message, ledger_arrays, now_ns
 from v2g_ros.graph.validation import Rejection, validate_eva_setpoint, validate_eva_state
 
@@ -36,7 +37,7 @@ HISTORY_SLOTS = 24
 
 
 class DsoGridNode(Node):
-    def __init__(self, day: slot_steps.DayModel, slot_timeout_s: float, startup_timeout_s: float,
+    def __init__(self, day: DayModel, slot_timeout_s: float, startup_timeout_s: float,
                  result_path: str = "", day_index: int = 0, slot_period_s: float = 0.0, **node_options):
         super().__init__("dso_grid", **node_options)
         self.day, self.day_index = day, day_index
@@ -216,8 +217,6 @@ class DsoGridNode(Node):
 
     def describe(self) -> str:
         """The lockstep state in one line (run.py prints it on SIGUSR2, for stall reports)."""
-        from v2g_ros.graph.run import timer_state
-
         return (f"slot {self.timeslot} phase {self.phase}; ledgers missing {self.ledgers.missing()}, "
                 f"closings missing {self.closings.missing()}, setpoints missing {self.proposals.missing()}; "
                 f"timer {timer_state(self.timer)}; finished {self.finished}")

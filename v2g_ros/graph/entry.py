@@ -1,4 +1,4 @@
-"""Shared entry helpers for the v2g_ros node executables.
+"""Shared entry helpers for the v2g_ros node executables (the spinning is graph/run.py's).
 
 - `parse_node_args` splits the command line the ROS way: everything after `--ros-args` (up to a
   lone `--`) is for rclpy (`-p name:=value`, `-r from:=to`, `--params-file f.yaml`, ...), the rest
@@ -6,16 +6,12 @@
   and lists the node's ROS parameters.
 - `lean_node_options` gives the rclpy Node keyword arguments for hosting hundreds of nodes in one
   process (no parameter services, no rosout publisher, no type-description service).
-- `spin_events` spins nodes with `rclpy.experimental.EventsExecutor` (the Single/MultiThreaded
-  executors are ~1000x slower at 500 nodes, see DEVELOPERS.md) and shuts down cleanly on SIGINT
-  or SIGTERM.
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
-import signal
 import sys
 import textwrap
 from collections.abc import Callable, Iterable, Sequence
@@ -127,36 +123,3 @@ def lean_node_options(parameter_overrides: Iterable[Any] = ()) -> dict[str, Any]
         "enable_rosout": False,
         "parameter_overrides": overrides,
     }
-
-
-def spin_events(nodes: Sequence[Any], context: Any = None) -> int:
-    """Spin `nodes` with an EventsExecutor until SIGINT/SIGTERM or context shutdown; return 0.
-
-    The nodes are destroyed and the context shut down on the way out.
-    """
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.experimental import EventsExecutor
-
-    context = context or rclpy.get_default_context()
-    executor = EventsExecutor(context=context)
-    for node in nodes:
-        executor.add_node(node)
-
-    def request_shutdown(signum: int, _frame: Any) -> None:
-        context.try_shutdown()
-
-    previous_handlers = {sig: signal.signal(sig, request_shutdown) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        while context.ok():
-            executor.spin_once(timeout_sec=0.5)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        for sig, handler in previous_handlers.items():
-            signal.signal(sig, handler)
-        executor.shutdown()
-        for node in nodes:
-            node.destroy_node()
-        context.try_shutdown()
-    return 0

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from v2g_ros.core.days import DayModel
 from v2g_ros.graph import slot_steps
 
 
@@ -48,7 +49,7 @@ class EvReport:
 class EvBatteries:
     """State of the EVs at `ev_index` (positions in the scenario's fleet) through one day."""
 
-    def __init__(self, day: slot_steps.DayModel, ev_index: np.ndarray):
+    def __init__(self, day: DayModel, ev_index: np.ndarray):
         self.day = day
         self.index = np.asarray(ev_index, dtype=np.int64)
         fleet = day.scenario.fleet

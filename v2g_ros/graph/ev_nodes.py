@@ -27,7 +27,7 @@ from v2g_ros.graph.lockstep import Diagnostics
 from v2g_ros.graph.messages import (diagnostics_message, ev_state_array, ev_state_messages, find_sorted_ids,
                                     ledger_arrays, now_ns)
 from v2g_ros.graph.pos_participant import Call, PosParticipant, SlotContextCache, VoteOut
-from v2g_ros.graph.slot_steps import DayModel
+from v2g_ros.core.days import DayModel
 from v2g_ros.graph.validation import EvLimits, Rejection, validate_ev_setpoint, validate_ev_setpoint_columns
 
 

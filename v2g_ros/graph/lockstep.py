@@ -213,3 +213,10 @@ def check_timeout_nesting(slot_timeout_s: float, ev_timeout_s: float, agent_time
         raise ValueError(f"slot_timeout_s = {slot_timeout_s:g} s must exceed agent_timeout_s = {agent_timeout_s:g} s: "
                          "the DSO would project a slot before the allocator holds for a silent agent; raise "
                          "slot_timeout_s or lower agent_timeout_s (config/nodes_default.yaml)")
+
+
+def timer_state(timer) -> str:
+    """'off' for a cancelled timer, else the seconds until it fires (diagnostic dumps)."""
+    if timer.is_canceled():
+        return "off"
+    return f"{timer.time_until_next_call() / 1e9:.1f}s"

@@ -20,9 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from v2g_ros.core.pos import behaviour, consensus
+from v2g_ros.core.days import DayModel
 from v2g_ros.graph import slot_steps
 
-def slot_context(day: slot_steps.DayModel, eva_id: int, timeslot: int, setpoint_kw: float,
+def slot_context(day: DayModel, eva_id: int, timeslot: int, setpoint_kw: float,
                  ledger: dict[str, np.ndarray]) -> consensus.SlotContext:
     """The SlotContext every participant and the allocator build from the same ledger."""
     return consensus.SlotContext(
@@ -64,7 +65,7 @@ class SlotContextCache:
     verdict), on the block it received. The ledger is compared by identity (the process's EV nodes
     share one decoded ledger per broadcast, ev_nodes.SharedSlotData), a block by its content."""
 
-    def __init__(self, day: slot_steps.DayModel, eva_id: int):
+    def __init__(self, day: DayModel, eva_id: int):
         self.day, self.eva_id = day, eva_id
         self._ledger: dict[str, np.ndarray] | None = None
         self._key: tuple[int, float] | None = None
@@ -99,7 +100,7 @@ class PosParticipant:
     """One EV's round logic; feed it messages, publish what it returns. `shared`: the process's
     SlotContextCache (default: one of its own)."""
 
-    def __init__(self, day: slot_steps.DayModel, eva_id: int, ev_id: int, byzantine: bool = False,
+    def __init__(self, day: DayModel, eva_id: int, ev_id: int, byzantine: bool = False,
                  shared: SlotContextCache | None = None):
         self.day, self.eva_id, self.ev_id = day, eva_id, ev_id
         self.behaviour = (behaviour.ByzantineEv(rng=np.random.default_rng([int(day.scenario.seed or 0), ev_id]))

@@ -3,7 +3,7 @@ opens each slot and publishes injected messages (transient-local, so nodes that 
 get them).
 
 The node runs in a child process started with the graph's own environment
-(bringup.graph_environment): the same transport and discovery settings as the graph's nodes
+(launch.graph_environment): the same transport and discovery settings as the graph's nodes
 (graph/transport.py). A probe inside the test process would carry that process's settings instead
 (LOCALHOST discovery, which sends its announcements to 4 participant ids only); graph nodes then met
 it up to one announcement period (3 s) late and missed injected messages of slot 0. The parent
@@ -34,7 +34,7 @@ class GraphProbe:
     """The parent's handle on the probe node of domain `domain_id`."""
 
     def __init__(self, domain_id: int, phase_evas: int = 0):
-        from v2g_ros.commands import bringup
+        from v2g_ros.graph import launch
 
         self.open_slot = -1
         self.opened_at: dict[int, float] = {}  # slot -> monotonic time its opening was received
@@ -43,7 +43,7 @@ class GraphProbe:
         self.phase_at: dict[tuple[str, int, int], float] = {}
         command = [sys.executable, "-m", "v2g_ros.graph.probe"] + (["--phases", str(phase_evas)] if phase_evas else [])
         self.process = subprocess.Popen(command, stdin=subprocess.PIPE,
-                                        stdout=subprocess.PIPE, env=bringup.graph_environment(domain_id), text=True,
+                                        stdout=subprocess.PIPE, env=launch.graph_environment(domain_id), text=True,
                                         bufsize=1)
         self._await("ready", READY_TIMEOUT_S)
 

@@ -22,7 +22,7 @@ from v2g_ros.graph.entry import NodeParameter, lean_node_options, parse_node_arg
 COMMON_PARAMETERS = (
     NodeParameter("config", "", "scenario YAML (empty: the package's config/scenario_default.yaml)"),
     NodeParameter("seed", -1, "day seed for sample_scenario (-1: the config's seed)"),
-    NodeParameter("day_file", "", "the day as .npz (slot_steps.save_day, written by v2g bringup); empty: build it "
+    NodeParameter("day_file", "", "the day as .npz (core days.save_day, written by v2g bringup); empty: build it "
                                   "from config and seed"),
 )
 # The waits that must nest (lockstep.check_timeout_nesting): the DSO and every allocator declare all
@@ -52,20 +52,12 @@ def _read_parameters(node, parameters: Sequence[NodeParameter]) -> dict[str, Any
 
 def _build_day(values: dict[str, Any]):
     from v2g_ros.core.config import load_config
-    from v2g_ros.graph.slot_steps import build_day, load_day
+    from v2g_ros.core.days import build_day, load_day
 
     if values["day_file"]:
         return load_day(values["day_file"])
-    config_path = values["config"] or None
-    seed = values["seed"] if values["seed"] >= 0 else load_config(config_path).seed
-    return build_day(config_path, int(seed))
-
-
-def timer_state(timer) -> str:
-    """'off' for a cancelled timer, else the seconds until it fires (diagnostic dumps)."""
-    if timer.is_canceled():
-        return "off"
-    return f"{timer.time_until_next_call() / 1e9:.1f}s"
+    config = load_config(values["config"] or None)
+    return build_day(config, int(values["seed"] if values["seed"] >= 0 else config.seed))
 
 
 def _dump_node_states(nodes: list) -> None:
@@ -235,18 +227,22 @@ def dso_grid_main(argv=None) -> int:
                  "dso_grid", parameters, make)
 
 
-def eva_agent_main(argv=None) -> int:
-    from v2g_ros.graph.agent_node import TRAINING_PARAMETERS, EvaAgentNode, GraphPolicy
+def eva_agent_main(argv=None, training_parameters: Sequence[NodeParameter] = (),
+                   attach_training: Callable | None = None) -> int:
+    """attach_training (EvaAgentNode's hook) gives each agent its training session; its parameters,
+    training_parameters, are listed in --help (the session declares and reads them itself)."""
+    from v2g_ros.graph.agent_node import EvaAgentNode, GraphPolicy
 
     parameters = (
         NodeParameter("eva_id", 0, "index of the EVA this agent controls"),
         NodeParameter("policy", "checkpoint", "checkpoint (MACPO), or the fallbacks zero | uncontrolled"),
         NodeParameter("checkpoint", "", "MACPO checkpoint (empty: the shipped checkpoints/macpo_default.pt)"),
-    ) + TRAINING_PARAMETERS  # listed in --help; the agent node declares and reads them itself
+    ) + tuple(training_parameters)
 
     def make(day, v, options):
         eva_id = int(v["eva_id"])
-        return [EvaAgentNode(day, eva_id, GraphPolicy(day, eva_id, v["policy"], v["checkpoint"]), **options)]
+        return [EvaAgentNode(day, eva_id, GraphPolicy(day, eva_id, v["policy"], v["checkpoint"]), attach_training,
+                             **options)]
 
     return _main(argv, "EVA agent node: MACPO policy turning grid and EVA state into an EVA setpoint.",
                  "eva_agent", parameters, make)

@@ -1,8 +1,14 @@
-"""eva_agent node: one EVA's MACPO agent: grid state and EVA ledger in, EVA setpoint out (or a documented fallback policy); with trainer:=true it acts with the trainer's policy versions and publishes RolloutTransitions (docs/bags.md). The logic is in v2g_ros/graph/ (docs/graph.md)."""
+"""eva_agent node: one EVA's MACPO agent: grid state and EVA ledger in, EVA setpoint out (or a documented fallback policy); with trainer:=true it acts with the trainer's policy versions and publishes RolloutTransitions (docs/bags.md). The node is v2g_ros.graph.agent_node, its training session v2g_ros.training.session (docs/graph.md)."""
 
 import sys
 
-from v2g_ros.graph.run import eva_agent_main as main
+from v2g_ros.graph.run import eva_agent_main
+from v2g_ros.training.session import TRAINING_PARAMETERS, attach_training
+
+
+def main(argv=None) -> int:
+    return eva_agent_main(argv, TRAINING_PARAMETERS, attach_training)
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -7,9 +7,12 @@ after a SIGKILL `v2g bag reindex BAG` completes it. See docs/bags.md.
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
+from v2g_ros.bag.exits import run_bag_command
 from v2g_ros.graph.entry import parse_node_args
 
 NODE_NAME = "recorder"
@@ -19,13 +22,34 @@ DESCRIPTION = (
 )
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    from v2g_ros.commands.bag import add_record_options, run
+def add_record_options(parser: argparse.ArgumentParser) -> None:
+    """Options of `v2g bag record` and of the recorder node."""
+    parser.add_argument("-o", "--output", type=Path, required=True, help="bag directory to create (never overwritten)")
+    parser.add_argument("--topics", nargs="+", default=[], help="topics to record (default: all of v2g_interfaces)")
+    parser.add_argument("--exclude", nargs="+", default=[], help="topics not to record")
+    parser.add_argument("--max-messages", type=int, default=0, help="stop after this many messages (0: until Ctrl-C)")
+    parser.add_argument("--flush-period-s", type=float, default=1.0,
+                        help="end a chunk at least this often: what a SIGKILL can lose (default 1 s)")
+    parser.add_argument("--queue-depth", type=int, default=10_000, help="subscription queue depth per topic")
+    parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
 
+
+def record(args) -> int:
+    """`v2g bag record` / the recorder node."""
+    from v2g_ros.bag.recorder import RecorderSettings, run_recorder
+
+    settings = RecorderSettings(
+        bag_dir=args.output, topics=tuple(args.topics), exclude=tuple(args.exclude), queue_depth=args.queue_depth,
+        flush_period_s=args.flush_period_s, compression=args.compression, max_messages=args.max_messages,
+    )
+    return run_recorder(settings, ros_args=getattr(args, "ros_args", None))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     parsed = parse_node_args(argv, DESCRIPTION, prog=NODE_NAME, add_options=add_record_options)
     options = parsed.options
-    options.bag_command, options.ros_args = "record", parsed.ros_args
-    return run(options)
+    options.ros_args = parsed.ros_args
+    return run_bag_command("record", record, options)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ from the paper's initial aging state (w = 50), so each day's figures are the one
 Tables I and II: DSO cost = charging F2 (eq. 3) + degradation F3 (eq. 4) + load fluctuation
 alpha sigma^2 (eqs. 2, 12). Schedules go through v2g_ros.core.evaluation (the physics, constraint
 checks and prices of `v2g evaluate`); learned policies run online through the env's safety layer and
-allocator (evaluation.learned_strategy).
+allocator (rl.strategies.learned_strategy).
 
 Run: python -m v2g_ros.rl.heldout --policy MHVCS=checkpoints/macpo_default.pt
          --policy BL5=checkpoints/ppo_bl5_default.pt --baselines OPT,BL2 --days 100 [--json out.json]
@@ -103,7 +103,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from v2g_ros.core import battery
     from v2g_ros.core.config import load_config
-    from v2g_ros.core.evaluation import baseline_strategy, learned_strategy
+    from v2g_ros.core.evaluation import baseline_strategy
+    from v2g_ros.rl.strategies import learned_strategy
     from v2g_ros.core.scenario import sample_scenario
 
     config = load_config(args.config)

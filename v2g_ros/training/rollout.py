@@ -28,6 +28,7 @@ import numpy as np
 
 from v2g_ros.core import objective
 from v2g_ros.core.env import HISTORY_SLOTS  # loads in GridState.grid_load_history_kw
+from v2g_ros.core.days import DayModel
 from v2g_ros.graph import slot_steps
 
 REALISED_PREVIOUS = HISTORY_SLOTS - 2  # index of P^{k-1} in the window of slot k (the last entry is exogenous)
@@ -105,7 +106,7 @@ class EvaSlot:
 class GraphRollout:
     """Collects one day's published messages and answers global state, reward and cost per slot."""
 
-    def __init__(self, day: slot_steps.DayModel, reward_scale: float):
+    def __init__(self, day: DayModel, reward_scale: float):
         scenario = day.scenario
         fleet, profiles = scenario.fleet, scenario.profiles
         self.day, self.reward_scale = day, float(reward_scale)

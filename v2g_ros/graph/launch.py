@@ -1,0 +1,191 @@
+"""The graph's launch plan: which processes make one day's graph, their ROS parameters, the ROS
+domain they share, and how they start and stop. `v2g bringup` (one day), its multi-day session
+(v2g_ros.commands.session: recorder and trainer helpers, parameters per day), the graph tests, the
+benchmarks and the probe all launch through this module.
+
+The graph: dso_grid, and per EVA one ev_battery host (its per-EV nodes, or one batched node), one
+pos_allocator and one eva_agent, each an OS process with its own log file (`python -m
+v2g_ros.nodes NODE`, the installed executables' entry points). The day is built once (prepare) and
+handed to every node as a day file. The processes talk UDP within this machine
+(v2g_ros/graph/transport.py) on a ROS domain claimed with a lock file (claim_domain_id). stop sends
+SIGINT, then SIGTERM and SIGKILL, each after a timeout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import atexit
+import fcntl
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from v2g_ros.graph import transport
+
+DAY_FILE = "day.npz"  # the day built once by prepare, read by every node (no config or field-library imports there)
+NODES_MODULE = "v2g_ros.nodes"  # `python -m v2g_ros.nodes NODE` runs one graph executable
+_HELD_DOMAIN_LOCKS = []  # lock files of claimed domains, open (locked) for the life of the process
+# Domain ids 0..101 work everywhere with the default port mapping (DDS: 7400 + 250 * id + ...).
+MAX_DOMAIN_ID = 101
+DOMAIN_LOCK_PREFIX = "v2g_ros_test_domain_"  # /tmp/<prefix><id>.lock: held by whoever uses domain id
+
+
+@dataclass
+class NodeProcess:
+    name: str
+    argv: list[str]
+    log_path: Path
+    process: subprocess.Popen | None = None
+
+
+def ros_parameter_text(value: Any) -> str:
+    """A value as a `-p name:=value` override spells it (YAML: true/false for booleans)."""
+    return ("true" if value else "false") if isinstance(value, bool) else str(value)
+
+
+def graph_processes(args: argparse.Namespace, n_eva: int, log_dir: Path,
+                    parameters: Mapping[str, Mapping[str, Any]] | None = None) -> list[NodeProcess]:
+    """The command line of every node process of the graph, dso_grid first.
+
+    args: the bringup options (config, seed, policy, checkpoint, batched, params_file).
+    parameters: extra ROS parameters by executable name (e.g. {"dso_grid": {"day": 3}}), given to
+    every process of that executable after the plan's own.
+    """
+    parameters = parameters or {}
+    python = [sys.executable, "-m", NODES_MODULE]
+    common = ["-p", f"seed:={args.seed}", "-p", f"day_file:={log_dir / DAY_FILE}"]
+    if args.config:  # an empty value is not a valid -p override; the node's default is the default config
+        common += ["-p", f"config:={Path(args.config).resolve()}"]
+    for params_file in args.params_file:
+        common += ["--params-file", str(params_file)]
+    batched = ["-p", f"batched:={ros_parameter_text(bool(args.batched))}"]
+
+    def node(name: str, executable: str, extra: list[str]) -> NodeProcess:
+        overrides = [item for key, value in parameters.get(executable, {}).items()
+                     for item in ("-p", f"{key}:={ros_parameter_text(value)}")]
+        return NodeProcess(name, [*python, executable, "--ros-args", *common, *extra, *overrides],
+                           log_dir / f"{name}.log")
+
+    processes = [node("dso_grid", "dso_grid", ["-p", f"result_path:={log_dir / 'dso_result.json'}"])]
+    for g in range(n_eva):
+        processes.append(node(f"ev_host_{g}", "ev_battery", ["-p", f"eva_id:={g}", *batched,
+                                                             "-p", f"result_path:={log_dir / f'ev_host_{g}.json'}"]))
+        processes.append(node(f"pos_allocator_{g}", "pos_allocator",
+                              ["-p", f"eva_id:={g}", *batched, "-p", f"result_path:={log_dir / f'eva_{g}.npz'}"]))
+        checkpoint = ["-p", f"checkpoint:={Path(args.checkpoint).resolve()}"] if args.checkpoint else []
+        processes.append(node(f"eva_agent_{g}", "eva_agent",
+                              ["-p", f"eva_id:={g}", "-p", f"policy:={args.policy}", *checkpoint]))
+    return processes
+
+
+def helper_process(name: str, module: str, options: list[str], log_dir: Path) -> NodeProcess:
+    """A process beside the graph (recorder, trainer): `python -m module options...`."""
+    return NodeProcess(name, [sys.executable, "-m", module, *options], log_dir / f"{name}.log")
+
+
+def prepare(config, seed: int, log_dir: Path) -> int:
+    """Build the day of (config, seed) once and write it for the nodes into log_dir; the number of EVAs.
+    config: a loaded V2GConfig (core.config.load_config)."""
+    from v2g_ros.core.days import build_day, save_day
+
+    log_dir.mkdir(parents=True, exist_ok=True)
+    day = build_day(config, seed)
+    save_day(day, log_dir / DAY_FILE)
+    return day.n_eva
+
+
+def claim_domain_id() -> int:
+    """A ROS domain no other graph or test process on this machine holds: an exclusive lock on
+    /tmp/v2g_ros_test_domain_<id>.lock, kept until this process exits."""
+    first = random.randint(1, MAX_DOMAIN_ID - 1)
+    for offset in range(MAX_DOMAIN_ID - 1):
+        domain_id = 1 + (first - 1 + offset) % (MAX_DOMAIN_ID - 1)
+        lock_file = open(Path(tempfile.gettempdir()) / f"{DOMAIN_LOCK_PREFIX}{domain_id}.lock", "w")
+        try:
+            fcntl.flock(lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock_file.close()
+            continue
+        _HELD_DOMAIN_LOCKS.append(lock_file)
+        atexit.register(lock_file.close)
+        return domain_id
+    raise RuntimeError(f"every ROS domain id in 1..{MAX_DOMAIN_ID - 1} is held by another process; pass --domain-id")
+
+
+def graph_environment(domain_id: int | None) -> dict[str, str]:
+    """The environment of the graph's processes: this process's, on domain_id (None: a claimed one)."""
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else claim_domain_id())
+    # UDP, discovery on 127.0.0.1, no shared memory: stale /dev/shm state stalled graphs (graph/transport.py).
+    transport.apply_graph_transport(env)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def start(processes: list[NodeProcess], env: dict[str, str]) -> None:
+    for p in processes:
+        p.log_path.parent.mkdir(parents=True, exist_ok=True)
+        log = open(p.log_path, "w")
+        p.process = subprocess.Popen(p.argv, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                     start_new_session=True)  # Ctrl-C reaches us, we forward it
+        log.close()
+
+
+def stop(processes: list[NodeProcess], timeout_s: float) -> None:
+    """SIGINT every running process, then SIGTERM, then SIGKILL, each after timeout_s."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        running = [p for p in processes if p.process is not None and p.process.poll() is None]
+        if not running:
+            return
+        for p in running:
+            p.process.send_signal(sig)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and any(p.process.poll() is None for p in running):
+            time.sleep(0.1)
+
+
+def failed_processes(processes: list[NodeProcess]) -> list[NodeProcess]:
+    """The processes that exited with an error (stopping them with SIGINT or SIGTERM is none)."""
+    return [p for p in processes if p.process is not None and p.process.returncode not in (0, None)
+            and p.process.returncode not in (-signal.SIGINT, -signal.SIGTERM)]
+
+
+def wait_for_day(processes: list[NodeProcess], timeout_s: float) -> str | None:
+    """Wait until the DSO exits; return an error text if it or any other node failed first."""
+    dso = processes[0]
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if dso.process.poll() is not None:
+            return None if dso.process.returncode == 0 else f"dso_grid exited with {dso.process.returncode}"
+        for p in processes[1:]:
+            code = p.process.poll()
+            if code is not None and code != 0:
+                return f"{p.name} exited with {code} (log: {p.log_path})"
+        time.sleep(0.2)
+    return f"the day did not finish within {timeout_s} s"
+
+
+def wait_for_line(process: NodeProcess, needle: str, timeout_s: float) -> str | None:
+    """Wait until the process's log holds needle; an error text if it exits or times out first."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if process.process.poll() is not None:
+            return f"{process.name} exited with {process.process.returncode} (log: {process.log_path})"
+        if process.log_path.is_file() and needle in process.log_path.read_text(errors="replace"):
+            return None
+        time.sleep(0.2)
+    return f"{process.name} did not start within {timeout_s} s (log: {process.log_path})"
+
+
+def wait_for_exit(processes: list[NodeProcess], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and any(p.process.poll() is None for p in processes):
+        time.sleep(0.2)
