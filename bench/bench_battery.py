@@ -18,7 +18,7 @@ from v2g_ros.core.battery import (  # noqa: E402
     sop_limits_kw,
 )
 from v2g_ros.core.profiles import ProfileSpec, build_profiles  # noqa: E402
-from v2g_ros.core.scenario import TimeAxis  # noqa: E402
+from v2g_ros.core.time_axis import TimeAxis  # noqa: E402
 
 COMMAND = ".venv/bin/python bench/bench_battery.py"
 N_EV = 10_000

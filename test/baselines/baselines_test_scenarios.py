@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from v2g_ros.core.scenario import CostParams, Fleet, GridParams, Profiles, Scenario, TimeAxis
+from v2g_ros.core.scenario import CostParams, Fleet, GridParams, Scenario
+from v2g_ros.core.time_axis import Profiles, TimeAxis
 
 
 def make_scenario(

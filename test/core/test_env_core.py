@@ -7,7 +7,8 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from v2g_ros.core.config import load_config
 from v2g_ros.core.env import OBS_DIM, EnvError, V2GVecEnv, run_policy_day
 from v2g_ros.core.envelopes import unreachable_targets
-from v2g_ros.core.scenario import Fleet, Profiles, Scenario, sample_scenario
+from v2g_ros.core.scenario import Fleet, Scenario, sample_scenario
+from v2g_ros.core.time_axis import Profiles
 
 
 def flat_profiles(time, level_kw=2000.0):

@@ -7,7 +7,8 @@ from hypothesis import given, settings, strategies as st
 from v2g_ros.core.envelopes import (energy_envelopes_kwh, ev_power_bounds_kw, ev_power_intervals_kw,
                                     grid_aware_lower_envelope_kwh, safety_envelopes_by_boundary_kwh,
                                     safety_envelopes_kwh, unreachable_targets)
-from v2g_ros.core.scenario import Fleet, TimeAxis
+from v2g_ros.core.scenario import Fleet
+from v2g_ros.core.time_axis import TimeAxis
 
 
 def make_fleet(arrival, departure, soc_arrival, target, capacity=24.0, p_ch=6.0, p_dis=6.0, soc_min=0.2, soc_max=0.9):

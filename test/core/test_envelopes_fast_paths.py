@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from v2g_ros.core.envelopes import ev_power_bounds_kw, ev_power_intervals_kw, safety_envelopes_by_boundary_kwh
-from v2g_ros.core.scenario import TimeAxis
+from v2g_ros.core.time_axis import TimeAxis
 
 
 def plain_power_for_energy_change(delta_kwh, eta_charge, eta_discharge, dt_h):

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from v2g_ros.core.feasible_region import check_eva_trajectory, eva_feasible_region
-from v2g_ros.core.scenario import Fleet, TimeAxis
+from v2g_ros.core.scenario import Fleet
+from v2g_ros.core.time_axis import TimeAxis
 
 
 def two_ev_fleet():

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from v2g_ros.core import objective
-from v2g_ros.core.scenario import CostParams, Profiles
+from v2g_ros.core.scenario import CostParams
+from v2g_ros.core.time_axis import Profiles
 
 
 def profiles_3():

@@ -10,7 +10,7 @@ from v2g_ros.core.profiles import (
     read_try_weather,
     tariff_per_kwh,
 )
-from v2g_ros.core.scenario import TimeAxis
+from v2g_ros.core.time_axis import TimeAxis
 
 TIME = TimeAxis(start_hour=15, n_slots=20, slot_hours=1.0)
 

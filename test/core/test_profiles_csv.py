@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from v2g_ros.core.profiles import load_profiles_csv
-from v2g_ros.core.scenario import TimeAxis
+from v2g_ros.core.time_axis import TimeAxis
 
 TIME = TimeAxis(start_hour=15, n_slots=20, slot_hours=1.0)
 N_ROWS = 44  # 24 history slots + 20 day slots

@@ -8,7 +8,8 @@ from v2g_ros.core.battery import apply_power_kwh
 from v2g_ros.core.envelopes import energy_envelopes_kwh, ev_power_bounds_kw, unreachable_targets
 from v2g_ros.core.pos.allocation import allocate_grouped
 from v2g_ros.core.safety import eva_power_interval_kw, project_eva_power
-from v2g_ros.core.scenario import Fleet, TimeAxis
+from v2g_ros.core.scenario import Fleet
+from v2g_ros.core.time_axis import TimeAxis
 
 
 def test_proposals_inside_everything_pass_unchanged():

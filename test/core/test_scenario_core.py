@@ -6,8 +6,9 @@ import pytest
 from v2g_ros.core.config import ConfigError, load_config
 from v2g_ros.core.envelopes import unreachable_targets
 from v2g_ros.core.scenario import (
-    TimeAxis, arrival_slot_from_hours, departure_slot_from_hours, load_sessions_csv, sample_fleet, sample_scenario,
+    arrival_slot_from_hours, departure_slot_from_hours, load_sessions_csv, sample_fleet, sample_scenario,
 )
+from v2g_ros.core.time_axis import TimeAxis
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,8 @@ from v2g_ros.core.pos.allocator import EvaSlotState, PosAllocator
 from v2g_ros.core.pos.behaviour import ByzantineEv
 from v2g_ros.core.pos.consensus import SlotConsensus, SlotContext, Vote, VoteReason, make_proposal, validate_proposal
 from v2g_ros.core.pos.params import PosParams
-from v2g_ros.core.scenario import Fleet, TimeAxis
+from v2g_ros.core.scenario import Fleet
+from v2g_ros.core.time_axis import TimeAxis
 
 N_EV, ETA, TIME = 127, 0.95, TimeAxis()
 

@@ -15,13 +15,14 @@ from typing import Any
 
 import yaml
 
-from v2g_ros.core.scenario import CostParams, GridParams, TimeAxis
+from v2g_ros.core.battery import BatteryParams
+from v2g_ros.core.errors import ConfigError
+from v2g_ros.core.pos.params import PosParams
+from v2g_ros.core.profiles import ProfileSpec
+from v2g_ros.core.scenario import CostParams, GridParams
+from v2g_ros.core.time_axis import TimeAxis
 
 DEFAULT_CONFIG_NAME = "scenario_default.yaml"
-
-
-class ConfigError(ValueError):
-    """A config or data file broke a rule: the message names the file, the key, the value and the rule."""
 
 
 @dataclass(frozen=True)
@@ -76,8 +77,9 @@ class V2GConfig:
     grid: GridParams
     costs: CostParams
     reward: RewardConfig
-    profile_spec: Any  # profiles.ProfileSpec built from the `profiles:` mapping (incl. the TOU tariff)
-    battery_params: Any  # battery.BatteryParams built from the `battery:` mapping
+    profile_spec: ProfileSpec  # built from the `profiles:` mapping (incl. the TOU tariff)
+    battery_params: BatteryParams  # built from the `battery:` mapping
+    pos_params: PosParams  # built from the `pos:` mapping
     profiles: dict = field(default_factory=dict)  # the raw `profiles:` mapping
     profiles_csv: Path | None = None
     battery: dict = field(default_factory=dict)  # the raw `battery:` mapping
@@ -311,22 +313,17 @@ def load_config(path: str | Path | None = None) -> V2GConfig:
 
     profiles_raw = top.mapping_value("profiles")
     battery_raw = top.mapping_value("battery")
-    from v2g_ros.core import battery as battery_model
-    from v2g_ros.core import profiles as profile_sources
-
     try:
-        profile_spec = profile_sources.ProfileSpec.from_dict(profiles_raw, source=f"{source}: profiles")
+        profile_spec = ProfileSpec.from_dict(profiles_raw, source=f"{source}: profiles")
     except ValueError as error:
         raise ConfigError(str(error)) from error
     try:
-        battery_params = battery_model.BatteryParams.from_dict(battery_raw, source=f"{source}: battery")
+        battery_params = BatteryParams.from_dict(battery_raw, source=f"{source}: battery")
     except ValueError as error:
         raise ConfigError(str(error)) from error
     pos_raw = top.mapping_value("pos")
-    from v2g_ros.core.pos.params import PosParams
-
     try:
-        PosParams.from_dict(pos_raw)
+        pos_params = PosParams.from_dict(pos_raw)
     except ValueError as error:
         raise ConfigError(f"{source}: {error}") from error
 
@@ -342,6 +339,7 @@ def load_config(path: str | Path | None = None) -> V2GConfig:
         reward=reward,
         profile_spec=profile_spec,
         battery_params=battery_params,
+        pos_params=pos_params,
         profiles=profiles_raw,
         profiles_csv=top.optional_path("profiles_csv", base_dir),
         battery=battery_raw,

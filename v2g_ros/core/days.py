@@ -13,13 +13,17 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from v2g_ros.core import battery, envelopes
-from v2g_ros.core.config import V2GConfig
 from v2g_ros.core.pos.params import PosParams
-from v2g_ros.core.scenario import CostParams, Fleet, GridParams, Profiles, Scenario, TimeAxis, sample_scenario
+from v2g_ros.core.scenario import CostParams, Fleet, GridParams, Scenario, sample_scenario
+from v2g_ros.core.time_axis import Profiles, TimeAxis
+
+if TYPE_CHECKING:  # a node reading a day file imports no config (nor the profile builder behind it)
+    from v2g_ros.core.config import V2GConfig
 
 PROFILE_ARRAYS = ("base_load_kw", "pv_kw", "wind_kw", "tariff_per_kwh", "history_grid_load_kw")
 FLEET_ARRAYS = ("ev_id", "eva_index", "arrival_slot", "departure_slot", "soc_arrival", "soc_departure_target",
@@ -94,7 +98,6 @@ def build_day(config: V2GConfig, seed: int) -> DayModel:
     scenario = sample_scenario(config, seed)
     fleet = scenario.fleet
     params = config.battery_params
-    pos_params = PosParams.from_dict(getattr(config, "pos", None))
     # The envelopes the online safety layer enforces (env.py uses the same): the lower one is
     # raised so the fleet's forced charging fits the transformer headroom, so it needs the whole fleet.
     e_min, e_max = envelopes.safety_envelopes_kwh(fleet, scenario.time, scenario.profiles.net_exogenous_kw(),
@@ -102,7 +105,7 @@ def build_day(config: V2GConfig, seed: int) -> DayModel:
                                                   scenario.eta_discharge)
     aging = battery.initial_aging_state(fleet.n_ev, params)
     initial_soh = battery.saxena_soh_pct(aging.soc_average, aging.soc_swing, aging.equivalent_full_cycles)
-    return DayModel(scenario=scenario, battery_params=params, pos_params=pos_params,
+    return DayModel(scenario=scenario, battery_params=params, pos_params=config.pos_params,
                     e_min_kwh=e_min, e_max_kwh=e_max,
                     arrival_energy_kwh=fleet.soc_arrival * fleet.capacity_kwh,
                     initial_soh_pct=initial_soh,

@@ -34,9 +34,9 @@ from v2g_ros.core.envelopes import ev_power_intervals_kw, safety_envelopes_by_bo
 from v2g_ros.core.pos.allocation import allocate_grouped_from_intervals
 from v2g_ros.core.safety import eva_power_interval_kw, project_eva_power
 from v2g_ros.core.scenario import Scenario
+from v2g_ros.core.time_axis import HISTORY_SLOTS
 
 OBS_DIM = 28
-HISTORY_SLOTS = 24
 # global state: 24 loads, sigma^2, c^k, k/K, then per agent 7 numbers (see global_state)
 GLOBAL_FIXED_DIM = HISTORY_SLOTS + 3
 GLOBAL_PER_AGENT = 7

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from v2g_ros.core.scenario import CostParams, Profiles
+from v2g_ros.core.scenario import CostParams
+from v2g_ros.core.time_axis import Profiles
 
 
 def grid_load_kw(profiles: Profiles, total_eva_power_kw: np.ndarray) -> np.ndarray:

@@ -32,10 +32,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from v2g_ros.core.scenario import Profiles, TimeAxis
+from v2g_ros.core.time_axis import HISTORY_SLOTS, Profiles, TimeAxis
 
 QUARTERS_PER_HOUR = 4
-HISTORY_SLOTS = 24
 TRY_WIND_MEASUREMENT_HEIGHT_M = 10.0  # TRY header: "WG Windgeschwindigkeit in 10 m Hoehe"
 
 

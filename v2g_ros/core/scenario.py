@@ -15,20 +15,12 @@ Conventions shared by every module (core, baselines, RL, nodes):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-
-@dataclass(frozen=True)
-class TimeAxis:
-    start_hour: int = 15
-    n_slots: int = 20
-    slot_hours: float = 1.0
-
-    def slot_labels(self) -> list[str]:
-        """Clock labels of the slots' start times, e.g. '15:00'."""
-        return [f"{int(self.start_hour + k * self.slot_hours) % 24:02d}:00" for k in range(self.n_slots)]
+from v2g_ros.core.errors import ConfigError
+from v2g_ros.core.time_axis import Profiles, TimeAxis
 
 
 @dataclass
@@ -55,22 +47,6 @@ class Fleet:
         """(N, K) bool: True where EV n is plugged in during slot k."""
         k = np.arange(n_slots)[None, :]
         return (k >= self.arrival_slot[:, None]) & (k < self.departure_slot[:, None])
-
-
-@dataclass
-class Profiles:
-    """Exogenous per-slot series, each of shape (K,), plus the 24 h before the day for observations."""
-
-    base_load_kw: np.ndarray
-    pv_kw: np.ndarray  # generation, >= 0
-    wind_kw: np.ndarray  # generation, >= 0
-    tariff_per_kwh: np.ndarray  # TOU tariff c^k ($/kWh)
-    history_grid_load_kw: np.ndarray  # (24,) grid load P before slot 0, oldest first
-    source: dict = field(default_factory=dict)  # provenance: library, file, site, date, scaling
-
-    def net_exogenous_kw(self) -> np.ndarray:
-        """P_base - P_pv - P_wt: the grid load without any EV."""
-        return self.base_load_kw - self.pv_kw - self.wind_kw
 
 
 @dataclass(frozen=True)
@@ -179,7 +155,6 @@ SESSION_COLUMNS = (
 
 def _hours_since_start(values, column: str, path, time: TimeAxis, day_start):
     """Clock hours (0-24, wrapping past midnight) or ISO timestamps -> hours since the day's start."""
-    from v2g_ros.core.config import ConfigError
     import pandas as pd
 
     numeric = pd.to_numeric(values, errors="coerce")
@@ -206,8 +181,6 @@ def load_sessions_csv(path, config) -> Fleet:
     of the earliest arrival). SOC bounds come from config.fleet.
     """
     import pandas as pd
-
-    from v2g_ros.core.config import ConfigError
 
     time = config.time
     try:
@@ -295,8 +268,7 @@ def scenario_profiles(config) -> Profiles:
     """
     key = repr((config.path, config.time, config.profile_spec, config.profiles_csv))
     if key not in _PROFILE_CACHE:
-        from v2g_ros.core import profiles as profile_sources
-        from v2g_ros.core.config import ConfigError
+        from v2g_ros.core import profiles as profile_sources  # the field libraries: only when building
 
         try:
             if config.profiles_csv is not None:

@@ -28,12 +28,11 @@ from v2g_interfaces.msg import DsoIndices, EvaSetpoint, EvaState, EvStateArray, 
 
 from v2g_ros.core import objective
 from v2g_ros.core.days import DayModel
+from v2g_ros.core.time_axis import HISTORY_SLOTS
 from v2g_ros.graph import slot_steps, topics
 from v2g_ros.graph.lockstep import Diagnostics, SlotCollector, timer_state
 from v2g_ros.graph.messages import diagnostics_message, ledger_arrays, now_ns
 from v2g_ros.graph.validation import Rejection, validate_eva_setpoint, validate_eva_state
-
-HISTORY_SLOTS = 24
 
 
 class DsoGridNode(Node):

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from v2g_ros.core import objective
-from v2g_ros.core.env import HISTORY_SLOTS  # loads in GridState.grid_load_history_kw
+from v2g_ros.core.time_axis import HISTORY_SLOTS  # loads in GridState.grid_load_history_kw
 from v2g_ros.core.days import DayModel
 from v2g_ros.graph import slot_steps
 
