@@ -147,7 +147,7 @@ def test_value_normalization_fits_normalised_returns_and_reads_them_denormalised
     np.testing.assert_allclose(model.return_mean.numpy(), seen.mean(axis=0))
     np.testing.assert_allclose(model.return_var.numpy(), seen.var(axis=0))
     assert float(model.return_count) == seen.shape[0]
-    assert "return_mean" not in make_model().state_dict()  # off: the state dict of the older code
+    assert "return_mean" not in make_model(value_normalization=False).state_dict()  # off: no return statistics
 
 
 def assert_same_state(a: MACPO, b: MACPO) -> None:

@@ -156,8 +156,6 @@ def evaluate_day(
     fleet_power = power.sum(axis=0)
     grid = np.asarray(objective.grid_load_kw(scenario.profiles, fleet_power), dtype=float)
     variance = float(objective.load_variance_kw2(grid))
-    renewable = scenario.profiles.pv_kw + scenario.profiles.wind_kw
-    local_demand = np.maximum(scenario.profiles.base_load_kw + fleet_power, 0.0)
 
     soh_after, new_state = battery.age_over_trajectory(
         day_soc_trajectory(scenario, soc), aging_state, battery_params, dt_h
@@ -176,7 +174,7 @@ def evaluate_day(
         load_variance_kw2=variance,
         peak_load_kw=float(grid.max()),
         overload_kwh=float(np.maximum(grid - scenario.grid.transformer_limit_kw, 0.0).sum() * dt_h),
-        renewable_absorbed_kwh=float(np.minimum(renewable, local_demand).sum() * dt_h),
+        renewable_absorbed_kwh=objective.renewable_absorbed_kwh(scenario.profiles, fleet_power, dt_h),
         reverse_flow_kwh=float(np.maximum(-grid, 0.0).sum() * dt_h),
         charging_cost=float(objective.charging_cost(scenario.profiles.tariff_per_kwh, fleet_power, dt_h)),
         degradation_cost=degradation,

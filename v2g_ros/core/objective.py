@@ -11,6 +11,8 @@ F3 prices the SOH lost during the day (the paper's (1 - SOH_n) is the loss since
 counts the day's share of it: docs/model.md). F2 and F3 are also reported per EVA.
 paper_reward = 1 / (F1 + F2 + F3) (eq. 17) is kept for reporting; training uses the dense,
 scaled per-step decomposition in `training_reward_steps` (docs/model.md, "Training reward").
+renewable_absorbed_kwh reports the PV and wind energy the feeder consumes itself (no equation of the
+paper's objective; evaluation and the DSO node report it).
 """
 
 from __future__ import annotations
@@ -37,6 +39,13 @@ def mean_net_load_kw(profiles: Profiles, total_eva_power_kw: np.ndarray) -> np.n
     """f1 (eqs. 9-10): mean over k of P_load^k = -P_pv^k - P_wt^k + P_EVA^k."""
     net_load = -profiles.pv_kw - profiles.wind_kw + np.asarray(total_eva_power_kw, dtype=float)
     return np.mean(net_load, axis=-1)
+
+
+def renewable_absorbed_kwh(profiles: Profiles, total_eva_power_kw: np.ndarray, dt_h: float) -> float:
+    """PV and wind energy consumed inside the feeder: sum_k min(RES^k, max(P_base^k + P_EVA^k, 0)) dt
+    (one day, slot axis last); the rest flows back through the transformer."""
+    local_demand_kw = np.maximum(profiles.base_load_kw + np.asarray(total_eva_power_kw, dtype=float), 0.0)
+    return float(np.minimum(profiles.pv_kw + profiles.wind_kw, local_demand_kw).sum() * dt_h)
 
 
 def charging_cost(tariff_per_kwh: np.ndarray, eva_power_kw: np.ndarray, dt_h: float) -> np.ndarray:

@@ -280,11 +280,8 @@ class DsoGridNode(Node):
         msg.total_cost = float(terms.total)
         msg.peak_load_kw = float(load.max())
         msg.overload_kwh = float(np.sum(np.maximum(load - limit, 0.0)) * day.dt_h)
-        # Renewable energy absorbed inside the feeder, as core evaluation.evaluate_day defines it:
-        # sum_k min(RES^k, max(P_base^k + P_EVA^k, 0)) dt.
-        profiles = day.scenario.profiles
-        local_demand = np.maximum(profiles.base_load_kw + self.eva_power_kw.sum(axis=0), 0.0)
-        msg.renewable_absorbed_kwh = float(np.minimum(profiles.pv_kw + profiles.wind_kw, local_demand).sum() * day.dt_h)
+        msg.renewable_absorbed_kwh = objective.renewable_absorbed_kwh(day.scenario.profiles,
+                                                                      self.eva_power_kw.sum(axis=0), day.dt_h)
         msg.violations = int(self.violations.sum())
         msg.eva_charging_cost = [float(v) for v in terms.F2_per_eva]
         msg.eva_degradation_cost = [float(v) for v in terms.F3_per_eva]

@@ -1,7 +1,8 @@
 """Typed training configuration (config/train_default.yaml), validated on load.
 
 Every value the paper gives is marked with its place in the paper; every other value cites its
-source in the YAML's comments and docs/training.md.
+source in the YAML's comments and docs/training.md. The defaults below are the YAML's (a test checks
+that they agree), so TrainConfig() is the shipped training setup.
 """
 
 from __future__ import annotations
@@ -30,20 +31,20 @@ class TrainConfig:
     scenario_config: str | None = None  # None: the default scenario
     hidden_sizes: tuple[int, ...] = (64, 64)
     log_std_init: float = -0.5
-    min_log_std: float | None = None  # floor of the MACPO policies' learnable log std (None: unbounded)
+    min_log_std: float | None = -3.0  # floor of the MACPO policies' learnable log std (None: unbounded)
     obs_clip: float = 10.0
     gamma: float = 0.99  # paper Sec. IV-B
     gae_lambda: float = 0.95  # paper Sec. IV-B
     bootstrap_final_value: bool = False  # V(s_K) = 0: the day is the whole task (buffer.py)
     cost_limit: float = 0.1  # d, paper Sec. IV-B; per-step average cost (fraction of steps violated)
-    max_kl: float = 0.1  # delta, the paper's "step size 0.1" read as the KL radius
+    max_kl: float = 0.01  # delta, the KL radius (TRPO / HATRPO / OmniSafe CPO default; the YAML says why)
     cg_iterations: int = 10  # paper Sec. IV-B
     cg_damping: float = 0.1
     line_search_steps: int = 10  # paper Sec. IV-B
     line_search_backtrack: float = 0.8
     critic_lr: float = 5e-4  # paper Sec. IV-B
-    critic_epochs: int = 5
-    value_normalization: bool = False  # MACPO's reward critic regresses on running-normalised returns
+    critic_epochs: int = 20
+    value_normalization: bool = True  # MACPO's reward critic regresses on running-normalised returns
     ppo_lr: float = 3e-4
     ppo_epochs: int = 10
     ppo_clip: float = 0.2

@@ -246,8 +246,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
 
 def _restore(state: TrainingState, path: Path, cfg: TrainConfig) -> None:
     data = load_training_state(path)
-    # keys newer than the saved state take their defaults, which reproduce the older code's behaviour
-    saved = {k: v for k, v in {**TrainConfig().to_dict(), **data["config"]}.items() if k != "episodes"}
+    missing = sorted(set(cfg.to_dict()) - set(data["config"]))
+    if missing:  # a default would stand in for a setting the saved run may not have had
+        raise ValueError(f"{path}: the saved config has no {', '.join(missing)}; cannot resume, start a new run")
+    saved = {k: v for k, v in data["config"].items() if k != "episodes"}
     current = {k: v for k, v in cfg.to_dict().items() if k != "episodes"}
     if saved != current:
         changed = sorted(k for k in current if saved.get(k) != current[k])
