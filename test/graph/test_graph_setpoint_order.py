@@ -322,7 +322,7 @@ def test_opening_and_budget_of_k_while_collecting_k_wait_for_the_collection(day,
     allocator.on_grid(_budget(day, 1, slot_1))
     # Slot 1 is not allocated on slot 0's ledger; EvaState(0) and ledger(1) are not lost.
     assert [m.timeslot for m in allocator.ev_setpoints_pub.messages] == [0]
-    assert allocator.pending_close[4] == AGENT_KW  # slot 0's record, not overwritten
+    assert allocator.pending_close.setpoint_kw == AGENT_KW  # slot 0's record, not overwritten
     _report_states(allocator, evs)
     assert [m.timeslot for m in allocator.eva_state_pub.messages] == [0]
     state_0 = allocator.eva_state_pub.messages[0]

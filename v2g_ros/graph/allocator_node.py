@@ -18,6 +18,7 @@ Per slot k (docs/graph.md, "Lockstep"):
 from __future__ import annotations
 
 import operator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,15 @@ from v2g_ros.graph.validation import (EvLimits, Rejection, validate_ev_state, va
 VOTE_REASON_CODES = frozenset(int(reason) for reason in VoteReason)
 AVAILABLE = LEDGER_FIELDS.index("available")
 LEDGER_ROW = operator.attrgetter(*LEDGER_FIELDS)  # an EvState's LEDGER_FIELDS values as a tuple
+
+
+@dataclass(frozen=True)
+class SlotClose:
+    """What the EVA state of a slot reports, fixed when the slot's allocation starts."""
+
+    aggregate: slot_steps.EvaAggregate  # the ledger's numbers the setpoint was projected on
+    setpoint_kw: float  # the setpoint the DSO projected (the agent's, or this node's hold)
+    violation: bool  # the DSO's flag: the safety projection changed that setpoint
 
 
 class PosAllocatorNode(Node):
@@ -96,7 +106,7 @@ class PosAllocatorNode(Node):
         self.setpoint_log = np.full(n_slots, np.nan)
         self.budget_log = np.full(n_slots, np.nan)
         self.violation_log = np.zeros(n_slots, dtype=bool)  # the DSO's flag for the setpoint it projected
-        self.pending_close: tuple | None = None
+        self.pending_close: SlotClose | None = None
         self.rounds_log = np.zeros(n_slots, dtype=np.int64)
         self.fallback_log = np.zeros(n_slots, dtype=bool)
         self.held_log = np.zeros(n_slots, dtype=bool)  # slots the DSO projected this node's hold for
@@ -244,8 +254,11 @@ class PosAllocatorNode(Node):
         msg.timeslot, msg.stamp_ns, msg.sender, msg.eva_id = k, now_ns(), self.name, self.eva_id
         msg.energy_kwh = self.aggregate.energy_kwh  # E after slot k (= at the start of k+1)
         msg.power_kw = delivered_kw
-        (msg.power_min_kw, msg.power_max_kw, msg.feasible_low_kw, msg.feasible_high_kw, msg.setpoint_kw,
-         msg.violation, msg.n_plugged, msg.n_unavailable) = close
+        agg = close.aggregate
+        msg.power_min_kw, msg.power_max_kw = agg.power_min_kw, agg.power_max_kw
+        msg.feasible_low_kw, msg.feasible_high_kw = agg.feasible_low_kw, agg.feasible_high_kw
+        msg.n_plugged, msg.n_unavailable = agg.n_plugged, agg.n_unavailable
+        msg.setpoint_kw, msg.violation = close.setpoint_kw, close.violation
         msg.tracking_error_kw = delivered_kw - msg.setpoint_kw
         msg.consensus_rounds = int(self.rounds_log[k])
         msg.fallback = bool(self.fallback_log[k])
@@ -338,8 +351,7 @@ class PosAllocatorNode(Node):
         budget = self.gate.take()
         self.agent_timer.cancel()  # the DSO projected the slot: a hold would come too late
         context = slot_context(self.day, self.eva_id, k, budget.budget_kw, self.ledger)
-        self.pending_close = (agg.power_min_kw, agg.power_max_kw, agg.feasible_low_kw, agg.feasible_high_kw,
-                              budget.setpoint_kw, budget.violation, agg.n_plugged, agg.n_unavailable)
+        self.pending_close = SlotClose(agg, budget.setpoint_kw, budget.violation)
         self.setpoint_log[k], self.budget_log[k] = budget.setpoint_kw, budget.budget_kw
         self.violation_log[k], self.held_log[k] = budget.violation, budget.sender == self.name
         self.held_setpoint_kw = budget.budget_kw
