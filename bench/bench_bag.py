@@ -1,7 +1,7 @@
 """Benchmarks of the bag tools: recorder throughput and drops, replay timing error, trainer speed.
 
 - recorder, graph rate: a publisher process emulating the graph's batched traffic of one day at
-  the step-latency target of issue 7 (100 ms per slot): per slot 1 GridState, 4 EvaSetpoint,
+  the graph's step-latency target (100 ms per slot): per slot 1 GridState, 4 EvaSetpoint,
   4 EvStateArray (127 EVs each), 4 EvSetpointArray, 4 EvaState; 20 slots. Recorded by
   `v2g bag record` in its own process; drops = published - recorded.
 - recorder, burst: 100,000 EvaSetpoint messages published back to back.

@@ -32,7 +32,7 @@ bootstrap_final_value: false
 # CPO (paper Sec. IV-B: cost limit 0.1; CG and line search 10 iterations, "step size 0.1").
 cost_limit: 0.1         # d, on the per-step average cost J_C (fraction of steps with a violation)
 # delta, the KL radius. The paper gives no delta ("step size 0.1" is ambiguous); 0.01 is the TRPO /
-# HATRPO / OmniSafe CPO default (Schulman et al. 2015: 0.01). 0.1 (our first reading) moved each agent
+# HATRPO / OmniSafe CPO default (Schulman et al. 2015: 0.01). 0.1 (the other reading) moved each agent
 # by KL ~0.07 per 100-sample update: held-out DSO cost 491 after 3500 episodes, 366 with 0.01 after
 # 700 (docs/training.md, "Tuning runs").
 max_kl: 0.01

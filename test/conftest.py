@@ -23,7 +23,7 @@ os.environ["ROS_DOMAIN_ID"] = str(claim_domain_id())
 
 @pytest.fixture(scope="session")
 def ros_domain_id() -> int:
-    """The ROS_DOMAIN_ID this session owns (already exported to os.environ)."""
+    """The ROS_DOMAIN_ID this pytest session owns (already exported to os.environ)."""
     return int(os.environ["ROS_DOMAIN_ID"])
 
 

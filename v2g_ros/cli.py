@@ -10,21 +10,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
 import sys
 from collections.abc import Sequence
 
 from v2g_ros import __version__
 
-# subcommand -> issue that delivers it (named when the module is missing)
-SUBCOMMAND_ISSUES = {
-    "simulate": 3,
-    "evaluate": 5,
-    "train": 6,
-    "bringup": 7,
-    "bag": 8,
-}
-NOT_AVAILABLE_EXIT_CODE = 2
+SUBCOMMANDS = ("simulate", "evaluate", "train", "bringup", "bag")  # v2g_ros/commands/<name>.py each
 
 DESCRIPTION = """\
 v2g_ros reproduces MHVCS, a hierarchical vehicle-to-grid coordination of EV aggregators (EVAs):
@@ -42,10 +33,6 @@ def _module_name(subcommand: str) -> str:
     return f"v2g_ros.commands.{subcommand}"
 
 
-def _is_available(subcommand: str) -> bool:
-    return importlib.util.find_spec(_module_name(subcommand)) is not None
-
-
 def _one_line_help(module) -> str:
     doc = (module.__doc__ or "").strip()
     return doc.splitlines()[0] if doc else ""
@@ -56,14 +43,11 @@ def _add_placeholder(subparsers, subcommand: str, why: str) -> None:
 
 
 def _add_subcommand(subparsers, subcommand: str, listing_all: bool) -> None:
-    """Add `subcommand` from its module, or a placeholder naming its issue if the module is missing.
+    """Add `subcommand` from its module.
 
     When listing every subcommand (`v2g --help`), a module that fails to import is listed with its
     error instead of breaking the help of the others; run on its own, the error propagates.
     """
-    if not _is_available(subcommand):
-        _add_placeholder(subparsers, subcommand, f"(not available yet: issue {SUBCOMMAND_ISSUES[subcommand]})")
-        return
     try:
         module = importlib.import_module(_module_name(subcommand))
     except Exception as error:
@@ -91,7 +75,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"v2g_ros {__version__}")
     subparsers = parser.add_subparsers(dest="subcommand", metavar="SUBCOMMAND", required=True)
-    for subcommand in [only] if only else SUBCOMMAND_ISSUES:
+    for subcommand in [only] if only else SUBCOMMANDS:
         _add_subcommand(subparsers, subcommand, listing_all=only is None)
     return parser
 
@@ -99,11 +83,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     chosen = next((arg for arg in args_list if not arg.startswith("-")), None)
-    if chosen in SUBCOMMAND_ISSUES and not _is_available(chosen):
-        print(f"v2g {chosen} is not available yet (issue {SUBCOMMAND_ISSUES[chosen]})", file=sys.stderr)
-        return NOT_AVAILABLE_EXIT_CODE
     # Import only the module of the subcommand asked for; all of them for `v2g --help` and errors.
-    parser = build_parser(only=chosen if chosen in SUBCOMMAND_ISSUES else None)
+    parser = build_parser(only=chosen if chosen in SUBCOMMANDS else None)
     args = parser.parse_args(args_list)
     return int(args.run(args))
 

@@ -95,7 +95,7 @@ _domain_offsets = itertools.count()
 
 
 def fresh_domain_id() -> int:
-    """A ROS_DOMAIN_ID of this session not used by an earlier test of it (no stale DDS state), in
+    """A ROS_DOMAIN_ID of this test process not used by an earlier test of it (no stale DDS state), in
     150-229: away from the low ids other engineers' graphs on this machine use."""
     return 150 + (os.getpid() * 7 + next(_domain_offsets)) % 80
 

@@ -1,4 +1,4 @@
-"""Faults and bad input in the graph (issue 7, item 5): validation as pure functions, then whole
+"""Faults and bad input in the graph: validation as pure functions, then whole
 graphs with injected bad messages, a killed EV host, a killed and restarted agent, and a Byzantine
 EV in the PoS rounds."""
 
@@ -180,8 +180,7 @@ def _assert_parity(config_path, log_dir, policy="uncontrolled"):
 # slot, far past discovery's seconds): every injected message is rejected for its content whenever
 # it arrives, and of the two copies of EV 5's
 # slot-0 state one is a duplicate whichever comes first and however late (lockstep.SlotCollector
-# remembers accepted slots; it used to call a copy arriving after slot 0 had closed stale, the
-# race behind this test's reruns).
+# remembers accepted slots, so a copy arriving after slot 0 has closed is a duplicate, not stale).
 def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path):
     msgs = _graph_modules()
     from graph_harness import GraphProbe, bringup_args, running_graph, small_config, write_params

@@ -1,5 +1,5 @@
 """The graph's day equals the in-process day (core env.run_policy_day) for the same scenario, seed
-and policy: every EV's SOC trajectory and every EVA's power to 1e-9 (issue 7, item 4)."""
+and policy: every EV's SOC trajectory and every EVA's power to 1e-9."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Byzantine EVs (issue 4 item 5): safety below one third of the stake, safe fallback above it,
+"""Byzantine EVs: safety below one third of the stake, safe fallback above it,
 replayed and forged votes ignored. A synthetic 127-EV EVA is driven through a whole day."""
 
 import numpy as np

@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-dir", default="", help="directory for one log per node and the results "
                         "(default: a new temporary directory)")
     parser.add_argument("--params-file", action="append", default=[],
-                        help="extra ROS parameter YAML passed to every node (e.g. config/nodes_timeouts.yaml)")
+                        help="extra ROS parameter YAML passed to every node (e.g. config/nodes_default.yaml)")
     parser.add_argument("--day-timeout-s", type=float, default=600.0, help="give up on the day after this long")
     parser.add_argument("--shutdown-timeout-s", type=float, default=10.0,
                         help="wait this long after SIGINT (then SIGTERM, then SIGKILL)")

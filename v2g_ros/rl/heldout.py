@@ -1,6 +1,6 @@
 """Held-out evaluation of trained checkpoints: one-day indices on days the training never saw.
 
-Issue 6's quality bars are measured on 100 held-out days and on the default day (seed 0). Day d is
+A checkpoint is judged on 100 held-out days and on the default day (seed 0). Day d is
 sample_scenario(config, seed=d) for d = first_seed .. first_seed + n - 1; training days are drawn
 from seeds >= day_seed_offset (rl/config.py), so any seed below it is held out. Every day starts
 from the paper's initial aging state (w = 50), so each day's figures are the one-day columns of

@@ -1,7 +1,7 @@
 """How an EV acts as proposer and validator in the in-process consensus: honest, or Byzantine.
 
 Honest EVs propose the allocation rule's result and vote the honest verdict. Byzantine EVs (for
-the robustness tests and evaluation, issue 4 item 5) propose biased, out-of-bounds or mis-scaled
+the robustness tests and evaluation) propose biased, out-of-bounds or mis-scaled
 allocations and vote at random or against the honest verdict. A Byzantine EV draws its random
 choices from its own seeded Generator.
 """
