@@ -88,9 +88,10 @@ def run() -> list[dict]:
                      "value": t["steps_per_s"], "unit": "steps/s", "command": COMMAND})
         rows.append({"benchmark": "env", "figure": f"day-steps/s, B = {n_days}",
                      "value": t["steps_per_s"] * n_days, "unit": "day-steps/s", "command": COMMAND})
-        rows.append({"benchmark": "env", "figure": f"inner step, B = {n_days}", "value": t["inner_step_ms"], "unit": "ms", "command": COMMAND})
-        rows.append({"benchmark": "env", "figure": f"end-of-day step (SOH, F1-F3), B = {n_days}", "value": t["day_end_ms"], "unit": "ms", "command": COMMAND})
-        rows.append({"benchmark": "env", "figure": f"reset (sample {n_days} days), B = {n_days}", "value": t["reset_ms"], "unit": "ms", "command": COMMAND})
+        for figure, key in ((f"inner step, B = {n_days}", "inner_step_ms"),
+                            (f"end-of-day step (SOH, F1-F3), B = {n_days}", "day_end_ms"),
+                            (f"reset (sample {n_days} days), B = {n_days}", "reset_ms")):
+            rows.append({"benchmark": "env", "figure": figure, "value": t[key], "unit": "ms", "command": COMMAND})
     rows.append({"benchmark": "env", "figure": "SOX updates/s (SOP + energy step), 10,000 EVs",
                  "value": _sox_updates_per_s(), "unit": "EV-updates/s", "command": COMMAND})
     paper = timings[PAPER_PARALLEL_DAYS]
@@ -99,7 +100,8 @@ def run() -> list[dict]:
                  "value": paper["median_episode_s"] * PAPER_EPISODES, "unit": "s", "command": COMMAND})
     rows.append({"benchmark": "env", "figure": f"env time of a paper-size run, mean of {PAPER_SAMPLE_EPISODES} episodes",
                  "value": paper["episode_s"] * PAPER_EPISODES, "unit": "s", "command": COMMAND})
-    rows.append({"benchmark": "env", "figure": f"env time of a paper-size run, 90th percentile of {PAPER_SAMPLE_EPISODES} episodes",
+    rows.append({"benchmark": "env",
+                 "figure": f"env time of a paper-size run, 90th percentile of {PAPER_SAMPLE_EPISODES} episodes",
                  "value": paper["p90_episode_s"] * PAPER_EPISODES, "unit": "s", "command": COMMAND})
     return rows
 

@@ -12,7 +12,6 @@ from v2g_ros.training.rollout import ExplorationPolicy, GraphRollout
 from v2g_ros.core.config import load_config
 from v2g_ros.core.days import build_day
 from v2g_ros.core.env import V2GVecEnv
-from v2g_ros.graph import slot_steps
 from v2g_ros.rl.config import TrainConfig
 from v2g_ros.rl.macpo import MACPO
 from v2g_ros.rl.normalizer import RunningNormalizer

@@ -13,6 +13,7 @@ from bag_test_support import GRAPHS, random_days, rollout_transitions, small_tra
 from v2g_ros.training.trainer import Transition, TopicTrainer, load_release
 from v2g_ros.rl.buffer import EpisodeBatch
 from v2g_ros.rl.checkpoint import load_policy
+from v2g_ros.rl.config import TrainConfig
 from v2g_ros.rl.macpo import MACPO
 from v2g_ros.rl.normalizer import RunningNormalizer
 

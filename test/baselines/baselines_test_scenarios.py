@@ -15,7 +15,10 @@ def make_scenario(
 ) -> Scenario:
     n_slots = len(base_load_kw)
     n_ev = len(arrival_slot)
-    as_array = lambda value: np.broadcast_to(np.asarray(value, dtype=float), (n_ev,)).copy()
+
+    def as_array(value):
+        return np.broadcast_to(np.asarray(value, dtype=float), (n_ev,)).copy()
+
     fleet = Fleet(
         ev_id=np.arange(n_ev, dtype=np.int64) + 100,
         eva_index=np.arange(n_ev, dtype=np.int64) % 2,

@@ -30,7 +30,8 @@ def test_unreachable_targets_are_reported(tmp_path, capsys):
 
     from v2g_ros.core.config import default_config_path
 
-    (tmp_path / "s.csv").write_text("ev_id,eva,arrival,departure,soc_arrival,soc_departure,capacity_kwh,p_charge_max_kw,p_discharge_max_kw\n"
+    (tmp_path / "s.csv").write_text("ev_id,eva,arrival,departure,soc_arrival,soc_departure,capacity_kwh,"
+                                    "p_charge_max_kw,p_discharge_max_kw\n"
                                     "0,0,18,8,0.5,0.8,24,6,6\n1,1,21,23,0.2,0.9,60,6,6\n")
     data = yaml.safe_load(default_config_path().read_text())
     data["fleet"]["sessions_csv"] = "s.csv"

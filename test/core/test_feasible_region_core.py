@@ -13,7 +13,8 @@ def two_ev_fleet():
     ones = np.ones(2)
     return Fleet(ev_id=np.arange(2), eva_index=np.zeros(2, dtype=np.int64), arrival_slot=np.array([0, 1]),
                  departure_slot=np.array([3, 4]), soc_arrival=np.array([0.5, 0.6]), soc_departure_target=np.array([0.7, 0.6]),
-                 capacity_kwh=ones * 20, p_charge_max_kw=ones * 4, p_discharge_max_kw=ones * 4, soc_min=ones * 0.2, soc_max=ones * 0.9)
+                 capacity_kwh=ones * 20, p_charge_max_kw=ones * 4, p_discharge_max_kw=ones * 4, soc_min=ones * 0.2,
+                 soc_max=ones * 0.9)
 
 
 def test_hand_computed_bounds():
@@ -36,7 +37,8 @@ def test_checker_flags_eq5_eq6_and_eq7():
     drained = check_eva_trajectory(np.array([[-4.0, 0.0, 0.0, 0.0]]), region, 1.0)
     assert [(v.constraint, v.k1, v.k2) for v in drained if v.k2 == 0 and v.k1 == 3] == [("eq5", 3, 0)]
     too_much = np.array([[5.0, 0.0, 0.0, 0.0]])
-    kinds = {v.constraint for v in check_eva_trajectory(too_much, region, 1.0, grid_load_kw=np.array([10, 0, 0, 0.0]), grid_max_kw=8.0)}
+    kinds = {v.constraint for v in check_eva_trajectory(too_much, region, 1.0, grid_load_kw=np.array([10, 0, 0, 0.0]),
+                                                         grid_max_kw=8.0)}
     assert kinds == {"eq5", "eq7", "eq6"}
 
 

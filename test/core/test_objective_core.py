@@ -45,6 +45,7 @@ def test_training_rewards_sum_to_minus_objective_over_scale():
     reference = rng.uniform(100, 300, size=5)
     rewards = objective.training_reward_steps(profiles, eva_power, F3, reference, costs, 1.0, 1000.0)
     total = eva_power.sum(axis=-2)
-    F1 = costs.alpha_per_kw2 * objective.load_variance_kw2(objective.grid_load_kw(profiles, total)) + costs.psi_per_kw * objective.mean_net_load_kw(profiles, total)
+    F1 = (costs.alpha_per_kw2 * objective.load_variance_kw2(objective.grid_load_kw(profiles, total))
+          + costs.psi_per_kw * objective.mean_net_load_kw(profiles, total))
     F2 = objective.charging_cost(profiles.tariff_per_kwh, total, 1.0)
     np.testing.assert_allclose(rewards.sum(axis=-1), -(F1 + F2 + F3) / 1000.0)

@@ -63,7 +63,10 @@ def test_default_day_shows_the_uncontrolled_overload(config):
     assert scenario.profiles.base_load_kw.max() < config.grid.transformer_limit_kw
 
 
-def write_csv(tmp_path, rows, header="ev_id,eva,arrival,departure,soc_arrival,soc_departure,capacity_kwh,p_charge_max_kw,p_discharge_max_kw"):
+SESSIONS_HEADER = "ev_id,eva,arrival,departure,soc_arrival,soc_departure,capacity_kwh,p_charge_max_kw,p_discharge_max_kw"
+
+
+def write_csv(tmp_path, rows, header=SESSIONS_HEADER):
     path = tmp_path / "sessions.csv"
     path.write_text(header + "\n" + "\n".join(rows) + "\n")
     return path

@@ -88,8 +88,13 @@ def test_rejects_group_index_outside_the_setpoint_columns():
 
 
 def random_fleet(draw, n_days, n_ev):
-    floats = lambda lo, hi: st.floats(lo, hi, allow_nan=False, allow_infinity=False)
-    arr = lambda lo, hi: np.array(draw(st.lists(floats(lo, hi), min_size=n_days * n_ev, max_size=n_days * n_ev))).reshape(n_days, n_ev)
+    def floats(lo, hi):
+        return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
+
+    def arr(lo, hi):
+        values = draw(st.lists(floats(lo, hi), min_size=n_days * n_ev, max_size=n_days * n_ev))
+        return np.array(values).reshape(n_days, n_ev)
+
     capacity = 24.0
     energy = arr(0.1, 0.95) * capacity
     e_min = np.minimum(arr(0.0, 1.0), arr(0.0, 1.0)) * capacity

@@ -180,7 +180,8 @@ def test_env_sized_steps_are_bit_identical_for_sorted_and_shuffled_groups(seed):
     groups = np.arange(4)[:, None] == group_index[None, :]
     sum_low, sum_high = low @ groups.T, high @ groups.T
     # feasible interior, exact bounds, zero, and infeasible on both sides
-    for where in (rng.uniform(0, 1, (n_days, 4)), np.zeros((n_days, 4)), np.ones((n_days, 4)), rng.uniform(-0.5, 1.5, (n_days, 4))):
+    for where in (rng.uniform(0, 1, (n_days, 4)), np.zeros((n_days, 4)), np.ones((n_days, 4)),
+                  rng.uniform(-0.5, 1.5, (n_days, 4))):
         assert_bit_identical(sum_low + where * (sum_high - sum_low), group_index, per_ev, 0.95, 0.93)
     assert_bit_identical(np.zeros((n_days, 4)), group_index, per_ev, 0.95, 0.93)
 
@@ -191,7 +192,8 @@ def test_single_group_broadcast_inputs_and_an_empty_group_are_bit_identical():
     assert_bit_identical(rng.uniform(-100, 100, (3, 1)), np.zeros(60, dtype=np.int64), per_ev, 0.9, 1.0, 0.5)
     group_index = rng.choice([0, 2], 60)  # group 1 has no EV
     assert_bit_identical(rng.uniform(-100, 100, (3, 3)), group_index, per_ev, 0.9, 1.0, 0.5)
-    assert_bit_identical(np.zeros((2, 2)), np.zeros(0, dtype=np.int64), [np.zeros((2, 0))] * 5 + [np.zeros((2, 0), bool)], 0.9, 0.9)
+    assert_bit_identical(np.zeros((2, 2)), np.zeros(0, dtype=np.int64), [np.zeros((2, 0))] * 5 + [np.zeros((2, 0), bool)],
+                         0.9, 0.9)
 
 
 def test_a_bad_group_index_is_still_rejected():
@@ -205,8 +207,11 @@ def test_a_bad_group_index_is_still_rejected():
 def tied_case(draw):
     """Small fleets drawn from few values, so breakpoints tie often (the stable order matters)."""
     n_days, n_groups, n_ev = draw(st.integers(1, 3)), draw(st.integers(1, 4)), draw(st.integers(1, 16))
-    pick = lambda values: np.array(draw(st.lists(st.sampled_from(values), min_size=n_days * n_ev,
-                                                 max_size=n_days * n_ev))).reshape(n_days, n_ev)
+
+    def pick(values):
+        drawn = draw(st.lists(st.sampled_from(values), min_size=n_days * n_ev, max_size=n_days * n_ev))
+        return np.array(drawn).reshape(n_days, n_ev)
+
     energy = pick([6.0, 10.0, 12.0, 18.0])
     e_min = np.minimum(energy + pick([-6.0, -3.0, 0.0, 2.0]), 20.0)
     e_max = np.maximum(energy + pick([-1.0, 0.0, 3.0, 6.0, 12.0]), e_min)

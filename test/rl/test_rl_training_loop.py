@@ -59,7 +59,10 @@ def test_resume_continues_exactly(tmp_path, algo, extra):
     straight_log = (straight.out_dir / "train_log.csv").read_text().splitlines()
     resumed_log = (resumed.out_dir / "train_log.csv").read_text().splitlines()
     assert len(resumed_log) == len(straight_log) == 7
-    strip = lambda line: line.rsplit(",", 2)[0]  # drop the timing columns (rollout_s, update_s)
+
+    def strip(line):  # drop the timing columns (rollout_s, update_s)
+        return line.rsplit(",", 2)[0]
+
     assert [strip(x) for x in resumed_log] == [strip(x) for x in straight_log]
 
 

@@ -1,14 +1,14 @@
 """The bag recorder: raw rclpy subscriptions written straight into a rosbag2 MCAP bag.
 
-Topics are the ones asked for, or by default every topic of ours (type in package
-v2g_interfaces) discovered from the graph, re-checked every ``discovery_period_s`` so late
-publishers are picked up. Subscriptions are ``raw=True``: the CDR bytes go to the writer
-without a decode, onto a queue that a writer thread drains (chunk compression and file writes
-never stall the executor, so the DDS readers are emptied while a chunk is flushed). QoS follows rosbag2's adaptation to the publishers' offers (reliable unless
-a publisher is best effort, transient local when every publisher is), with a deep keep-last
-queue so bursts are not dropped. The writer ends a chunk and hands it to the OS at least every
-``flush_period_s``; SIGINT / SIGTERM close the bag (summary, index, metadata.yaml), and after a
-SIGKILL everything flushed stays readable and ``v2g bag reindex`` completes the bag.
+Topics are the ones asked for, or by default every topic of ours (type in package v2g_interfaces)
+discovered from the graph, re-checked every ``discovery_period_s`` so late publishers are picked up.
+Subscriptions are ``raw=True``: the CDR bytes go to the writer without a decode, onto a queue that a
+writer thread drains (chunk compression and file writes never stall the executor, so the DDS readers
+are emptied while a chunk is flushed). QoS follows rosbag2's adaptation to the publishers' offers
+(reliable unless a publisher is best effort, transient local when every publisher is), with a deep
+keep-last queue so bursts are not dropped. The writer ends a chunk and hands it to the OS at least
+every ``flush_period_s``; SIGINT / SIGTERM close the bag (summary, index, metadata.yaml), and after
+a SIGKILL everything flushed stays readable and ``v2g bag reindex`` completes the bag.
 """
 
 from __future__ import annotations

@@ -123,7 +123,8 @@ def run(args: argparse.Namespace) -> int:
     out_dir = Path(args.out)
     written = report.write_tables(tables, out_dir)
 
-    figure_name = args.figure_strategy or ("MHVCS" if "MHVCS" in result.days else "OPT" if "OPT" in result.days else next(iter(result.days)))
+    figure_name = args.figure_strategy or next((name for name in ("MHVCS", "OPT") if name in result.days),
+                                               next(iter(result.days)))
     if figure_name not in result.days:
         console.print(f"[red]error:[/red] --figure-strategy {figure_name!r} was not evaluated")
         return 2

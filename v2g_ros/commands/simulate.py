@@ -121,7 +121,8 @@ def print_indices(indices, scenario, config, online_costs) -> None:
     for name, value in rows:
         print(f"{name:<{width}}  {value}")
     load = objective.grid_load_kw(scenario.profiles, indices.power_kw.sum(axis=0))
-    print("grid load by slot (kW): " + " ".join(f"{label}={value:.0f}" for label, value in zip(scenario.time.slot_labels(), load)))
+    slots = zip(scenario.time.slot_labels(), load)
+    print("grid load by slot (kW): " + " ".join(f"{label}={value:.0f}" for label, value in slots))
 
 
 def main(argv=None) -> int:

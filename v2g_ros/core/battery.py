@@ -250,7 +250,8 @@ def _sop_limits_a(soc: np.ndarray, params: BatteryParams, horizon_h: float, soc_
     return soc_limit, voltage_limit, uoc_v
 
 
-def sop_cell_currents_a(soc, params: BatteryParams, horizon_h: float, soc_min, soc_max) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def sop_cell_currents_a(soc, params: BatteryParams, horizon_h: float, soc_min, soc_max
+                        ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The three (discharge, charge) cell current limits of Appendix B, each >= 0, in A."""
     soc = np.asarray(soc, dtype=float)
     soc_limit, voltage_limit, _ = _sop_limits_a(soc, params, horizon_h, soc_min, soc_max)
@@ -524,7 +525,8 @@ def _mean_c_rates(soc_trajectory: np.ndarray, dt_h: float, reference: float) -> 
     return means[0], means[1]
 
 
-def age_over_trajectory(soc_trajectory, state: AgingState, params: BatteryParams, dt_h: float = 1.0) -> tuple[np.ndarray, AgingState]:
+def age_over_trajectory(soc_trajectory, state: AgingState, params: BatteryParams, dt_h: float = 1.0
+                        ) -> tuple[np.ndarray, AgingState]:
     """SOH % after a SOC trajectory (N, T) and the cycle history to carry into the next one.
 
     NaN entries (EV unplugged, SOC unknown) are skipped, so the driving discharge between two days

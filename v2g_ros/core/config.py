@@ -229,9 +229,11 @@ def _fleet(reader: _Reader, base_dir: Path | None, time: TimeAxis) -> FleetConfi
     # Departure clock hours are on the next morning: as hours since the day's start they must come
     # after every possible arrival and inside the horizon.
     if departure.low + 24.0 <= arrival.high:
-        reader.fail(reader.full("departure_hour.low"), departure.low, f"departure before arrival: next-morning {departure.low}:00 is not after the latest arrival {arrival.high}")
+        reader.fail(reader.full("departure_hour.low"), departure.low,
+                    f"departure before arrival: next-morning {departure.low}:00 is not after the latest arrival {arrival.high}")
     if departure.high + 24.0 > horizon_end_h:
-        reader.fail(reader.full("departure_hour.high"), departure.high, f"must be <= the horizon end {horizon_end_h - 24.0} (next morning clock hour)")
+        reader.fail(reader.full("departure_hour.high"), departure.high,
+                    f"must be <= the horizon end {horizon_end_h - 24.0} (next morning clock hour)")
     if arrival.low < time.start_hour:
         reader.fail(reader.full("arrival_hour.low"), arrival.low, f"must be >= time.start_hour = {time.start_hour}")
     fleet = FleetConfig(
@@ -292,7 +294,8 @@ def load_config(path: str | Path | None = None) -> V2GConfig:
     )
     grid_sec.finish()
     if grid.tie_line_min_kw >= grid.transformer_limit_kw:
-        grid_sec.fail("grid.tie_line_min_kw", grid.tie_line_min_kw, f"must be < transformer_kva * power_factor = {grid.transformer_limit_kw}")
+        grid_sec.fail("grid.tie_line_min_kw", grid.tie_line_min_kw,
+                      f"must be < transformer_kva * power_factor = {grid.transformer_limit_kw}")
 
     cost_sec = top.section("costs")
     costs = CostParams(

@@ -96,13 +96,16 @@ def check_eva_trajectory(
     delta = energy[:, :, None] - energy[:, None, :]
     k1, k2 = np.tril_indices(n_slots + 1, k=-1)
     violations = []
-    bad = (delta[:, k1, k2] < region.delta_low_kwh[:, k1, k2] - tolerance) | (delta[:, k1, k2] > region.delta_high_kwh[:, k1, k2] + tolerance)
+    bad = ((delta[:, k1, k2] < region.delta_low_kwh[:, k1, k2] - tolerance)
+           | (delta[:, k1, k2] > region.delta_high_kwh[:, k1, k2] + tolerance))
     for g, i in zip(*np.nonzero(bad)):
         a, b = int(k1[i]), int(k2[i])
-        violations.append(Violation(int(g), "eq5", a, b, float(delta[g, a, b]), float(region.delta_low_kwh[g, a, b]), float(region.delta_high_kwh[g, a, b])))
+        violations.append(Violation(int(g), "eq5", a, b, float(delta[g, a, b]), float(region.delta_low_kwh[g, a, b]),
+                                    float(region.delta_high_kwh[g, a, b])))
     bad7 = (power < region.power_low_kw - tolerance) | (power > region.power_high_kw + tolerance)
     for g, k in zip(*np.nonzero(bad7)):
-        violations.append(Violation(int(g), "eq7", int(k), -1, float(power[g, k]), float(region.power_low_kw[g, k]), float(region.power_high_kw[g, k])))
+        violations.append(Violation(int(g), "eq7", int(k), -1, float(power[g, k]), float(region.power_low_kw[g, k]),
+                                    float(region.power_high_kw[g, k])))
     if grid_load_kw is not None:
         load = np.asarray(grid_load_kw, dtype=float)
         for k in np.flatnonzero((load < grid_min_kw - tolerance) | (load > grid_max_kw + tolerance)):

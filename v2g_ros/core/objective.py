@@ -138,7 +138,8 @@ def training_reward_step(
     return -(fluctuation + net_load + charging) / scale
 
 
-def training_reward_terminal(grid_load_kw_day: np.ndarray, reference_kw, F3: np.ndarray, costs: CostParams, scale: float) -> np.ndarray:
+def training_reward_terminal(grid_load_kw_day: np.ndarray, reference_kw, F3: np.ndarray, costs: CostParams,
+                             scale: float) -> np.ndarray:
     """Added at the last slot so the day's rewards sum exactly to -(F1 + F2 + F3) / scale.
 
     sum_k (P^k - R)^2 / K = sigma^2 + (P_ave - R)^2, so the correction returns alpha (P_ave - R)^2

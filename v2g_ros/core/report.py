@@ -185,7 +185,8 @@ def figure_base_load(scenario: Scenario, uncontrolled: DayIndices, path: Path) -
     ax.stairs(profiles.net_exogenous_kw() + fleet_power, edges, baseline=None, lw=2, label="base - RES + uncontrolled EV load")
     ax.stairs(fleet_power, edges, baseline=None, ls=":", label="uncontrolled EV load (BL1)")
     ax.stairs(profiles.pv_kw + profiles.wind_kw, edges, baseline=None, ls="-.", label="PV + wind")
-    ax.axhline(scenario.grid.transformer_limit_kw, color="black", ls="--", label=f"transformer limit {scenario.grid.transformer_limit_kw:.0f} kW")
+    limit_kw = scenario.grid.transformer_limit_kw
+    ax.axhline(limit_kw, color="black", ls="--", label=f"transformer limit {limit_kw:.0f} kW")
     ax.set_ylabel("power (kW)")
     ax.set_title("Daily load profiles (Fig. 4)")
     _legend_below(ax)

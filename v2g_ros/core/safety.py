@@ -49,7 +49,8 @@ class Projection:
     grid_infeasible: np.ndarray  # (B,) bool: eq. (6) cannot hold even at the EVAs' bounds
 
 
-def eva_power_interval_kw(low_ev_kw: np.ndarray, high_ev_kw: np.ndarray, eva_one_hot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def eva_power_interval_kw(low_ev_kw: np.ndarray, high_ev_kw: np.ndarray, eva_one_hot: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
     """Per-EVA interval (B, G): sums of the per-EV intervals (B, N) with eva_one_hot (N, G)."""
     return low_ev_kw @ eva_one_hot, high_ev_kw @ eva_one_hot
 

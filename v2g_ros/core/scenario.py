@@ -168,7 +168,8 @@ def _hours_since_start(values, column: str, path, time: TimeAxis, day_start):
     stamps = pd.to_datetime(values, errors="coerce", format="ISO8601")
     if day_start is None or stamps.isna().any():
         row = int(np.flatnonzero(stamps.isna().to_numpy())[0])
-        raise ConfigError(f"{path}: row {row + 2}, column {column} = {values.iloc[row]!r}: must be a clock hour or an ISO time (all rows alike)")
+        raise ConfigError(f"{path}: row {row + 2}, column {column} = {values.iloc[row]!r}: "
+                          "must be a clock hour or an ISO time (all rows alike)")
     return ((stamps - day_start) / pd.Timedelta(hours=1)).to_numpy(dtype=float)
 
 
@@ -284,7 +285,8 @@ def scenario_profiles(config) -> Profiles:
 def sample_scenario(config, seed: int, profiles: Profiles | None = None) -> Scenario:
     """One day: the config's fixed EV population with sessions drawn by `seed` (or the sessions CSV
     of config.fleet.sessions_csv), and the configured day's profiles unless `profiles` is given."""
-    fleet = load_sessions_csv(config.fleet.sessions_csv, config) if config.fleet.sessions_csv is not None else sample_fleet(config, seed)
+    sessions_csv = config.fleet.sessions_csv
+    fleet = load_sessions_csv(sessions_csv, config) if sessions_csv is not None else sample_fleet(config, seed)
     return Scenario(
         time=config.time,
         fleet=fleet,

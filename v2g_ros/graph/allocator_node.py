@@ -126,7 +126,8 @@ class PosAllocatorNode(Node):
         # One setpoint message per slot for all the EVA's EVs (each takes its entry), in both modes.
         self.ev_setpoints_pub = self.create_publisher(EvSetpointArray, topics.ev_setpoints(eva_id), lock)
         if batched:
-            self.create_subscription(EvStateArray, topics.ev_states_batched(eva_id), self.on_ev_state_array, topics.LOCKSTEP_READER_QOS)
+            self.create_subscription(EvStateArray, topics.ev_states_batched(eva_id), self.on_ev_state_array,
+                                     topics.LOCKSTEP_READER_QOS)
         else:
             for e in self.ev_ids:
                 self.create_subscription(EvState, topics.ev_state(eva_id, e), self.on_ev_state, topics.LOCKSTEP_READER_QOS)

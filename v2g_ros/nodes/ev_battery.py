@@ -1,4 +1,5 @@
-"""ev_battery node: a host of per-EV battery nodes (SOC/SOP/SOH) of one EVA, or its batched EV fleet node. The logic is in v2g_ros/graph/ (docs/graph.md)."""
+"""ev_battery node: a host of per-EV battery nodes (SOC/SOP/SOH) of one EVA, or its batched EV fleet
+node. The logic is in v2g_ros/graph/ (docs/graph.md)."""
 
 import sys
 

@@ -50,7 +50,8 @@ class HeldoutResult:
             "violations_total": int(self.violations.sum()), "departures_short_total": int(self.departures_short.sum()),
         }
         if self.seeds[0] == 0:
-            out.update(default_day_dso_cost=float(self.dso_cost[0]), default_day_load_variance_kw2=float(self.load_variance_kw2[0]))
+            out.update(default_day_dso_cost=float(self.dso_cost[0]),
+                       default_day_load_variance_kw2=float(self.load_variance_kw2[0]))
         if reference is not None:
             if not np.array_equal(reference.seeds, self.seeds):
                 raise ValueError("the reference strategy was evaluated on other seeds")

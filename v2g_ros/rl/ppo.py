@@ -7,9 +7,10 @@ limits P_min = sum_i P_min^i, P_max = sum_i P_max^i: broadcasting one action is 
 map of the fleet's aggregate power onto the aggregate limits, the single-agent control of BL5.
 
 Observation: the fleet-level version of the 28 EVA features, built from the agents' observations
-(rl.fleet.fleet_observation, torch-free for the evaluation and agent processes): the 24 grid loads, sigma^2_k and c^k are common to all agents; E^k and
-|E^k - E^{k-1}| are summed over the EVAs (the latter equals |E_fleet^k - E_fleet^{k-1}| whenever
-the EVAs move in the same direction, which the broadcast action makes the rule).
+(rl.fleet.fleet_observation, torch-free for the evaluation and agent processes): the 24 grid loads,
+sigma^2_k and c^k are common to all agents; E^k and |E^k - E^{k-1}| are summed over the EVAs (the
+latter equals |E_fleet^k - E_fleet^{k-1}| whenever the EVAs move in the same direction, which the
+broadcast action makes the rule).
 
 Same reward, cost signal and safety layer as MACPO (the environment's); the cost is logged but, as
 in the paper's BL5, PPO does not constrain it. Update per episode: GAE (gamma 0.99, lambda 0.95),

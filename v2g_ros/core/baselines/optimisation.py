@@ -197,7 +197,8 @@ class FleetProblem:
         self.next_solve_fresh = True  # the first solve builds the solver's workspace anyway
 
     def solve(self, scenario: Scenario, charge_cap_kw: np.ndarray, discharge_cap_kw: np.ndarray,
-              delta_low_kwh: np.ndarray, delta_high_kwh: np.ndarray, degradation_price: float = 0.0) -> tuple[np.ndarray, float, str, float, float]:
+              delta_low_kwh: np.ndarray, delta_high_kwh: np.ndarray, degradation_price: float = 0.0
+              ) -> tuple[np.ndarray, float, str, float, float]:
         """Solve one day: (power_kw (N, K), objective value, status, solve time s, tie-break fraction used)."""
         fleet = scenario.fleet
         arrival = (fleet.soc_arrival * fleet.capacity_kwh)[:, None]
@@ -206,7 +207,8 @@ class FleetProblem:
         self.charge_rho_headroom.value = charge_rho * np.maximum((fleet.soc_max * fleet.capacity_kwh)[:, None] - arrival, 0.0)
         if self.discharge is not None:
             self.discharge_cap.value = discharge_cap_kw
-            self.discharge_rho_headroom.value = discharge_rho * np.maximum(arrival - (fleet.soc_min * fleet.capacity_kwh)[:, None], 0.0)
+            floor_kwh = (fleet.soc_min * fleet.capacity_kwh)[:, None]
+            self.discharge_rho_headroom.value = discharge_rho * np.maximum(arrival - floor_kwh, 0.0)
         self.delta_low.value = delta_low_kwh
         self.delta_high.value = delta_high_kwh
         self.net_exogenous.value = scenario.profiles.net_exogenous_kw()
@@ -242,7 +244,8 @@ class FleetProblem:
             # Netting p = p_ch - p_dis leaves each slot's energy higher by overlap * (1/eta_d - eta_c) dt
             # than the optimiser's: harmless while the sum stays under the energy tolerance.
             overlap_kw = np.minimum(charge, discharge)
-            netting_kwh = float(np.max(overlap_kw.sum(axis=1), initial=0.0)) * (1.0 / self.eta_discharge - self.eta_charge) * self.dt_h
+            netting_kwh = (float(np.max(overlap_kw.sum(axis=1), initial=0.0))
+                           * (1.0 / self.eta_discharge - self.eta_charge) * self.dt_h)
             if netting_kwh <= ENERGY_TOLERANCE_KWH:
                 break
         else:
