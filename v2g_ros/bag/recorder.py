@@ -154,38 +154,20 @@ class BagRecorder:
 
 def run_recorder(settings: RecorderSettings, ros_args: list[str] | None = None, node_name: str = "recorder") -> int:
     """Record until SIGINT / SIGTERM (or max_messages); always close the bag. Returns an exit code."""
-    import signal
+    from v2g_ros.graph.entry import stoppable_node
 
-    import rclpy
-    from rclpy.experimental import EventsExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    stop = {"requested": False}
-
-    def request_stop(signum, frame) -> None:
-        stop["requested"] = True
-
-    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
-    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    node = rclpy.create_node(node_name, start_parameter_services=False)
-    executor = EventsExecutor()
-    executor.add_node(node)
-    recorder = None
-    try:
-        recorder = BagRecorder(node, settings)
-        node.get_logger().info(f"recording into {recorder.writer.bag_dir}")
-        while not stop["requested"] and not recorder.done:
-            executor.spin_once(timeout_sec=0.1)
-    finally:
-        if recorder is not None:
-            recorder.close()
-            node.get_logger().info(
-                f"closed {recorder.writer.bag_dir}: {recorder.stats.received} messages on "
-                f"{len(recorder.stats.per_topic)} topics"
-            )
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with stoppable_node(node_name, ros_args) as (node, executor, stop):
+        recorder = None
+        try:
+            recorder = BagRecorder(node, settings)
+            node.get_logger().info(f"recording into {recorder.writer.bag_dir}")
+            while not stop.requested and not recorder.done:
+                executor.spin_once(timeout_sec=0.1)
+        finally:
+            if recorder is not None:
+                recorder.close()
+                node.get_logger().info(
+                    f"closed {recorder.writer.bag_dir}: {recorder.stats.received} messages on "
+                    f"{len(recorder.stats.per_topic)} topics"
+                )
     return 0

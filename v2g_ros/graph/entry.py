@@ -6,6 +6,9 @@
   and lists the node's ROS parameters.
 - `lean_node_options` gives the rclpy Node keyword arguments for hosting hundreds of nodes in one
   process (no parameter services, no rosout publisher, no type-description service).
+- `stoppable_node` runs one node in its own process (the recorder, the trainer): rclpy without its
+  signal handlers, SIGINT / SIGTERM only set a stop flag, so the caller's loop ends and its cleanup
+  (closing a bag) runs before the node and rclpy shut down.
 """
 
 from __future__ import annotations
@@ -14,7 +17,8 @@ import argparse
 import ast
 import sys
 import textwrap
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -123,3 +127,41 @@ def lean_node_options(parameter_overrides: Iterable[Any] = ()) -> dict[str, Any]
         "enable_rosout": False,
         "parameter_overrides": overrides,
     }
+
+
+@dataclass
+class StopRequest:
+    """Set by SIGINT / SIGTERM inside `stoppable_node`."""
+
+    requested: bool = False
+
+
+@contextmanager
+def stoppable_node(node_name: str, ros_args: list[str] | None = None) -> Iterator[tuple[Any, Any, StopRequest]]:
+    """(node, EventsExecutor, stop request) for one node in this process; spin while not
+    stop.requested. On the way out the executor, the node and rclpy shut down and the previous
+    signal handlers come back."""
+    import signal
+
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    stop = StopRequest()
+
+    def request_stop(_signum, _frame) -> None:
+        stop.requested = True
+
+    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
+    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    node = rclpy.create_node(node_name, start_parameter_services=False)
+    executor = EventsExecutor()
+    executor.add_node(node)
+    try:
+        yield node, executor, stop
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

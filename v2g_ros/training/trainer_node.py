@@ -102,37 +102,25 @@ class TrainerNode:
 def run_trainer(settings: TrainerNodeSettings, train_config, ros_args: list[str] | None = None,
                 node_name: str = "trainer") -> int:
     """Spin until SIGINT / SIGTERM or ``episodes`` updates; always close the bag."""
-    import signal
+    from rclpy.duration import Duration
 
-    import rclpy
-    from rclpy.experimental import EventsExecutor
-    from rclpy.signals import SignalHandlerOptions
+    from v2g_ros.graph.entry import stoppable_node
 
     if settings.state_dim <= 0:
         raise ValueError("state_dim must be the length of RolloutTransition.global_state (> 0)")
-    stop = {"requested": False}
-    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
-    previous = {sig: signal.signal(sig, lambda s, f: stop.update(requested=True)) for sig in (signal.SIGINT, signal.SIGTERM)}
-    node = rclpy.create_node(node_name, start_parameter_services=False)
-    executor = EventsExecutor()
-    executor.add_node(node)
-    trainer_node = None
-    try:
-        trainer = TopicTrainer(train_config, settings.n_agents, settings.obs_dim, settings.state_dim,
-                               settings.n_slots, settings.graph_ids)
-        trainer_node = TrainerNode(node, trainer, settings)
-        while not stop["requested"] and not trainer_node.done:
-            executor.spin_once(timeout_sec=0.1)
-        if trainer_node.done:  # let late subscribers fetch the final version before leaving
-            trainer_node.policy_publisher.wait_for_all_acked(rclpy.duration.Duration(seconds=5))
-    finally:
-        if trainer_node is not None:
-            trainer_node.close()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with stoppable_node(node_name, ros_args) as (node, executor, stop):
+        trainer_node = None
+        try:
+            trainer = TopicTrainer(train_config, settings.n_agents, settings.obs_dim, settings.state_dim,
+                                   settings.n_slots, settings.graph_ids)
+            trainer_node = TrainerNode(node, trainer, settings)
+            while not stop.requested and not trainer_node.done:
+                executor.spin_once(timeout_sec=0.1)
+            if trainer_node.done:  # let late subscribers fetch the final version before leaving
+                trainer_node.policy_publisher.wait_for_all_acked(Duration(seconds=5))
+        finally:
+            if trainer_node is not None:
+                trainer_node.close()
     return 0
 
 
