@@ -1,4 +1,5 @@
-"""Process entry points of the graph's executables (dso_grid, eva_agent, pos_allocator, ev_battery).
+"""What the graph's executables (v2g_ros/nodes/: dso_grid, eva_agent, pos_allocator, ev_battery)
+share: run_node and its one spin loop, the common and timeout parameters.
 
 Each reads its ROS parameters (`--ros-args -p name:=value` or `--params-file config/nodes_*.yaml`),
 builds the day model from (config, seed) and spins its nodes with an EventsExecutor until the day
@@ -130,8 +131,10 @@ def _startup_log(prog: str, started: float, stage: str) -> None:
     print(f"{prog}: {stage} after {time.monotonic() - started:.2f} s", flush=True)
 
 
-def _main(argv, description: str, prog: str, parameters: Sequence[NodeParameter], make_nodes) -> int:
-    """argv: the arguments after the program name (None: sys.argv[1:]), as parse_node_args takes them."""
+def run_node(argv, description: str, prog: str, parameters: Sequence[NodeParameter], make_nodes) -> int:
+    """Parse the command line, read the parameters (COMMON_PARAMETERS + parameters), build the day,
+    make_nodes(day, values, node_options) -> nodes, spin them until the day ends or a signal.
+    argv: the arguments after the program name (None: sys.argv[1:]), as parse_node_args takes them."""
     # A crash (SIGSEGV, SIGABRT, ...) leaves its Python stack in the node's log; SIGUSR1 dumps every
     # thread's stack on demand (test/graph/graph_harness.py sends it to the nodes of a stalled graph).
     faulthandler.enable(all_threads=True)
@@ -206,103 +209,3 @@ def check_timeouts(day, values: dict[str, Any]) -> None:
     check_timeout_nesting(float(values["slot_timeout_s"]), float(values["ev_timeout_s"]),
                           float(values["agent_timeout_s"]), float(values["pos_round_timeout_s"]),
                           day.pos_params.max_rounds, values["consensus"] == "topics" and not values["batched"])
-
-
-def dso_grid_main(argv=None) -> int:
-    from v2g_ros.graph.dso_node import DsoGridNode
-
-    parameters = TIMEOUT_PARAMETERS + (
-        NodeParameter("startup_timeout_s", 120.0, "longest wait for the first reports (process start), s"),
-        NodeParameter("result_path", "", "write the day's indices as JSON here (empty: do not)"),
-        NodeParameter("day", 0, "index of the simulated day, carried in the messages"),
-        NodeParameter("slot_period_s", 0.0, "open a slot no sooner than this after the previous one, s (0: at once)"),
-    )
-
-    def make(day, v, options):
-        check_timeouts(day, v)
-        return [DsoGridNode(day, float(v["slot_timeout_s"]), float(v["startup_timeout_s"]), v["result_path"],
-                            int(v["day"]), float(v["slot_period_s"]), **options)]
-
-    return _main(argv, "DSO grid node: owns simulated time, closes each slot, publishes the day's indices.",
-                 "dso_grid", parameters, make)
-
-
-def eva_agent_main(argv=None, training_parameters: Sequence[NodeParameter] = (),
-                   attach_training: Callable | None = None) -> int:
-    """attach_training (EvaAgentNode's hook) gives each agent its training session; its parameters,
-    training_parameters, are listed in --help (the session declares and reads them itself)."""
-    from v2g_ros.graph.agent_node import EvaAgentNode, GraphPolicy
-
-    parameters = (
-        NodeParameter("eva_id", 0, "index of the EVA this agent controls"),
-        NodeParameter("policy", "checkpoint", "checkpoint (MACPO), or the fallbacks zero | uncontrolled"),
-        NodeParameter("checkpoint", "", "MACPO checkpoint (empty: the shipped checkpoints/macpo_default.pt)"),
-    ) + tuple(training_parameters)
-
-    def make(day, v, options):
-        eva_id = int(v["eva_id"])
-        return [EvaAgentNode(day, eva_id, GraphPolicy(day, eva_id, v["policy"], v["checkpoint"]), attach_training,
-                             **options)]
-
-    return _main(argv, "EVA agent node: MACPO policy turning grid and EVA state into an EVA setpoint.",
-                 "eva_agent", parameters, make)
-
-
-def pos_allocator_main(argv=None) -> int:
-    from v2g_ros.graph.allocator_node import PosAllocatorNode
-
-    parameters = TIMEOUT_PARAMETERS + (
-        NodeParameter("eva_id", 0, "index of the EVA"),
-        NodeParameter("startup_timeout_s", 120.0, "slot 0's waits for the EVs and the agent (process start), s"),
-        NodeParameter("result_path", "", "write the EVA's day (per-EV energies and powers) as .npz here"),
-    )
-
-    def make(day, v, options):
-        check_timeouts(day, v)
-        return [PosAllocatorNode(day, int(v["eva_id"]), bool(v["batched"]), float(v["ev_timeout_s"]),
-                                 float(v["agent_timeout_s"]), v["result_path"], v["consensus"],
-                                 float(v["pos_round_timeout_s"]), float(v["startup_timeout_s"]), **options)]
-
-    return _main(argv, "PoS allocator node: splits the EVA setpoint over its EVs and reports the EVA state.",
-                 "pos_allocator", parameters, make)
-
-
-def ev_battery_main(argv=None) -> int:
-    import numpy as np
-
-    from v2g_ros.graph.ev_nodes import EvBatteryNode, EvFleetNode, EvHostNode, SharedSlotData
-    from v2g_ros.graph.lockstep import Diagnostics
-
-    parameters = (
-        NodeParameter("eva_id", 0, "EVA whose EVs this process hosts"),
-        NodeParameter("ev_ids", [-1], "EV ids to host ([-1]: every EV of the EVA)"),
-        NodeParameter("batched", False, "one EvFleetNode with array messages instead of one node per EV"),
-        NodeParameter("byzantine_ev_ids", [-1], "EVs that misbehave in PoS rounds (tests; [-1]: none)"),
-        NodeParameter("result_path", "", "write the host's diagnostics counters as JSON here at the day's end"),
-    )
-
-    def make(day, v, options):
-        eva_id = int(v["eva_id"])
-        diagnostics = Diagnostics(["setpoints_applied"])
-        index = day.ev_index_of_eva(eva_id)
-        wanted = [int(e) for e in v["ev_ids"]]
-        if wanted != [-1]:
-            position = {int(day.scenario.fleet.ev_id[n]): n for n in index}
-            unknown = sorted(set(wanted) - position.keys())
-            if unknown:
-                raise ValueError(f"ev_battery parameter ev_ids: EVs {unknown} do not belong to EVA {eva_id}")
-            index = np.array([position[e] for e in wanted])
-        host = EvHostNode(eva_id, diagnostics, v["result_path"], **options)
-        if v["batched"]:
-            evs = [EvFleetNode(day, eva_id, diagnostics, **options)]
-        else:
-            byzantine = {int(e) for e in v["byzantine_ev_ids"]} - {-1}
-            shared = SharedSlotData(day, eva_id)
-            evs = [EvBatteryNode(day, int(n), diagnostics, int(day.scenario.fleet.ev_id[n]) in byzantine, shared,
-                                 **options) for n in index]
-            shared.subscribe(host, evs)  # the PoS broadcasts: one subscription per process, not per EV
-        host.ev_nodes = evs
-        return [host, *evs]
-
-    return _main(argv, "EV battery host: per-EV battery nodes (SOC/SOP/SOH) of one EVA in one process.",
-                 "ev_battery", parameters, make)

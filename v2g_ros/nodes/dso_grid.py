@@ -4,7 +4,28 @@ setpoints onto the grid limit and publishes the day's indices. The logic is in v
 
 import sys
 
-from v2g_ros.graph.run import dso_grid_main as main
+from v2g_ros.graph.entry import NodeParameter
+from v2g_ros.graph.run import TIMEOUT_PARAMETERS, check_timeouts, run_node
+
+
+def main(argv=None) -> int:
+    from v2g_ros.graph.dso_node import DsoGridNode
+
+    parameters = TIMEOUT_PARAMETERS + (
+        NodeParameter("startup_timeout_s", 120.0, "longest wait for the first reports (process start), s"),
+        NodeParameter("result_path", "", "write the day's indices as JSON here (empty: do not)"),
+        NodeParameter("day", 0, "index of the simulated day, carried in the messages"),
+        NodeParameter("slot_period_s", 0.0, "open a slot no sooner than this after the previous one, s (0: at once)"),
+    )
+
+    def make(day, v, options):
+        check_timeouts(day, v)
+        return [DsoGridNode(day, float(v["slot_timeout_s"]), float(v["startup_timeout_s"]), v["result_path"],
+                            int(v["day"]), float(v["slot_period_s"]), **options)]
+
+    return run_node(argv, "DSO grid node: owns simulated time, closes each slot, publishes the day's indices.",
+                    "dso_grid", parameters, make)
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -5,12 +5,27 @@ hands it its training session, v2g_ros.training.session (training sits above the
 
 import sys
 
-from v2g_ros.graph.run import eva_agent_main
+from v2g_ros.graph.entry import NodeParameter
+from v2g_ros.graph.run import run_node
 from v2g_ros.training.session import TRAINING_PARAMETERS, attach_training
 
 
 def main(argv=None) -> int:
-    return eva_agent_main(argv, TRAINING_PARAMETERS, attach_training)
+    from v2g_ros.graph.agent_node import EvaAgentNode, GraphPolicy
+
+    parameters = (
+        NodeParameter("eva_id", 0, "index of the EVA this agent controls"),
+        NodeParameter("policy", "checkpoint", "checkpoint (MACPO), or the fallbacks zero | uncontrolled"),
+        NodeParameter("checkpoint", "", "MACPO checkpoint (empty: the shipped checkpoints/macpo_default.pt)"),
+    ) + TRAINING_PARAMETERS  # listed in --help; the training session declares and reads them itself
+
+    def make(day, v, options):
+        eva_id = int(v["eva_id"])
+        return [EvaAgentNode(day, eva_id, GraphPolicy(day, eva_id, v["policy"], v["checkpoint"]), attach_training,
+                             **options)]
+
+    return run_node(argv, "EVA agent node: MACPO policy turning grid and EVA state into an EVA setpoint.",
+                    "eva_agent", parameters, make)
 
 
 if __name__ == "__main__":
