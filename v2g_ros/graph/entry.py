@@ -29,13 +29,49 @@ HELP_WIDTH = 100
 START_TYPE_DESCRIPTION_SERVICE_PARAM = "start_type_description_service"
 
 
+INT64_MAX = 2**63 - 1  # the top of a ROS integer parameter's range
+
+
 @dataclass(frozen=True)
 class NodeParameter:
-    """A ROS parameter a node declares, listed in its --help."""
+    """A ROS parameter a node declares, listed in its --help. Its type is its default's; minimum
+    (integers only) is the lowest value the node accepts."""
 
     name: str
     default: Any
     description: str
+    minimum: int | None = None
+
+    def type_name(self) -> str:
+        if isinstance(self.default, bool):
+            return "bool"
+        if isinstance(self.default, (list, tuple)):
+            return "integer array"
+        return {int: "integer", float: "double", str: "string"}[type(self.default)]
+
+    def descriptor(self):
+        """The rcl_interfaces ParameterDescriptor: type, description and range (what --help says)."""
+        from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, ParameterType
+
+        kinds = {"bool": ParameterType.PARAMETER_BOOL, "integer": ParameterType.PARAMETER_INTEGER,
+                 "double": ParameterType.PARAMETER_DOUBLE, "string": ParameterType.PARAMETER_STRING,
+                 "integer array": ParameterType.PARAMETER_INTEGER_ARRAY}
+        descriptor = ParameterDescriptor(name=self.name, type=kinds[self.type_name()], description=self.description)
+        if self.minimum is not None:
+            descriptor.integer_range = [IntegerRange(from_value=self.minimum, to_value=INT64_MAX, step=1)]
+        return descriptor
+
+    def declare(self, node) -> Any:
+        """Declare on node with its descriptor; the value (a -p override or the default).
+        A value of the wrong type or below the minimum raises ValueError naming the parameter."""
+        from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+        try:
+            return node.declare_parameter(self.name, self.default, self.descriptor()).value
+        except (InvalidParameterTypeException, InvalidParameterValueException) as error:
+            kind = self.type_name()
+            rule = f"{'an' if kind[0] in 'aeiou' else 'a'} {kind}" + (f" >= {self.minimum}" if self.minimum is not None else "")
+            raise ValueError(f"parameter {self.name}: must be {rule} ({error})") from None
 
 
 @dataclass
@@ -71,7 +107,9 @@ def _parameter_epilog(parameters: Sequence[NodeParameter]) -> str:
         lines.append("  (none)")
     width = max((len(p.name) for p in parameters), default=0)
     for parameter in parameters:
-        lines.append(f"  {parameter.name:<{width}}  {parameter.description} (default: {parameter.default!r})")
+        bound = f", >= {parameter.minimum}" if parameter.minimum is not None else ""
+        lines.append(f"  {parameter.name:<{width}}  {parameter.description} ({parameter.type_name()}{bound}, "
+                     f"default: {parameter.default!r})")
     lines += [
         "",
         "ROS arguments follow --ros-args: -p name:=value, -r from:=to (remap), --params-file FILE,",

@@ -22,7 +22,7 @@ from v2g_ros.graph.entry import NodeParameter, lean_node_options, parse_node_arg
 
 COMMON_PARAMETERS = (
     NodeParameter("config", "", "scenario YAML (empty: the package's config/scenario_default.yaml)"),
-    NodeParameter("seed", -1, "day seed for sample_scenario (-1: the config's seed)"),
+    NodeParameter("seed", -1, "day seed for sample_scenario (-1: the config's seed)", minimum=-1),
     NodeParameter("day_file", "", "the day as .npz (core days.save_day, written by v2g bringup); empty: build it "
                                   "from config and seed"),
 )
@@ -48,7 +48,7 @@ DONE_CHECK_S = 0.05
 
 
 def _read_parameters(node, parameters: Sequence[NodeParameter]) -> dict[str, Any]:
-    return {p.name: node.declare_parameter(p.name, p.default).value for p in parameters}
+    return {p.name: p.declare(node) for p in parameters}
 
 
 def _build_day(values: dict[str, Any]):
@@ -154,9 +154,9 @@ def run_node(argv, description: str, prog: str, parameters: Sequence[NodeParamet
     # crashed the process now and then (SIGSEGV in destroy_node) and, with shared memory, left peers
     # writing to the deleted participant's port: the start-up stall of docs/graph.md.
     reader = Node(f"{prog}_parameters", context=context, **lean_node_options())
-    values = _read_parameters(reader, all_parameters)
     options = dict(lean_node_options(), context=context)
     try:
+        values = _read_parameters(reader, all_parameters)
         day = _build_day(values)
         _startup_log(prog, started, "day loaded")
         nodes = make_nodes(day, values, options)

@@ -14,7 +14,7 @@ def main(argv=None) -> int:
     from v2g_ros.graph.lockstep import Diagnostics
 
     parameters = (
-        NodeParameter("eva_id", 0, "EVA whose EVs this process hosts"),
+        NodeParameter("eva_id", 0, "EVA whose EVs this process hosts", minimum=0),
         NodeParameter("ev_ids", [-1], "EV ids to host ([-1]: every EV of the EVA)"),
         NodeParameter("batched", False, "one EvFleetNode with array messages instead of one node per EV"),
         NodeParameter("byzantine_ev_ids", [-1], "EVs that misbehave in PoS rounds (tests; [-1]: none)"),

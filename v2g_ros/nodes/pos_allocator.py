@@ -11,7 +11,7 @@ def main(argv=None) -> int:
     from v2g_ros.graph.allocator_node import PosAllocatorNode
 
     parameters = TIMEOUT_PARAMETERS + (
-        NodeParameter("eva_id", 0, "index of the EVA"),
+        NodeParameter("eva_id", 0, "index of the EVA", minimum=0),
         NodeParameter("startup_timeout_s", 120.0, "slot 0's waits for the EVs and the agent (process start), s"),
         NodeParameter("result_path", "", "write the EVA's day (per-EV energies and powers) as .npz here"),
     )

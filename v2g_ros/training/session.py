@@ -38,10 +38,10 @@ MATCH_POLL_S = 0.1  # before slot 0: how often to check that the rollout's input
 TRAINING_PARAMETERS = (
     NodeParameter("trainer", False, "act with the trainer's PolicyUpdates and publish RolloutTransitions"),
     NodeParameter("graph_id", "graph_0", "id of this graph (parallel environment) in the transitions"),
-    NodeParameter("train_seed", 0, "seed of the exploration noise stream (the training config's seed)"),
-    NodeParameter("n_graphs", 1, "parallel graphs B of the noise stream"),
-    NodeParameter("graph_index", 0, "this graph's position b in sorted graph_id order"),
-    NodeParameter("min_policy_version", 0, "do not act before holding at least this policy version"),
+    NodeParameter("train_seed", 0, "seed of the exploration noise stream (the training config's seed)", minimum=0),
+    NodeParameter("n_graphs", 1, "parallel graphs B of the noise stream", minimum=1),
+    NodeParameter("graph_index", 0, "this graph's position b in sorted graph_id order", minimum=0),
+    NodeParameter("min_policy_version", 0, "do not act before holding at least this policy version", minimum=0),
     NodeParameter("reward_scale", 0.0, "training reward scale (0: the scenario config's reward.scale)"),
     NodeParameter("transitions_topic", TRANSITIONS_TOPIC, "RolloutTransition topic"),
     NodeParameter("policy_topic", POLICY_TOPIC, "PolicyUpdate topic"),
@@ -62,7 +62,7 @@ class TrainingSettings:
 
 def declare_training_parameters(node: Node) -> TrainingSettings | None:
     """The training settings of the node's parameters; None unless `trainer` is true."""
-    values = {p.name: node.declare_parameter(p.name, p.default).value for p in TRAINING_PARAMETERS}
+    values = {p.name: p.declare(node) for p in TRAINING_PARAMETERS}
     if not values.pop("trainer"):
         return None
     if values["reward_scale"] <= 0:
