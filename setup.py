@@ -27,6 +27,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE_NAME}"]),
         (f"share/{PACKAGE_NAME}", ["package.xml"]),
         (f"share/{PACKAGE_NAME}/config", sorted(glob("config/*.yaml"))),
+        (f"share/{PACKAGE_NAME}/launch", sorted(glob("launch/*.launch.py"))),
         # the shipped policies, which eva_agent loads by default on an install without the sources
         (f"share/{PACKAGE_NAME}/checkpoints", sorted(glob("checkpoints/*.pt") + glob("checkpoints/*.json"))),
     ],

@@ -1,5 +1,5 @@
 """The code is clean under ruff with the project's rule set (ruff.toml: pyflakes F, pycodestyle E at
-130 columns) over v2g_ros/, test/ and bench/."""
+130 columns) over v2g_ros/, test/, bench/ and launch/."""
 
 from __future__ import annotations
 
@@ -23,9 +23,9 @@ def ruff_command() -> list[str]:
 
 
 def test_ruff_finds_nothing():
-    result = subprocess.run([*ruff_command(), "check", "--no-cache", "v2g_ros", "test", "bench"], cwd=REPO,
+    result = subprocess.run([*ruff_command(), "check", "--no-cache", "v2g_ros", "test", "bench", "launch"], cwd=REPO,
                             capture_output=True, text=True)
-    assert result.returncode == 0, f"ruff check v2g_ros test bench:\n{result.stdout}{result.stderr}"
+    assert result.returncode == 0, f"ruff check v2g_ros test bench launch:\n{result.stdout}{result.stderr}"
 
 
 def test_ruff_reports_a_planted_problem(tmp_path):

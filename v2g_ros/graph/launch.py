@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import atexit
 import fcntl
+import json
 import os
 import random
 import signal
@@ -51,9 +52,38 @@ def ros_parameter_text(value: Any) -> str:
     return ("true" if value else "false") if isinstance(value, bool) else str(value)
 
 
+@dataclass(frozen=True)
+class PlannedNode:
+    """One node process of the graph: its name (and log file), executable and own parameters."""
+
+    name: str
+    executable: str
+    parameters: dict[str, Any]
+
+
+def graph_nodes(n_eva: int, batched: bool = False, policy: str = "checkpoint", checkpoint: str = "") -> list[PlannedNode]:
+    """The graph's node processes, dso_grid first, then per EVA its EV host, allocator and agent.
+    checkpoint: the agents' MACPO checkpoint (empty: their default)."""
+    nodes = [PlannedNode("dso_grid", "dso_grid", {})]
+    for g in range(n_eva):
+        nodes.append(PlannedNode(f"ev_host_{g}", "ev_battery", {"eva_id": g, "batched": batched}))
+        nodes.append(PlannedNode(f"pos_allocator_{g}", "pos_allocator", {"eva_id": g, "batched": batched}))
+        agent = {"eva_id": g, "policy": policy} | ({"checkpoint": checkpoint} if checkpoint else {})
+        nodes.append(PlannedNode(f"eva_agent_{g}", "eva_agent", agent))
+    return nodes
+
+
+def result_path(node: PlannedNode, log_dir: Path) -> Path:
+    """Where a node of bringup's run writes its result (dso_result.json, eva_<g>.npz, ev_host_<g>.json)."""
+    if node.executable == "dso_grid":
+        return log_dir / "dso_result.json"
+    eva_id = node.parameters["eva_id"]
+    return log_dir / (f"eva_{eva_id}.npz" if node.executable == "pos_allocator" else f"ev_host_{eva_id}.json")
+
+
 def graph_processes(args: argparse.Namespace, n_eva: int, log_dir: Path,
                     parameters: Mapping[str, Mapping[str, Any]] | None = None) -> list[NodeProcess]:
-    """The command line of every node process of the graph, dso_grid first.
+    """The command line of every node process of the graph (graph_nodes), dso_grid first.
 
     args: the bringup options (config, seed, policy, checkpoint, batched, params_file).
     parameters: extra ROS parameters by executable name (e.g. {"dso_grid": {"day": 3}}), given to
@@ -66,24 +96,50 @@ def graph_processes(args: argparse.Namespace, n_eva: int, log_dir: Path,
         common += ["-p", f"config:={Path(args.config).resolve()}"]
     for params_file in args.params_file:
         common += ["--params-file", str(params_file)]
-    batched = ["-p", f"batched:={ros_parameter_text(bool(args.batched))}"]
-
-    def node(name: str, executable: str, extra: list[str]) -> NodeProcess:
-        overrides = [item for key, value in parameters.get(executable, {}).items()
-                     for item in ("-p", f"{key}:={ros_parameter_text(value)}")]
-        return NodeProcess(name, [*python, executable, "--ros-args", *common, *extra, *overrides],
-                           log_dir / f"{name}.log")
-
-    processes = [node("dso_grid", "dso_grid", ["-p", f"result_path:={log_dir / 'dso_result.json'}"])]
-    for g in range(n_eva):
-        processes.append(node(f"ev_host_{g}", "ev_battery", ["-p", f"eva_id:={g}", *batched,
-                                                             "-p", f"result_path:={log_dir / f'ev_host_{g}.json'}"]))
-        processes.append(node(f"pos_allocator_{g}", "pos_allocator",
-                              ["-p", f"eva_id:={g}", *batched, "-p", f"result_path:={log_dir / f'eva_{g}.npz'}"]))
-        checkpoint = ["-p", f"checkpoint:={Path(args.checkpoint).resolve()}"] if args.checkpoint else []
-        processes.append(node(f"eva_agent_{g}", "eva_agent",
-                              ["-p", f"eva_id:={g}", "-p", f"policy:={args.policy}", *checkpoint]))
+    checkpoint = str(Path(args.checkpoint).resolve()) if args.checkpoint else ""
+    processes = []
+    for planned in graph_nodes(n_eva, bool(args.batched), args.policy, checkpoint):
+        own = dict(planned.parameters)
+        if planned.executable != "eva_agent":
+            own["result_path"] = result_path(planned, log_dir)
+        own.update(parameters.get(planned.executable, {}))
+        overrides = [item for key, value in own.items() for item in ("-p", f"{key}:={ros_parameter_text(value)}")]
+        processes.append(NodeProcess(planned.name, [*python, planned.executable, "--ros-args", *common, *overrides],
+                                     log_dir / f"{planned.name}.log"))
     return processes
+
+
+def ros_launch_file(n_eva: int) -> str:
+    """launch/v2g_graph.launch.py for a full ROS install (ros2 launch): the graph_nodes of n_eva EVAs,
+    each building the day from the launch arguments config and seed (typed: a node's config is a
+    string, its seed an integer). No launch package on this machine runs it; a test checks that the
+    file is this text."""
+    lines = [
+        '"""The v2g_ros graph for `ros2 launch` on a full ROS install: the processes of',
+        "v2g_ros.graph.launch.graph_nodes (written by `python -m v2g_ros.graph.launch`; test/graph checks",
+        'that it matches the plan). Every node builds the day from the launch arguments config and seed."""',
+        "",
+        "from launch import LaunchDescription",
+        "from launch.actions import DeclareLaunchArgument",
+        "from launch.substitutions import LaunchConfiguration",
+        "from launch_ros.actions import Node",
+        "from launch_ros.parameter_descriptions import ParameterValue",
+        "",
+        "",
+        "def generate_launch_description():",
+        '    common = {"config": ParameterValue(LaunchConfiguration("config"), value_type=str),',
+        '              "seed": ParameterValue(LaunchConfiguration("seed"), value_type=int)}',
+        "    return LaunchDescription([",
+        '        DeclareLaunchArgument("config", default_value="", description="scenario YAML (empty: the default)"),',
+        '        DeclareLaunchArgument("seed", default_value="-1", description="day seed (-1: the config seed)"),',
+    ]
+    for planned in graph_nodes(n_eva):
+        own = ", ".join(f"{json.dumps(key)}: {value!r}" for key, value in planned.parameters.items())
+        lines.append(f'        Node(package="v2g_ros", executable={json.dumps(planned.executable)}, '
+                     f'name={json.dumps(planned.name)},')
+        lines.append(f"             parameters=[common{', {' + own + '}' if own else ''}]),")
+    lines += ["    ])", ""]
+    return "\n".join(lines)
 
 
 def helper_process(name: str, module: str, options: list[str], log_dir: Path) -> NodeProcess:
@@ -189,3 +245,9 @@ def wait_for_exit(processes: list[NodeProcess], timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and any(p.process.poll() is None for p in processes):
         time.sleep(0.2)
+
+
+if __name__ == "__main__":
+    from v2g_ros.core.config import load_config
+
+    print(ros_launch_file(load_config().n_eva), end="")

@@ -1,0 +1,33 @@
+"""launch/v2g_graph.launch.py is the launch plan's text (v2g_ros.graph.launch.ros_launch_file) for the
+default scenario, and that plan is the process list bringup starts."""
+
+from __future__ import annotations
+
+import argparse
+import ast
+from pathlib import Path
+
+from v2g_ros.core.config import load_config
+from v2g_ros.graph import launch
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_the_shipped_launch_file_is_the_plan():
+    shipped = (REPO / "launch" / "v2g_graph.launch.py").read_text()
+    assert shipped == launch.ros_launch_file(load_config().n_eva), \
+        "launch/v2g_graph.launch.py differs from the plan: regenerate it with python -m v2g_ros.graph.launch"
+    ast.parse(shipped)
+
+
+def test_launch_file_and_bringup_start_the_same_nodes(tmp_path):
+    text = launch.ros_launch_file(2)
+    args = argparse.Namespace(seed=5, config="", params_file=[], batched=False, policy="checkpoint", checkpoint="")
+    processes = launch.graph_processes(args, 2, tmp_path, {"dso_grid": {"day": 1}})
+    assert [p.name for p in processes] == [n.name for n in launch.graph_nodes(2)]
+    for process in processes:
+        executable = process.argv[process.argv.index("--ros-args") - 1]
+        assert f'executable="{executable}", name="{process.name}"' in text
+    agent = next(p for p in processes if p.name == "eva_agent_1").argv
+    assert ["-p", "eva_id:=1"] == agent[agent.index("eva_id:=1") - 1:agent.index("eva_id:=1") + 1]
+    assert "day:=1" in processes[0].argv and "result_path:=" + str(tmp_path / "dso_result.json") in processes[0].argv
