@@ -8,37 +8,27 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
+N_EVA = 4  # the EVAs of config/scenario_default.yaml
+
 
 def generate_launch_description():
     common = {"config": ParameterValue(LaunchConfiguration("config"), value_type=str),
               "seed": ParameterValue(LaunchConfiguration("seed"), value_type=int)}
+    nodes = [
+        Node(package="v2g_ros", executable="dso_grid",
+             parameters=[common]),
+    ]
+    for eva_id in range(N_EVA):
+        nodes += [
+            Node(package="v2g_ros", executable="ev_battery",
+                 parameters=[common, {"eva_id": eva_id, "batched": False}]),
+            Node(package="v2g_ros", executable="pos_allocator",
+                 parameters=[common, {"eva_id": eva_id, "batched": False}]),
+            Node(package="v2g_ros", executable="eva_agent",
+                 parameters=[common, {"eva_id": eva_id, "policy": "checkpoint"}]),
+        ]
     return LaunchDescription([
         DeclareLaunchArgument("config", default_value="", description="scenario YAML (empty: the default)"),
         DeclareLaunchArgument("seed", default_value="-1", description="day seed (-1: the config seed)"),
-        Node(package="v2g_ros", executable="dso_grid", name="dso_grid",
-             parameters=[common]),
-        Node(package="v2g_ros", executable="ev_battery", name="ev_host_0",
-             parameters=[common, {"eva_id": 0, "batched": False}]),
-        Node(package="v2g_ros", executable="pos_allocator", name="pos_allocator_0",
-             parameters=[common, {"eva_id": 0, "batched": False}]),
-        Node(package="v2g_ros", executable="eva_agent", name="eva_agent_0",
-             parameters=[common, {"eva_id": 0, "policy": 'checkpoint'}]),
-        Node(package="v2g_ros", executable="ev_battery", name="ev_host_1",
-             parameters=[common, {"eva_id": 1, "batched": False}]),
-        Node(package="v2g_ros", executable="pos_allocator", name="pos_allocator_1",
-             parameters=[common, {"eva_id": 1, "batched": False}]),
-        Node(package="v2g_ros", executable="eva_agent", name="eva_agent_1",
-             parameters=[common, {"eva_id": 1, "policy": 'checkpoint'}]),
-        Node(package="v2g_ros", executable="ev_battery", name="ev_host_2",
-             parameters=[common, {"eva_id": 2, "batched": False}]),
-        Node(package="v2g_ros", executable="pos_allocator", name="pos_allocator_2",
-             parameters=[common, {"eva_id": 2, "batched": False}]),
-        Node(package="v2g_ros", executable="eva_agent", name="eva_agent_2",
-             parameters=[common, {"eva_id": 2, "policy": 'checkpoint'}]),
-        Node(package="v2g_ros", executable="ev_battery", name="ev_host_3",
-             parameters=[common, {"eva_id": 3, "batched": False}]),
-        Node(package="v2g_ros", executable="pos_allocator", name="pos_allocator_3",
-             parameters=[common, {"eva_id": 3, "batched": False}]),
-        Node(package="v2g_ros", executable="eva_agent", name="eva_agent_3",
-             parameters=[common, {"eva_id": 3, "policy": 'checkpoint'}]),
+        *nodes,
     ])

@@ -25,9 +25,10 @@ def test_launch_file_and_bringup_start_the_same_nodes(tmp_path):
     args = argparse.Namespace(seed=5, config="", params_file=[], batched=False, policy="checkpoint", checkpoint="")
     processes = launch.graph_processes(args, 2, tmp_path, {"dso_grid": {"day": 1}})
     assert [p.name for p in processes] == [n.name for n in launch.graph_nodes(2)]
-    for process in processes:
-        executable = process.argv[process.argv.index("--ros-args") - 1]
-        assert f'executable="{executable}", name="{process.name}"' in text
+    assert "N_EVA = 2 " in text and "for eva_id in range(N_EVA):" in text
+    started = [p.argv[p.argv.index("--ros-args") - 1] for p in processes]
+    launched = [line.split('executable="')[1].split('"')[0] for line in text.splitlines() if 'executable="' in line]
+    assert started == [launched[0]] + launched[1:] * 2  # dso_grid, then the per-EVA nodes for EVA 0 and 1
     agent = next(p for p in processes if p.name == "eva_agent_1").argv
     assert ["-p", "eva_id:=1"] == agent[agent.index("eva_id:=1") - 1:agent.index("eva_id:=1") + 1]
     assert "day:=1" in processes[0].argv and "result_path:=" + str(tmp_path / "dso_result.json") in processes[0].argv

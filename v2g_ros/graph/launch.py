@@ -114,6 +114,17 @@ def ros_launch_file(n_eva: int) -> str:
     each building the day from the launch arguments config and seed (typed: a node's config is a
     string, its seed an integer). No launch package on this machine runs it; a test checks that the
     file is this text."""
+    first, *per_eva = graph_nodes(1)  # dso_grid, then EVA 0's nodes: the loop body for every EVA
+
+    def node_lines(planned: PlannedNode, indent: str) -> list[str]:
+        # No name=: a launch name would rename every node of the process (the EV nodes, the agent),
+        # and the nodes check each other's names.
+        own = ", ".join(f"{json.dumps(key)}: "
+                        f"{'eva_id' if key == 'eva_id' else json.dumps(value) if isinstance(value, str) else value}"
+                        for key, value in planned.parameters.items())
+        return [f'{indent}Node(package="v2g_ros", executable={json.dumps(planned.executable)},',
+                f"{indent}     parameters=[common{', {' + own + '}' if own else ''}]),"]
+
     lines = [
         '"""The v2g_ros graph for `ros2 launch` on a full ROS install: the processes of',
         "v2g_ros.graph.launch.graph_nodes (written by `python -m v2g_ros.graph.launch`; test/graph checks",
@@ -125,20 +136,29 @@ def ros_launch_file(n_eva: int) -> str:
         "from launch_ros.actions import Node",
         "from launch_ros.parameter_descriptions import ParameterValue",
         "",
+        f"N_EVA = {n_eva}  # the EVAs of config/scenario_default.yaml",
+        "",
         "",
         "def generate_launch_description():",
         '    common = {"config": ParameterValue(LaunchConfiguration("config"), value_type=str),',
         '              "seed": ParameterValue(LaunchConfiguration("seed"), value_type=int)}',
+        "    nodes = [",
+        *node_lines(first, "        "),
+        "    ]",
+        "    for eva_id in range(N_EVA):",
+        "        nodes += [",
+    ]
+    for planned in per_eva:
+        lines += node_lines(planned, "            ")
+    lines += [
+        "        ]",
         "    return LaunchDescription([",
         '        DeclareLaunchArgument("config", default_value="", description="scenario YAML (empty: the default)"),',
         '        DeclareLaunchArgument("seed", default_value="-1", description="day seed (-1: the config seed)"),',
+        "        *nodes,",
+        "    ])",
+        "",
     ]
-    for planned in graph_nodes(n_eva):
-        own = ", ".join(f"{json.dumps(key)}: {value!r}" for key, value in planned.parameters.items())
-        lines.append(f'        Node(package="v2g_ros", executable={json.dumps(planned.executable)}, '
-                     f'name={json.dumps(planned.name)},')
-        lines.append(f"             parameters=[common{', {' + own + '}' if own else ''}]),")
-    lines += ["    ])", ""]
     return "\n".join(lines)
 
 
