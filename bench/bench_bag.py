@@ -1,7 +1,7 @@
 """Benchmarks of the bag tools: recorder throughput and drops, replay timing error, trainer speed.
 
 - recorder, graph rate: a publisher process emulating the graph's batched traffic of one day at
-  the step-latency target of issue 7 (100 ms per slot): per slot 1 GridState, 4 EvaSetpoint,
+  the graph's step-latency target (100 ms per slot): per slot 1 GridState, 4 EvaSetpoint,
   4 EvStateArray (127 EVs each), 4 EvSetpointArray, 4 EvaState; 20 slots. Recorded by
   `v2g bag record` in its own process; drops = published - recorded.
 - recorder, burst: 100,000 EvaSetpoint messages published back to back.
@@ -156,7 +156,7 @@ def topic_round_trips(transitions_by_episode: list[list], n_days: int, n_agents:
     import v2g_interfaces.msg as msgs
 
     trainer = subprocess.Popen(
-        [sys.executable, "-m", "v2g_ros.bag.trainer_node", "--graph-ids", *[f"graph_{d}" for d in range(n_days)],
+        [sys.executable, "-m", "v2g_ros.training.trainer_node", "--graph-ids", *[f"graph_{d}" for d in range(n_days)],
          "--state-dim", str(state_dim), "--n-agents", str(n_agents), "--episodes", str(len(transitions_by_episode))],
         env=_env(), cwd=REPO, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     os.environ.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
@@ -191,7 +191,7 @@ def topic_round_trips(transitions_by_episode: list[list], n_days: int, n_agents:
 def trainer_figures(episodes: int = 5) -> list[dict]:
     import torch
 
-    from v2g_ros.bag.trainer import TopicTrainer, Transition
+    from v2g_ros.training.trainer import TopicTrainer, Transition
     from v2g_ros.rl.buffer import EpisodeBatch
     from v2g_ros.rl.config import load_train_config
     from v2g_ros.rl.macpo import MACPO
@@ -252,7 +252,7 @@ def graph_training_figures(days: int = 2) -> list[dict]:
     """`v2g bringup --train --days N` on an 8-EV scenario (one graph) against the same episodes in process."""
     import yaml
 
-    from v2g_ros.bag.training_check import compare, in_process_run, read_trainer_bag
+    from v2g_ros.training.training_check import compare, in_process_run, read_trainer_bag
     from v2g_ros.rl.config import load_train_config
 
     with tempfile.TemporaryDirectory(prefix="bench_bag_graph_") as tmp:

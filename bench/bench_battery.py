@@ -18,7 +18,7 @@ from v2g_ros.core.battery import (  # noqa: E402
     sop_limits_kw,
 )
 from v2g_ros.core.profiles import ProfileSpec, build_profiles  # noqa: E402
-from v2g_ros.core.scenario import TimeAxis  # noqa: E402
+from v2g_ros.core.time_axis import TimeAxis  # noqa: E402
 
 COMMAND = ".venv/bin/python bench/bench_battery.py"
 N_EV = 10_000
@@ -67,7 +67,8 @@ def run() -> list[dict]:
          "value": N_EV / step_s, "unit": "EV updates/s", "command": COMMAND},
         {"benchmark": "battery", "figure": f"daily ageing (rainflow + Saxena) of {N_EV} EVs, 21 points each",
          "value": ageing_s, "unit": "s", "command": COMMAND},
-        {"benchmark": "battery", "figure": "end-of-day ageing at env size (5 x 509 EVs, 21 points, NaN outside the plugged window)",
+        {"benchmark": "battery",
+         "figure": "end-of-day ageing at env size (5 x 509 EVs, 21 points, NaN outside the plugged window)",
          "value": env_ageing_s * 1e3, "unit": "ms", "command": COMMAND},
         {"benchmark": "battery", "figure": "sop_limits_kw at env size (5 x 509 EVs), one call",
          "value": env_sop_s * 1e6, "unit": "us", "command": COMMAND},

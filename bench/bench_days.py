@@ -32,7 +32,8 @@ sys.path.insert(0, str(REPO))  # the repo, when v2g_ros is not installed
 from v2g_ros.core.baselines.uncontrolled import simulate_full_power_charging  # noqa: E402
 from v2g_ros.core.config import load_config  # noqa: E402
 from v2g_ros.core.day_distribution import SPLITS, load_day_distribution, paper_day, sample_days  # noqa: E402
-from v2g_ros.core.evaluation import evaluate_day, initial_aging, learned_strategy  # noqa: E402
+from v2g_ros.core.evaluation import evaluate_day, initial_aging  # noqa: E402
+from v2g_ros.rl.strategies import learned_strategy  # noqa: E402
 from v2g_ros.core.profiles import derived_history_kw  # noqa: E402
 
 COMMAND = ".venv/bin/python bench/bench_days.py"

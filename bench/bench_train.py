@@ -69,7 +69,7 @@ def _inference_us_per_decision(repeats: int = 2000) -> tuple[float, str]:
         from v2g_ros.rl.config import TrainConfig
         from v2g_ros.rl.train import train
 
-        path = train(TrainConfig(episodes=1, n_parallel_days=1, checkpoint_every=1),
+        path = train(TrainConfig(episodes=1, n_parallel_days=1),
                      Path(tempfile.mkdtemp()) / "bench", progress=False, make_figures=False).policy_path
         source = "untrained checkpoint (no shipped one found)"
     policy = load_policy(path)

@@ -8,6 +8,14 @@ seed: 0                 # network init, exploration noise, update order; trainin
 episodes: 3500          # paper Sec. IV-B: 3500 episodes ...
 n_parallel_days: 5      # ... with 5 parallel environments (one episode = one day in each)
 scenario_config: null   # null: config/scenario_default.yaml
+# What the agents observe (v2g_ros/core/observation.py): paper = the 28 raw numbers of Sec. III-A,
+# scale_free = dimensionless (powers over the transformer limit, prices within the day's tariff,
+# day-ahead forecasts, the EVA's feasible interval); docs/training.md.
+observation: paper
+# Training days: scenario = the scenario's day with sessions sampled per day (the paper's setting);
+# distribution = days of the day distribution's train split (v2g_ros/core/day_distribution.py).
+days: scenario
+days_config: null       # null: config/days_default.yaml
 
 # Networks (paper Sec. III-A: fully connected, ReLU; sizes not given). 64x64 is the MAPPO/HATRPO
 # MPE default width (Yu et al. 2022; Kuba et al. 2022), ample for 28 inputs and one action.
@@ -32,7 +40,7 @@ bootstrap_final_value: false
 # CPO (paper Sec. IV-B: cost limit 0.1; CG and line search 10 iterations, "step size 0.1").
 cost_limit: 0.1         # d, on the per-step average cost J_C (fraction of steps with a violation)
 # delta, the KL radius. The paper gives no delta ("step size 0.1" is ambiguous); 0.01 is the TRPO /
-# HATRPO / OmniSafe CPO default (Schulman et al. 2015: 0.01). 0.1 (our first reading) moved each agent
+# HATRPO / OmniSafe CPO default (Schulman et al. 2015: 0.01). 0.1 (the other reading) moved each agent
 # by KL ~0.07 per 100-sample update: held-out DSO cost 491 after 3500 episodes, 366 with 0.01 after
 # 700 (docs/training.md, "Tuning runs").
 max_kl: 0.01

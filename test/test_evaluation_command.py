@@ -43,7 +43,7 @@ def test_non_positive_workers_are_rejected(capsys):
 
 def test_simulate_and_evaluate_accept_the_same_strategy_names(capsys):
     from v2g_ros.commands import simulate
-    from v2g_ros.core.evaluation import STRATEGY_ALIASES, STRATEGY_NAMES
+    from v2g_ros.core.strategies import STRATEGY_ALIASES, STRATEGY_NAMES
 
     parser = argparse.ArgumentParser()
     simulate.add_arguments(parser)

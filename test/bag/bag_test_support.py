@@ -75,7 +75,7 @@ def random_days(seed: int, n_agents=2, obs_dim=28, state_dim=6, n_slots=4):
 
 def rollout_transitions(days, day=0, version=0):
     """Transitions of every graph's day, the day-end record (timeslot K) included."""
-    from v2g_ros.bag.trainer import Transition
+    from v2g_ros.training.trainer import Transition
 
     out = []
     for graph, d in days.items():
@@ -95,7 +95,7 @@ _domain_offsets = itertools.count()
 
 
 def fresh_domain_id() -> int:
-    """A ROS_DOMAIN_ID of this session not used by an earlier test of it (no stale DDS state), in
+    """A ROS_DOMAIN_ID of this test process not used by an earlier test of it (no stale DDS state), in
     150-229: away from the low ids other engineers' graphs on this machine use."""
     return 150 + (os.getpid() * 7 + next(_domain_offsets)) % 80
 

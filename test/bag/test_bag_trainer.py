@@ -10,9 +10,10 @@ import torch
 
 from bag_test_support import GRAPHS, random_days, rollout_transitions, small_train_config
 
-from v2g_ros.bag.trainer import Transition, TopicTrainer, load_release
+from v2g_ros.training.trainer import Transition, TopicTrainer, load_release
 from v2g_ros.rl.buffer import EpisodeBatch
 from v2g_ros.rl.checkpoint import load_policy
+from v2g_ros.rl.config import TrainConfig
 from v2g_ros.rl.macpo import MACPO
 from v2g_ros.rl.normalizer import RunningNormalizer
 
@@ -135,7 +136,7 @@ def test_bag_trainer_pickle_payload_is_refused_without_running(tmp_path):
 
 
 def test_bag_trainer_released_policy_acts_as_the_trainer_to_the_last_bit():
-    from v2g_ros.bag.rollout import ExplorationPolicy
+    from v2g_ros.training.rollout import ExplorationPolicy
 
     trainer = TopicTrainer(small_config(), N_AGENTS, OBS_DIM, STATE_DIM, K, GRAPHS)
     for t in rollout_transitions(random_days(seed=8), version=0):
@@ -158,7 +159,7 @@ def test_bag_trainer_released_policy_acts_as_the_trainer_to_the_last_bit():
 
 
 def test_bag_trainer_payload_for_another_observation_is_refused():
-    from v2g_ros.bag.rollout import ExplorationPolicy
+    from v2g_ros.training.rollout import ExplorationPolicy
 
     trainer = TopicTrainer(small_config(), N_AGENTS, 30, STATE_DIM, K, GRAPHS)
     release = trainer.release()

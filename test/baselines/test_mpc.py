@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from baselines_test_scenarios import make_scenario
 
-from v2g_ros.core import evaluation
+from v2g_ros.core import evaluation, strategies
 from v2g_ros.core.baselines import solve_strategy
 from v2g_ros.core.baselines.mpc import MpcPlanner, MpcStrategy, expected_arrivals, fleet_statistics
 from v2g_ros.core.config import load_config
@@ -75,7 +75,7 @@ def small_day_results(small_day):
     config, scenario = small_day
     results = {}
     for name in ("zero", "OPT", "MPC"):
-        day = evaluation.strategy_by_name(name, config, config.battery_params)(scenario)
+        day = strategies.strategy_by_name(name, config, config.battery_params)(scenario)
         state, soh = evaluation.initial_aging(scenario.fleet.n_ev, config.battery_params)
         results[name] = evaluation.evaluate_day(scenario, name, day, state, soh, config.battery_params)[0]
     return results
@@ -120,6 +120,6 @@ def test_with_every_ev_plugged_from_the_start_the_first_slot_plan_is_the_optimum
 def test_strategies_survive_the_trip_to_a_worker_process(small_day):
     config, _ = small_day
     for name in ("zero", "MPC"):
-        strategy = evaluation.strategy_by_name(name, config, config.battery_params)
+        strategy = strategies.strategy_by_name(name, config, config.battery_params)
         assert pickle.loads(pickle.dumps(strategy)) == strategy
-    assert isinstance(evaluation.strategy_by_name("MPC", config, config.battery_params), MpcStrategy)
+    assert isinstance(strategies.strategy_by_name("MPC", config, config.battery_params), MpcStrategy)

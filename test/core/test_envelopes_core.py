@@ -7,7 +7,8 @@ from hypothesis import given, settings, strategies as st
 from v2g_ros.core.envelopes import (energy_envelopes_kwh, ev_power_bounds_kw, ev_power_intervals_kw,
                                     grid_aware_lower_envelope_kwh, safety_envelopes_by_boundary_kwh,
                                     safety_envelopes_kwh, unreachable_targets)
-from v2g_ros.core.scenario import Fleet, TimeAxis
+from v2g_ros.core.scenario import Fleet
+from v2g_ros.core.time_axis import TimeAxis
 
 
 def make_fleet(arrival, departure, soc_arrival, target, capacity=24.0, p_ch=6.0, p_dis=6.0, soc_min=0.2, soc_max=0.9):
@@ -174,7 +175,8 @@ def test_envelopes_are_bit_identical_to_the_reference(seed, lead_shape):
                                                                120.0 - exogenous, 0.95, time.slot_hours)
     assert np.array_equal(raised, reference_raised, equal_nan=True)
     safety_min, safety_max = safety_envelopes_kwh(fleet, time, exogenous, 120.0, 0.95, 0.92)
-    assert np.array_equal(safety_min, reference_raised, equal_nan=True) and np.array_equal(safety_max, reference_max, equal_nan=True)
+    assert np.array_equal(safety_min, reference_raised, equal_nan=True)
+    assert np.array_equal(safety_max, reference_max, equal_nan=True)
     by_boundary = safety_envelopes_by_boundary_kwh(fleet, time, exogenous, 120.0, 0.95, 0.92)
     assert np.array_equal(np.moveaxis(by_boundary[0], 0, -1), safety_min, equal_nan=True)
     assert np.array_equal(np.moveaxis(by_boundary[1], 0, -1), safety_max, equal_nan=True)

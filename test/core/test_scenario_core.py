@@ -6,8 +6,9 @@ import pytest
 from v2g_ros.core.config import ConfigError, load_config
 from v2g_ros.core.envelopes import unreachable_targets
 from v2g_ros.core.scenario import (
-    TimeAxis, arrival_slot_from_hours, departure_slot_from_hours, load_sessions_csv, sample_fleet, sample_scenario,
+    arrival_slot_from_hours, departure_slot_from_hours, load_sessions_csv, sample_fleet, sample_scenario,
 )
+from v2g_ros.core.time_axis import TimeAxis
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +63,10 @@ def test_default_day_shows_the_uncontrolled_overload(config):
     assert scenario.profiles.base_load_kw.max() < config.grid.transformer_limit_kw
 
 
-def write_csv(tmp_path, rows, header="ev_id,eva,arrival,departure,soc_arrival,soc_departure,capacity_kwh,p_charge_max_kw,p_discharge_max_kw"):
+SESSIONS_HEADER = "ev_id,eva,arrival,departure,soc_arrival,soc_departure,capacity_kwh,p_charge_max_kw,p_discharge_max_kw"
+
+
+def write_csv(tmp_path, rows, header=SESSIONS_HEADER):
     path = tmp_path / "sessions.csv"
     path.write_text(header + "\n" + "\n".join(rows) + "\n")
     return path

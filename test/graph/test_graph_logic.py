@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from graph_harness import small_config
-from v2g_ros.core import battery
+from v2g_ros.core import battery, days
 from v2g_ros.core.config import load_config
 from v2g_ros.core.env import V2GVecEnv
 from v2g_ros.core.pos import consensus
-from v2g_ros.graph import physics
+from v2g_ros.graph import slot_steps
 from v2g_ros.graph.agent_node import GraphPolicy
 from v2g_ros.graph.ev_logic import EvBatteries
 from v2g_ros.graph.pos_participant import Call, PosParticipant, SlotContextCache, VoteOut, slot_context
@@ -28,17 +28,17 @@ def config_path(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def day(config_path):
-    return physics.build_day(config_path, SEED)
+    return days.build_day(load_config(config_path), SEED)
 
 
 def test_day_file_round_trips_the_day(day, tmp_path):
-    physics.save_day(day, tmp_path / "day.npz")
-    loaded = physics.load_day(tmp_path / "day.npz")
-    for name in physics.FLEET_ARRAYS:
+    days.save_day(day, tmp_path / "day.npz")
+    loaded = days.load_day(tmp_path / "day.npz")
+    for name in days.FLEET_ARRAYS:
         np.testing.assert_array_equal(getattr(loaded.scenario.fleet, name), getattr(day.scenario.fleet, name))
-    for name in physics.PROFILE_ARRAYS:
+    for name in days.PROFILE_ARRAYS:
         np.testing.assert_array_equal(getattr(loaded.scenario.profiles, name), getattr(day.scenario.profiles, name))
-    for name in physics.DAY_ARRAYS:
+    for name in days.DAY_ARRAYS:
         np.testing.assert_array_equal(getattr(loaded, name), getattr(day, name))
     assert (loaded.battery_params, loaded.pos_params) == (day.battery_params, day.pos_params)
     assert (loaded.scenario.time, loaded.scenario.grid, loaded.scenario.costs) == (
@@ -148,7 +148,7 @@ def test_agent_observation_equals_the_environment_observation(day, config_path):
         moved = env.eva_energy_moved_kwh[0]
         energy = env._eva_energy_kwh()[0]
         for g in range(env.n_agents):
-            row = physics.agent_observation(window, float(env.tariff[0, k]), float(energy[g]), float(moved[g]))
+            row = slot_steps.agent_observation(window, float(env.tariff[0, k]), float(energy[g]), float(moved[g]))
             np.testing.assert_array_equal(row, obs[0, g])
         obs, *_ = env.step(np.full((1, env.n_agents), 0.3))
 

@@ -188,9 +188,10 @@ class Captured:
 def day(tmp_path_factory):
     from graph_harness import small_config
 
-    from v2g_ros.graph import physics
+    from v2g_ros.core.config import load_config
+    from v2g_ros.core.days import build_day
 
-    return physics.build_day(small_config(tmp_path_factory.mktemp("cfg")), 3)
+    return build_day(load_config(small_config(tmp_path_factory.mktemp("cfg"))), 3)
 
 
 @pytest.fixture
@@ -199,7 +200,7 @@ def allocator(day):
     import rclpy
 
     from v2g_ros.graph.allocator_node import PosAllocatorNode
-    from v2g_ros.nodes._common import lean_node_options
+    from v2g_ros.graph.entry import lean_node_options
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -321,7 +322,7 @@ def test_opening_and_budget_of_k_while_collecting_k_wait_for_the_collection(day,
     allocator.on_grid(_budget(day, 1, slot_1))
     # Slot 1 is not allocated on slot 0's ledger; EvaState(0) and ledger(1) are not lost.
     assert [m.timeslot for m in allocator.ev_setpoints_pub.messages] == [0]
-    assert allocator.pending_close[4] == AGENT_KW  # slot 0's record, not overwritten
+    assert allocator.pending_close.setpoint_kw == AGENT_KW  # slot 0's record, not overwritten
     _report_states(allocator, evs)
     assert [m.timeslot for m in allocator.eva_state_pub.messages] == [0]
     state_0 = allocator.eva_state_pub.messages[0]
@@ -388,7 +389,7 @@ def test_a_repeated_ev_id_in_a_setpoint_array_counts_its_first_entry_in_both_pat
 
     from v2g_ros.graph.ev_nodes import EvFleetNode, SharedSlotData
     from v2g_ros.graph.lockstep import Diagnostics
-    from v2g_ros.nodes._common import lean_node_options
+    from v2g_ros.graph.entry import lean_node_options
 
     context = rclpy.Context()
     rclpy.init(context=context)

@@ -1,4 +1,4 @@
-"""Byzantine EVs (issue 4 item 5): safety below one third of the stake, safe fallback above it,
+"""Byzantine EVs: safety below one third of the stake, safe fallback above it,
 replayed and forged votes ignored. A synthetic 127-EV EVA is driven through a whole day."""
 
 import numpy as np
@@ -10,7 +10,8 @@ from v2g_ros.core.pos.allocator import EvaSlotState, PosAllocator
 from v2g_ros.core.pos.behaviour import ByzantineEv
 from v2g_ros.core.pos.consensus import SlotConsensus, SlotContext, Vote, VoteReason, make_proposal, validate_proposal
 from v2g_ros.core.pos.params import PosParams
-from v2g_ros.core.scenario import Fleet, TimeAxis
+from v2g_ros.core.scenario import Fleet
+from v2g_ros.core.time_axis import TimeAxis
 
 N_EV, ETA, TIME = 127, 0.95, TimeAxis()
 

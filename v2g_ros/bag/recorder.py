@@ -1,14 +1,14 @@
 """The bag recorder: raw rclpy subscriptions written straight into a rosbag2 MCAP bag.
 
-Topics are the ones asked for, or by default every topic of ours (type in package
-v2g_interfaces) discovered from the graph, re-checked every ``discovery_period_s`` so late
-publishers are picked up. Subscriptions are ``raw=True``: the CDR bytes go to the writer
-without a decode, onto a queue that a writer thread drains (chunk compression and file writes
-never stall the executor, so the DDS readers are emptied while a chunk is flushed). QoS follows rosbag2's adaptation to the publishers' offers (reliable unless
-a publisher is best effort, transient local when every publisher is), with a deep keep-last
-queue so bursts are not dropped. The writer ends a chunk and hands it to the OS at least every
-``flush_period_s``; SIGINT / SIGTERM close the bag (summary, index, metadata.yaml), and after a
-SIGKILL everything flushed stays readable and ``v2g bag reindex`` completes the bag.
+Topics are the ones asked for, or by default every topic of ours (type in package v2g_interfaces)
+discovered from the graph, re-checked every ``discovery_period_s`` so late publishers are picked up.
+Subscriptions are ``raw=True``: the CDR bytes go to the writer without a decode, onto a queue that a
+writer thread drains (chunk compression and file writes never stall the executor, so the DDS readers
+are emptied while a chunk is flushed). QoS follows rosbag2's adaptation to the publishers' offers
+(reliable unless a publisher is best effort, transient local when every publisher is), with a deep
+keep-last queue so bursts are not dropped. The writer ends a chunk and hands it to the OS at least
+every ``flush_period_s``; SIGINT / SIGTERM close the bag (summary, index, metadata.yaml), and after
+a SIGKILL everything flushed stays readable and ``v2g bag reindex`` completes the bag.
 """
 
 from __future__ import annotations
@@ -154,38 +154,20 @@ class BagRecorder:
 
 def run_recorder(settings: RecorderSettings, ros_args: list[str] | None = None, node_name: str = "recorder") -> int:
     """Record until SIGINT / SIGTERM (or max_messages); always close the bag. Returns an exit code."""
-    import signal
+    from v2g_ros.graph.entry import stoppable_node
 
-    import rclpy
-    from rclpy.experimental import EventsExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    stop = {"requested": False}
-
-    def request_stop(signum, frame) -> None:
-        stop["requested"] = True
-
-    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
-    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    node = rclpy.create_node(node_name, start_parameter_services=False)
-    executor = EventsExecutor()
-    executor.add_node(node)
-    recorder = None
-    try:
-        recorder = BagRecorder(node, settings)
-        node.get_logger().info(f"recording into {recorder.writer.bag_dir}")
-        while not stop["requested"] and not recorder.done:
-            executor.spin_once(timeout_sec=0.1)
-    finally:
-        if recorder is not None:
-            recorder.close()
-            node.get_logger().info(
-                f"closed {recorder.writer.bag_dir}: {recorder.stats.received} messages on "
-                f"{len(recorder.stats.per_topic)} topics"
-            )
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with stoppable_node(node_name, ros_args) as (node, executor, stop):
+        recorder = None
+        try:
+            recorder = BagRecorder(node, settings)
+            node.get_logger().info(f"recording into {recorder.writer.bag_dir}")
+            while not stop.requested and not recorder.done:
+                executor.spin_once(timeout_sec=0.1)
+        finally:
+            if recorder is not None:
+                recorder.close()
+                node.get_logger().info(
+                    f"closed {recorder.writer.bag_dir}: {recorder.stats.received} messages on "
+                    f"{len(recorder.stats.per_topic)} topics"
+                )
     return 0

@@ -54,8 +54,9 @@ def run(args: argparse.Namespace) -> int:
     from v2g_ros.core import battery, report
     from v2g_ros.core.baselines import StrategyError
     from v2g_ros.core.config import ConfigError, load_config
-    from v2g_ros.core.evaluation import (STRATEGY_ALIASES, STRATEGY_NAMES, canonical_strategy_name, default_workers,
-                                         evaluate_year, learned_strategy, strategy_by_name)
+    from v2g_ros.core.evaluation import default_workers, evaluate_year
+    from v2g_ros.core.strategies import STRATEGY_ALIASES, STRATEGY_NAMES, canonical_strategy_name, strategy_by_name
+    from v2g_ros.rl.strategies import learned_strategy
     from v2g_ros.core.scenario import sample_scenario
 
     console = Console()
@@ -134,7 +135,8 @@ def run(args: argparse.Namespace) -> int:
     out_dir = Path(args.out)
     written = report.write_tables(tables, out_dir)
 
-    figure_name = args.figure_strategy or ("MHVCS" if "MHVCS" in result.days else "OPT" if "OPT" in result.days else next(iter(result.days)))
+    figure_name = args.figure_strategy or next((name for name in ("MHVCS", "OPT") if name in result.days),
+                                               next(iter(result.days)))
     if figure_name not in result.days:
         console.print(f"[red]error:[/red] --figure-strategy {figure_name!r} was not evaluated")
         return 2

@@ -21,7 +21,7 @@ import sys
 
 import numpy as np
 
-from v2g_ros.core.evaluation import STRATEGY_ALIASES, STRATEGY_NAMES
+from v2g_ros.core.strategies import STRATEGY_ALIASES, STRATEGY_NAMES
 
 SIMULATE_ONLY = ("random", "policy")
 STRATEGIES = STRATEGY_NAMES + tuple(STRATEGY_ALIASES) + SIMULATE_ONLY
@@ -63,19 +63,19 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as error:
         print(f"v2g simulate: {error}", file=sys.stderr)
         return 2
-    from v2g_ros.core import evaluation
+    from v2g_ros.core import evaluation, strategies
     from v2g_ros.core.baselines import StrategyError
     from v2g_ros.core.envelopes import unreachable_targets
 
     for report in unreachable_targets(scenario.fleet, scenario.time, scenario.eta_charge):
         print(f"warning: EV {report.ev_id} cannot reach its target {report.target_kwh:.2f} kWh "
               f"(at most {report.reachable_kwh:.2f} kWh by departure); it charges flat out", file=sys.stderr)
-    name = evaluation.canonical_strategy_name(args.strategy)
+    name = strategies.canonical_strategy_name(args.strategy)
     try:
         if name in SIMULATE_ONLY:
             day = _policy_day(scenario, config, name, seed, args.policy)
         else:
-            day = evaluation.strategy_by_name(name, config, config.battery_params)(scenario)
+            day = strategies.strategy_by_name(name, config, config.battery_params)(scenario)
     except StrategyError as error:
         print(f"v2g simulate: {error}", file=sys.stderr)
         return 1
@@ -113,7 +113,8 @@ def print_indices(indices, scenario, config, online_costs) -> None:
     for name, value in rows:
         print(f"{name:<{width}}  {value}")
     load = objective.grid_load_kw(scenario.profiles, indices.power_kw.sum(axis=0))
-    print("grid load by slot (kW): " + " ".join(f"{label}={value:.0f}" for label, value in zip(scenario.time.slot_labels(), load)))
+    slots = zip(scenario.time.slot_labels(), load)
+    print("grid load by slot (kW): " + " ".join(f"{label}={value:.0f}" for label, value in slots))
 
 
 def main(argv=None) -> int:

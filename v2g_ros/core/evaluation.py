@@ -174,8 +174,6 @@ def evaluate_day(
     fleet_power = power.sum(axis=0)
     grid = np.asarray(objective.grid_load_kw(scenario.profiles, fleet_power), dtype=float)
     variance = float(objective.load_variance_kw2(grid))
-    renewable = scenario.profiles.pv_kw + scenario.profiles.wind_kw
-    local_demand = np.maximum(scenario.profiles.base_load_kw + fleet_power, 0.0)
 
     soh_after, new_state = battery.age_over_trajectory(
         day_soc_trajectory(scenario, soc), aging_state, battery_params, dt_h
@@ -196,7 +194,7 @@ def evaluate_day(
         load_variance_kw2=variance,
         peak_load_kw=float(grid.max()),
         overload_kwh=float(np.maximum(grid - scenario.grid.transformer_limit_kw, 0.0).sum() * dt_h),
-        renewable_absorbed_kwh=float(np.minimum(renewable, local_demand).sum() * dt_h),
+        renewable_absorbed_kwh=objective.renewable_absorbed_kwh(scenario.profiles, fleet_power, dt_h),
         reverse_flow_kwh=float(np.maximum(-grid, 0.0).sum() * dt_h),
         charging_cost=float(objective.charging_cost(scenario.profiles.tariff_per_kwh, fleet_power, dt_h)),
         degradation_cost=degradation,
@@ -293,29 +291,6 @@ class ZeroStrategy:
         return run_power_day(scenario, self.config, _zero_power)
 
 
-STRATEGY_NAMES = ("zero", "BL1", "BL2", "BL3", "BL4", "OPT", "MPC")
-STRATEGY_ALIASES = {"uncontrolled": "BL1"}
-
-
-def canonical_strategy_name(name: str) -> str:
-    """The registry name of `name` (an alias such as "uncontrolled" maps to BL1)."""
-    return STRATEGY_ALIASES.get(name, name)
-
-
-def strategy_by_name(name: str, config, battery_params: battery.BatteryParams) -> Strategy:
-    """A picklable strategy of the registry (STRATEGY_NAMES or an alias)."""
-    from v2g_ros.core.baselines.mpc import MpcStrategy
-
-    name = canonical_strategy_name(name)
-    if name == "zero":
-        return ZeroStrategy(config)
-    if name == "MPC":
-        return MpcStrategy(config, battery_params)
-    if name in BASELINE_SCHEDULES:
-        return BaselineStrategy(name, battery_params)
-    raise KeyError(f"unknown strategy {name!r}; known: {', '.join(STRATEGY_NAMES)}")
-
-
 # A gap J_zero - J_OPT below this fraction of the costs is solver noise: nothing to close.
 GAP_TOLERANCE_FRACTION = 1e-6
 
@@ -341,13 +316,6 @@ def baseline_strategy(name: str, battery_params: battery.BatteryParams) -> Strat
     if name not in BASELINE_SCHEDULES:
         raise KeyError(f"unknown baseline {name!r}; known: {sorted(BASELINE_SCHEDULES)}")
     return BaselineStrategy(name, battery_params)
-
-
-def learned_strategy(policy_path, config) -> Strategy:
-    """MHVCS (MACPO) or BL5 (PPO) from a policy checkpoint (v2g_ros.rl.checkpoint.load_policy)."""
-    from v2g_ros.rl.checkpoint import load_policy
-
-    return policy_strategy(load_policy(policy_path), config)
 
 
 @dataclass(frozen=True)

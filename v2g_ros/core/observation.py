@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from v2g_ros.core.scenario import HISTORY_SLOTS
+from v2g_ros.core.time_axis import HISTORY_SLOTS
 
 OBSERVATION_KINDS = ("paper", "scale_free")
 PAPER_OBS_DIM = HISTORY_SLOTS + 4

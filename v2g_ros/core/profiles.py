@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from v2g_ros.core.config import FEEDER_POWER_KW_RANGE, TARIFF_PER_KWH_RANGE, read_text_file
-from v2g_ros.core.scenario import HISTORY_SLOTS, Profiles, TimeAxis
+from v2g_ros.core.inputs import FEEDER_POWER_KW_RANGE, TARIFF_PER_KWH_RANGE, read_text_file
+from v2g_ros.core.time_axis import HISTORY_SLOTS, Profiles, TimeAxis
 
 QUARTERS_PER_HOUR = 4
 TRY_WIND_MEASUREMENT_HEIGHT_M = 10.0  # TRY header: "WG Windgeschwindigkeit in 10 m Hoehe"

@@ -15,23 +15,12 @@ Conventions shared by every module (core, baselines, RL, nodes):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-# Slots of grid-load history before slot 0 (the paper's 24-load state, Sec. III-A).
-HISTORY_SLOTS = 24
-
-
-@dataclass(frozen=True)
-class TimeAxis:
-    start_hour: int = 15
-    n_slots: int = 20
-    slot_hours: float = 1.0
-
-    def slot_labels(self) -> list[str]:
-        """Clock labels of the slots' start times, e.g. '15:00'."""
-        return [f"{int(self.start_hour + k * self.slot_hours) % 24:02d}:00" for k in range(self.n_slots)]
+from v2g_ros.core.errors import ConfigError
+from v2g_ros.core.time_axis import Profiles, TimeAxis
 
 
 @dataclass
@@ -58,22 +47,6 @@ class Fleet:
         """(N, K) bool: True where EV n is plugged in during slot k."""
         k = np.arange(n_slots)[None, :]
         return (k >= self.arrival_slot[:, None]) & (k < self.departure_slot[:, None])
-
-
-@dataclass
-class Profiles:
-    """Exogenous per-slot series, each of shape (K,), plus the 24 h before the day for observations."""
-
-    base_load_kw: np.ndarray
-    pv_kw: np.ndarray  # generation, >= 0
-    wind_kw: np.ndarray  # generation, >= 0
-    tariff_per_kwh: np.ndarray  # TOU tariff c^k ($/kWh)
-    history_grid_load_kw: np.ndarray  # (24,) grid load P before slot 0, oldest first
-    source: dict = field(default_factory=dict)  # provenance: library, file, site, date, scaling
-
-    def net_exogenous_kw(self) -> np.ndarray:
-        """P_base - P_pv - P_wt: the grid load without any EV."""
-        return self.base_load_kw - self.pv_kw - self.wind_kw
 
 
 @dataclass(frozen=True)
@@ -182,7 +155,6 @@ SESSION_COLUMNS = (
 
 def _hours_since_start(values, column: str, path, time: TimeAxis, day_start):
     """Clock hours (0-24, wrapping past midnight) or ISO timestamps -> hours since the day's start."""
-    from v2g_ros.core.config import ConfigError
     import pandas as pd
 
     numeric = pd.to_numeric(values, errors="coerce")
@@ -196,7 +168,8 @@ def _hours_since_start(values, column: str, path, time: TimeAxis, day_start):
     stamps = pd.to_datetime(values, errors="coerce", format="ISO8601")
     if day_start is None or stamps.isna().any():
         row = int(np.flatnonzero(stamps.isna().to_numpy())[0])
-        raise ConfigError(f"{path}: row {row + 2}, column {column} = {values.iloc[row]!r}: must be a clock hour or an ISO time (all rows alike)")
+        raise ConfigError(f"{path}: row {row + 2}, column {column} = {values.iloc[row]!r}: "
+                          "must be a clock hour or an ISO time (all rows alike)")
     return ((stamps - day_start) / pd.Timedelta(hours=1)).to_numpy(dtype=float)
 
 
@@ -205,7 +178,7 @@ UINT32_MAX = 2**32 - 1
 
 def _fail_at_first(path, mask: np.ndarray, column: str, values: np.ndarray, rule: str):
     """ConfigError naming the file line of the first row where mask holds."""
-    from v2g_ros.core.config import ConfigError
+    from v2g_ros.core.errors import ConfigError
 
     bad = np.flatnonzero(mask)
     if bad.size:
@@ -224,7 +197,7 @@ def read_sessions_table(path, config, unique_ids: bool = True):
 
     import pandas as pd
 
-    from v2g_ros.core.config import EV_CAPACITY_KWH_RANGE, EV_POWER_KW_RANGE, N_EV_RANGE, ConfigError, read_text_file
+    from v2g_ros.core.inputs import EV_CAPACITY_KWH_RANGE, EV_POWER_KW_RANGE, N_EV_RANGE, ConfigError, read_text_file
 
     text = read_text_file(path, "sessions CSV")
     try:
@@ -339,8 +312,7 @@ def scenario_profiles(config) -> Profiles:
     """
     key = repr((config.path, config.time, config.profile_spec, config.profiles_csv))
     if key not in _PROFILE_CACHE:
-        from v2g_ros.core import profiles as profile_sources
-        from v2g_ros.core.config import ConfigError
+        from v2g_ros.core import profiles as profile_sources  # the field libraries: only when building
 
         try:
             if config.profiles_csv is not None:
@@ -356,7 +328,8 @@ def scenario_profiles(config) -> Profiles:
 def sample_scenario(config, seed: int, profiles: Profiles | None = None) -> Scenario:
     """One day: the config's fixed EV population with sessions drawn by `seed` (or the sessions CSV
     of config.fleet.sessions_csv), and the configured day's profiles unless `profiles` is given."""
-    fleet = load_sessions_csv(config.fleet.sessions_csv, config) if config.fleet.sessions_csv is not None else sample_fleet(config, seed)
+    sessions_csv = config.fleet.sessions_csv
+    fleet = load_sessions_csv(sessions_csv, config) if sessions_csv is not None else sample_fleet(config, seed)
     return Scenario(
         time=config.time,
         fleet=fleet,

@@ -18,6 +18,7 @@ Per slot k (docs/graph.md, "Lockstep"):
 from __future__ import annotations
 
 import operator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,9 +28,10 @@ from v2g_interfaces.msg import (EvaSetpoint, EvaState, EvSetpointArray, EvState,
                                 GridState, NodeDiagnostics, PosCommit, PosProposal, PosVote)
 
 from v2g_ros.core.pos.consensus import NO_DIGEST, Commit, SlotConsensus, Vote, VoteReason, make_proposal
-from v2g_ros.graph import physics, topics
+from v2g_ros.core.days import DayModel
+from v2g_ros.graph import slot_steps, topics
 from v2g_ros.graph.pos_participant import slot_context
-from v2g_ros.graph.lockstep import Diagnostics, SetpointGate, SlotBudget, SlotCollector
+from v2g_ros.graph.lockstep import Diagnostics, SetpointGate, SlotBudget, SlotCollector, timer_state
 from v2g_ros.graph.messages import (LEDGER_FIELDS, diagnostics_message, ev_state_array, find_sorted_ids, ledger_arrays,
                                     ledger_of_rows, now_ns, typed_array)
 from v2g_ros.graph.validation import (EvLimits, Rejection, validate_ev_state, validate_ev_state_columns,
@@ -41,8 +43,17 @@ AVAILABLE = LEDGER_FIELDS.index("available")
 LEDGER_ROW = operator.attrgetter(*LEDGER_FIELDS)  # an EvState's LEDGER_FIELDS values as a tuple
 
 
+@dataclass(frozen=True)
+class SlotClose:
+    """What the EVA state of a slot reports, fixed when the slot's allocation starts."""
+
+    aggregate: slot_steps.EvaAggregate  # the ledger's numbers the setpoint was projected on
+    setpoint_kw: float  # the setpoint the DSO projected (the agent's, or this node's hold)
+    violation: bool  # the DSO's flag: the safety projection changed that setpoint
+
+
 class PosAllocatorNode(Node):
-    def __init__(self, day: physics.DayModel, eva_id: int, batched: bool, ev_timeout_s: float,
+    def __init__(self, day: DayModel, eva_id: int, batched: bool, ev_timeout_s: float,
                  agent_timeout_s: float, result_path: str = "", consensus_mode: str = "topics",
                  pos_round_timeout_s: float = 5.0, startup_timeout_s: float = 120.0, **node_options):
         super().__init__("pos_allocator", namespace=topics.eva_namespace(eva_id), **node_options)
@@ -83,7 +94,7 @@ class PosAllocatorNode(Node):
         # The last accepted state of each EV as a row of LEDGER_FIELDS values.
         self.last_state: dict[int, tuple] = {}
         self.ledger: dict[str, np.ndarray] | None = None
-        self.aggregate: physics.EvaAggregate | None = None
+        self.aggregate: slot_steps.EvaAggregate | None = None
         self.gate = SetpointGate(topics.agent_name(eva_id))  # the slot's opening, setpoint and budget
         self.gate.open(0)
         self.held_setpoint_kw = 0.0
@@ -95,7 +106,7 @@ class PosAllocatorNode(Node):
         self.setpoint_log = np.full(n_slots, np.nan)
         self.budget_log = np.full(n_slots, np.nan)
         self.violation_log = np.zeros(n_slots, dtype=bool)  # the DSO's flag for the setpoint it projected
-        self.pending_close: tuple | None = None
+        self.pending_close: SlotClose | None = None
         self.rounds_log = np.zeros(n_slots, dtype=np.int64)
         self.fallback_log = np.zeros(n_slots, dtype=bool)
         self.held_log = np.zeros(n_slots, dtype=bool)  # slots the DSO projected this node's hold for
@@ -115,7 +126,8 @@ class PosAllocatorNode(Node):
         # One setpoint message per slot for all the EVA's EVs (each takes its entry), in both modes.
         self.ev_setpoints_pub = self.create_publisher(EvSetpointArray, topics.ev_setpoints(eva_id), lock)
         if batched:
-            self.create_subscription(EvStateArray, topics.ev_states_batched(eva_id), self.on_ev_state_array, topics.LOCKSTEP_READER_QOS)
+            self.create_subscription(EvStateArray, topics.ev_states_batched(eva_id), self.on_ev_state_array,
+                                     topics.LOCKSTEP_READER_QOS)
         else:
             for e in self.ev_ids:
                 self.create_subscription(EvState, topics.ev_state(eva_id, e), self.on_ev_state, topics.LOCKSTEP_READER_QOS)
@@ -214,7 +226,7 @@ class PosAllocatorNode(Node):
             rows.append(row)
         self.collector.close()  # collection of slot k done; the next opens with the setpoints
         self.ledger = ledger_of_rows(rows)
-        self.aggregate = physics.eva_aggregate(self.day, self.ledger)
+        self.aggregate = slot_steps.eva_aggregate(self.day, self.ledger)
         row = np.arange(len(self.ev_ids))
         self.energy_log[row, k] = self.ledger["energy_kwh"]
         self.available_log[row, k] = self.ledger["available"].astype(bool)
@@ -247,8 +259,11 @@ class PosAllocatorNode(Node):
         msg.timeslot, msg.stamp_ns, msg.sender, msg.eva_id = k, now_ns(), self.name, self.eva_id
         msg.energy_kwh = self.aggregate.energy_kwh  # E after slot k (= at the start of k+1)
         msg.power_kw = delivered_kw
-        (msg.power_min_kw, msg.power_max_kw, msg.feasible_low_kw, msg.feasible_high_kw, msg.setpoint_kw,
-         msg.violation, msg.n_plugged, msg.n_unavailable) = close
+        agg = close.aggregate
+        msg.power_min_kw, msg.power_max_kw = agg.power_min_kw, agg.power_max_kw
+        msg.feasible_low_kw, msg.feasible_high_kw = agg.feasible_low_kw, agg.feasible_high_kw
+        msg.n_plugged, msg.n_unavailable = agg.n_plugged, agg.n_unavailable
+        msg.setpoint_kw, msg.violation = close.setpoint_kw, close.violation
         msg.tracking_error_kw = delivered_kw - msg.setpoint_kw
         msg.consensus_rounds = int(self.rounds_log[k])
         msg.fallback = bool(self.fallback_log[k])
@@ -330,7 +345,7 @@ class PosAllocatorNode(Node):
         msg = EvaSetpoint()
         msg.timeslot, msg.stamp_ns, msg.sender, msg.eva_id = self.timeslot, now_ns(), self.name, self.eva_id
         msg.power_kw = hold_kw
-        msg.action = physics.power_to_action(hold_kw, agg.power_min_kw, agg.power_max_kw)
+        msg.action = slot_steps.power_to_action(hold_kw, agg.power_min_kw, agg.power_max_kw)
         msg.policy_version = 0
         self.gate.hold()
         self.setpoint_pub.publish(msg)
@@ -341,8 +356,7 @@ class PosAllocatorNode(Node):
         budget = self.gate.take()
         self.agent_timer.cancel()  # the DSO projected the slot: a hold would come too late
         context = slot_context(self.day, self.eva_id, k, budget.budget_kw, self.ledger)
-        self.pending_close = (agg.power_min_kw, agg.power_max_kw, agg.feasible_low_kw, agg.feasible_high_kw,
-                              budget.setpoint_kw, budget.violation, agg.n_plugged, agg.n_unavailable)
+        self.pending_close = SlotClose(agg, budget.setpoint_kw, budget.violation)
         self.setpoint_log[k], self.budget_log[k] = budget.setpoint_kw, budget.budget_kw
         self.violation_log[k], self.held_log[k] = budget.violation, budget.sender == self.name
         self.held_setpoint_kw = budget.budget_kw
@@ -443,7 +457,7 @@ class PosAllocatorNode(Node):
 
     def apply_commit(self, commit: Commit) -> None:
         k = self.timeslot
-        active = physics.participating(self.ledger)
+        active = slot_steps.participating(self.ledger)
         power = np.asarray(commit.power_kw, dtype=float)
         if commit.reason == "local":
             self.rounds_log[k] = 0
@@ -484,8 +498,6 @@ class PosAllocatorNode(Node):
 
     def describe(self) -> str:
         """The lockstep state in one line (run.py prints it on SIGUSR2, for stall reports)."""
-        from v2g_ros.graph.run import timer_state
-
         consensus = self.consensus
         rounds = "none" if consensus is None else (
             f"round {consensus.round}, proposal {'in' if consensus.proposal is not None else 'missing'}, "

@@ -27,16 +27,16 @@ from rclpy.node import Node
 from v2g_interfaces.msg import DsoIndices, EvaSetpoint, EvaState, EvStateArray, GridState, NodeDiagnostics
 
 from v2g_ros.core import objective
-from v2g_ros.graph import physics, topics
-from v2g_ros.graph.lockstep import Diagnostics, SlotCollector
+from v2g_ros.core.days import DayModel
+from v2g_ros.core.time_axis import HISTORY_SLOTS
+from v2g_ros.graph import slot_steps, topics
+from v2g_ros.graph.lockstep import Diagnostics, SlotCollector, timer_state
 from v2g_ros.graph.messages import diagnostics_message, ledger_arrays, now_ns
 from v2g_ros.graph.validation import Rejection, validate_eva_setpoint, validate_eva_state
 
-HISTORY_SLOTS = 24
-
 
 class DsoGridNode(Node):
-    def __init__(self, day: physics.DayModel, slot_timeout_s: float, startup_timeout_s: float,
+    def __init__(self, day: DayModel, slot_timeout_s: float, startup_timeout_s: float,
                  result_path: str = "", day_index: int = 0, slot_period_s: float = 0.0, **node_options):
         super().__init__("dso_grid", **node_options)
         self.day, self.day_index = day, day_index
@@ -184,9 +184,9 @@ class DsoGridNode(Node):
         for g in range(n_eva):
             ledger = self.latest_ledger.get(g)
             if ledger is not None and g in self.ledgers.received:
-                aggregate = physics.eva_aggregate(self.day, ledger)
+                aggregate = slot_steps.eva_aggregate(self.day, ledger)
                 low[g], high[g] = aggregate.feasible_low_kw, aggregate.feasible_high_kw
-        projection = physics.project_eva_power(self.day, k, proposed, low, high)
+        projection = slot_steps.project_eva_power(self.day, k, proposed, low, high)
         violation = projection.raw_violation[0]
         self.violations[:, k] = violation
         self.diagnostics.count("violations", int(violation.sum()))
@@ -216,8 +216,6 @@ class DsoGridNode(Node):
 
     def describe(self) -> str:
         """The lockstep state in one line (run.py prints it on SIGUSR2, for stall reports)."""
-        from v2g_ros.graph.run import timer_state
-
         return (f"slot {self.timeslot} phase {self.phase}; ledgers missing {self.ledgers.missing()}, "
                 f"closings missing {self.closings.missing()}, setpoints missing {self.proposals.missing()}; "
                 f"timer {timer_state(self.timer)}; finished {self.finished}")
@@ -282,11 +280,8 @@ class DsoGridNode(Node):
         msg.total_cost = float(terms.total)
         msg.peak_load_kw = float(load.max())
         msg.overload_kwh = float(np.sum(np.maximum(load - limit, 0.0)) * day.dt_h)
-        # Renewable energy absorbed inside the feeder, as core evaluation.evaluate_day defines it:
-        # sum_k min(RES^k, max(P_base^k + P_EVA^k, 0)) dt.
-        profiles = day.scenario.profiles
-        local_demand = np.maximum(profiles.base_load_kw + self.eva_power_kw.sum(axis=0), 0.0)
-        msg.renewable_absorbed_kwh = float(np.minimum(profiles.pv_kw + profiles.wind_kw, local_demand).sum() * day.dt_h)
+        msg.renewable_absorbed_kwh = objective.renewable_absorbed_kwh(day.scenario.profiles,
+                                                                      self.eva_power_kw.sum(axis=0), day.dt_h)
         msg.violations = int(self.violations.sum())
         msg.eva_charging_cost = [float(v) for v in terms.F2_per_eva]
         msg.eva_degradation_cost = [float(v) for v in terms.F3_per_eva]

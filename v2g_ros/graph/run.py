@@ -1,4 +1,5 @@
-"""Process entry points of the graph's executables (dso_grid, eva_agent, pos_allocator, ev_battery).
+"""What the graph's executables (v2g_ros/nodes/: dso_grid, eva_agent, pos_allocator, ev_battery)
+share: run_node and its one spin loop, the common and timeout parameters.
 
 Each reads its ROS parameters (`--ros-args -p name:=value` or `--params-file config/nodes_*.yaml`),
 builds the day model from (config, seed) and spins its nodes with an EventsExecutor until the day
@@ -17,12 +18,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from v2g_ros.nodes._common import NodeParameter, lean_node_options, parse_node_args
+from v2g_ros.graph.entry import NodeParameter, lean_node_options, parse_node_args
 
 COMMON_PARAMETERS = (
     NodeParameter("config", "", "scenario YAML (empty: the package's config/scenario_default.yaml)"),
-    NodeParameter("seed", -1, "day seed for sample_scenario (-1: the config's seed)"),
-    NodeParameter("day_file", "", "the day as .npz (physics.save_day, written by v2g bringup); empty: build it "
+    NodeParameter("seed", -1, "day seed for sample_scenario (-1: the config's seed)", minimum=-1),
+    NodeParameter("day_file", "", "the day as .npz (core days.save_day, written by v2g bringup); empty: build it "
                                   "from config and seed"),
 )
 # The waits that must nest (lockstep.check_timeout_nesting): the DSO and every allocator declare all
@@ -47,25 +48,17 @@ DONE_CHECK_S = 0.05
 
 
 def _read_parameters(node, parameters: Sequence[NodeParameter]) -> dict[str, Any]:
-    return {p.name: node.declare_parameter(p.name, p.default).value for p in parameters}
+    return {p.name: p.declare(node) for p in parameters}
 
 
 def _build_day(values: dict[str, Any]):
     from v2g_ros.core.config import load_config
-    from v2g_ros.graph.physics import build_day, load_day
+    from v2g_ros.core.days import build_day, load_day
 
     if values["day_file"]:
         return load_day(values["day_file"])
-    config_path = values["config"] or None
-    seed = values["seed"] if values["seed"] >= 0 else load_config(config_path).seed
-    return build_day(config_path, int(seed))
-
-
-def timer_state(timer) -> str:
-    """'off' for a cancelled timer, else the seconds until it fires (diagnostic dumps)."""
-    if timer.is_canceled():
-        return "off"
-    return f"{timer.time_until_next_call() / 1e9:.1f}s"
+    config = load_config(values["config"] or None)
+    return build_day(config, int(values["seed"] if values["seed"] >= 0 else config.seed))
 
 
 def _dump_node_states(nodes: list) -> None:
@@ -138,8 +131,10 @@ def _startup_log(prog: str, started: float, stage: str) -> None:
     print(f"{prog}: {stage} after {time.monotonic() - started:.2f} s", flush=True)
 
 
-def _main(argv, description: str, prog: str, parameters: Sequence[NodeParameter], make_nodes) -> int:
-    """argv: the arguments after the program name (None: sys.argv[1:]), as parse_node_args takes them."""
+def run_node(argv, description: str, prog: str, parameters: Sequence[NodeParameter], make_nodes) -> int:
+    """Parse the command line, read the parameters (COMMON_PARAMETERS + parameters), build the day,
+    make_nodes(day, values, node_options) -> nodes, spin them until the day ends or a signal.
+    argv: the arguments after the program name (None: sys.argv[1:]), as parse_node_args takes them."""
     # A crash (SIGSEGV, SIGABRT, ...) leaves its Python stack in the node's log; SIGUSR1 dumps every
     # thread's stack on demand (test/graph/graph_harness.py sends it to the nodes of a stalled graph).
     faulthandler.enable(all_threads=True)
@@ -159,9 +154,9 @@ def _main(argv, description: str, prog: str, parameters: Sequence[NodeParameter]
     # crashed the process now and then (SIGSEGV in destroy_node) and, with shared memory, left peers
     # writing to the deleted participant's port: the start-up stall of docs/graph.md.
     reader = Node(f"{prog}_parameters", context=context, **lean_node_options())
-    values = _read_parameters(reader, all_parameters)
     options = dict(lean_node_options(), context=context)
     try:
+        values = _read_parameters(reader, all_parameters)
         day = _build_day(values)
         _startup_log(prog, started, "day loaded")
         nodes = make_nodes(day, values, options)
@@ -214,99 +209,3 @@ def check_timeouts(day, values: dict[str, Any]) -> None:
     check_timeout_nesting(float(values["slot_timeout_s"]), float(values["ev_timeout_s"]),
                           float(values["agent_timeout_s"]), float(values["pos_round_timeout_s"]),
                           day.pos_params.max_rounds, values["consensus"] == "topics" and not values["batched"])
-
-
-def dso_grid_main(argv=None) -> int:
-    from v2g_ros.graph.dso_node import DsoGridNode
-
-    parameters = TIMEOUT_PARAMETERS + (
-        NodeParameter("startup_timeout_s", 120.0, "longest wait for the first reports (process start), s"),
-        NodeParameter("result_path", "", "write the day's indices as JSON here (empty: do not)"),
-        NodeParameter("day", 0, "index of the simulated day, carried in the messages"),
-        NodeParameter("slot_period_s", 0.0, "open a slot no sooner than this after the previous one, s (0: at once)"),
-    )
-
-    def make(day, v, options):
-        check_timeouts(day, v)
-        return [DsoGridNode(day, float(v["slot_timeout_s"]), float(v["startup_timeout_s"]), v["result_path"],
-                            int(v["day"]), float(v["slot_period_s"]), **options)]
-
-    return _main(argv, "DSO grid node: owns simulated time, closes each slot, publishes the day's indices.",
-                 "dso_grid", parameters, make)
-
-
-def eva_agent_main(argv=None) -> int:
-    from v2g_ros.graph.agent_node import TRAINING_PARAMETERS, EvaAgentNode, GraphPolicy
-
-    parameters = (
-        NodeParameter("eva_id", 0, "index of the EVA this agent controls"),
-        NodeParameter("policy", "checkpoint", "checkpoint (MACPO), or the fallbacks zero | uncontrolled"),
-        NodeParameter("checkpoint", "", "MACPO checkpoint (empty: the shipped checkpoints/macpo_default.pt)"),
-    ) + TRAINING_PARAMETERS  # listed in --help; the agent node declares and reads them itself
-
-    def make(day, v, options):
-        eva_id = int(v["eva_id"])
-        return [EvaAgentNode(day, eva_id, GraphPolicy(day, eva_id, v["policy"], v["checkpoint"]), **options)]
-
-    return _main(argv, "EVA agent node: MACPO policy turning grid and EVA state into an EVA setpoint.",
-                 "eva_agent", parameters, make)
-
-
-def pos_allocator_main(argv=None) -> int:
-    from v2g_ros.graph.allocator_node import PosAllocatorNode
-
-    parameters = TIMEOUT_PARAMETERS + (
-        NodeParameter("eva_id", 0, "index of the EVA"),
-        NodeParameter("startup_timeout_s", 120.0, "slot 0's waits for the EVs and the agent (process start), s"),
-        NodeParameter("result_path", "", "write the EVA's day (per-EV energies and powers) as .npz here"),
-    )
-
-    def make(day, v, options):
-        check_timeouts(day, v)
-        return [PosAllocatorNode(day, int(v["eva_id"]), bool(v["batched"]), float(v["ev_timeout_s"]),
-                                 float(v["agent_timeout_s"]), v["result_path"], v["consensus"],
-                                 float(v["pos_round_timeout_s"]), float(v["startup_timeout_s"]), **options)]
-
-    return _main(argv, "PoS allocator node: splits the EVA setpoint over its EVs and reports the EVA state.",
-                 "pos_allocator", parameters, make)
-
-
-def ev_battery_main(argv=None) -> int:
-    import numpy as np
-
-    from v2g_ros.graph.ev_nodes import EvBatteryNode, EvFleetNode, EvHostNode, SharedSlotData
-    from v2g_ros.graph.lockstep import Diagnostics
-
-    parameters = (
-        NodeParameter("eva_id", 0, "EVA whose EVs this process hosts"),
-        NodeParameter("ev_ids", [-1], "EV ids to host ([-1]: every EV of the EVA)"),
-        NodeParameter("batched", False, "one EvFleetNode with array messages instead of one node per EV"),
-        NodeParameter("byzantine_ev_ids", [-1], "EVs that misbehave in PoS rounds (tests; [-1]: none)"),
-        NodeParameter("result_path", "", "write the host's diagnostics counters as JSON here at the day's end"),
-    )
-
-    def make(day, v, options):
-        eva_id = int(v["eva_id"])
-        diagnostics = Diagnostics(["setpoints_applied"])
-        index = day.ev_index_of_eva(eva_id)
-        wanted = [int(e) for e in v["ev_ids"]]
-        if wanted != [-1]:
-            position = {int(day.scenario.fleet.ev_id[n]): n for n in index}
-            unknown = sorted(set(wanted) - position.keys())
-            if unknown:
-                raise ValueError(f"ev_battery parameter ev_ids: EVs {unknown} do not belong to EVA {eva_id}")
-            index = np.array([position[e] for e in wanted])
-        host = EvHostNode(eva_id, diagnostics, v["result_path"], **options)
-        if v["batched"]:
-            evs = [EvFleetNode(day, eva_id, diagnostics, **options)]
-        else:
-            byzantine = {int(e) for e in v["byzantine_ev_ids"]} - {-1}
-            shared = SharedSlotData(day, eva_id)
-            evs = [EvBatteryNode(day, int(n), diagnostics, int(day.scenario.fleet.ev_id[n]) in byzantine, shared,
-                                 **options) for n in index]
-            shared.subscribe(host, evs)  # the PoS broadcasts: one subscription per process, not per EV
-        host.ev_nodes = evs
-        return [host, *evs]
-
-    return _main(argv, "EV battery host: per-EV battery nodes (SOC/SOP/SOH) of one EVA in one process.",
-                 "ev_battery", parameters, make)

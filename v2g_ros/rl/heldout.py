@@ -212,7 +212,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from v2g_ros.core.config import load_config
-    from v2g_ros.core.evaluation import learned_strategy, strategy_by_name
+    from v2g_ros.core.strategies import strategy_by_name
+    from v2g_ros.rl.strategies import learned_strategy
 
     config = load_config(args.config)
     params = config.battery_params

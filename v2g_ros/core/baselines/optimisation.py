@@ -264,7 +264,8 @@ class FleetProblem:
         self.next_solve_fresh = True  # the first solve builds the solver's workspace anyway
 
     def solve(self, scenario: Scenario, charge_cap_kw: np.ndarray, discharge_cap_kw: np.ndarray,
-              delta_low_kwh: np.ndarray, delta_high_kwh: np.ndarray, degradation_price: float = 0.0) -> tuple[np.ndarray, float, str, float, float]:
+              delta_low_kwh: np.ndarray, delta_high_kwh: np.ndarray, degradation_price: float = 0.0
+              ) -> tuple[np.ndarray, float, str, float, float]:
         """Solve one day: (power_kw (N, K), objective value, status, solve time s, tie-break fraction used)."""
         plan = PlanData.of_day(scenario, charge_cap_kw, discharge_cap_kw, delta_low_kwh, delta_high_kwh, degradation_price)
         return self.solve_plan(plan, scenario.seed)
@@ -313,7 +314,8 @@ class FleetProblem:
             # Netting p = p_ch - p_dis leaves each slot's energy higher by overlap * (1/eta_d - eta_c) dt
             # than the optimiser's: harmless while the sum stays under the energy tolerance.
             overlap_kw = np.minimum(charge, discharge)
-            netting_kwh = float(np.max(overlap_kw.sum(axis=1), initial=0.0)) * (1.0 / self.eta_discharge - self.eta_charge) * self.dt_h
+            netting_kwh = (float(np.max(overlap_kw.sum(axis=1), initial=0.0))
+                           * (1.0 / self.eta_discharge - self.eta_charge) * self.dt_h)
             if netting_kwh <= ENERGY_TOLERANCE_KWH:
                 break
         else:

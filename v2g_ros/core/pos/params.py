@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from v2g_ros.core.config import N_EV_RANGE
+from v2g_ros.core.inputs import N_EV_RANGE
 
 # Plausible upper bounds (docs/data_formats.md, "Plausible ranges"): the tolerances are
 # floating-point and metering slack, far below a charger's kW; a slot affords a handful of rounds;

@@ -1,4 +1,4 @@
-"""Shared entry helpers for the v2g_ros node executables.
+"""Shared entry helpers for the v2g_ros node executables (the spinning is graph/run.py's).
 
 - `parse_node_args` splits the command line the ROS way: everything after `--ros-args` (up to a
   lone `--`) is for rclpy (`-p name:=value`, `-r from:=to`, `--params-file f.yaml`, ...), the rest
@@ -6,19 +6,19 @@
   and lists the node's ROS parameters.
 - `lean_node_options` gives the rclpy Node keyword arguments for hosting hundreds of nodes in one
   process (no parameter services, no rosout publisher, no type-description service).
-- `spin_events` spins nodes with `rclpy.experimental.EventsExecutor` (the Single/MultiThreaded
-  executors are ~1000x slower at 500 nodes, see DEVELOPERS.md) and shuts down cleanly on SIGINT
-  or SIGTERM.
+- `stoppable_node` runs one node in its own process (the recorder, the trainer): rclpy without its
+  signal handlers, SIGINT / SIGTERM only set a stop flag, so the caller's loop ends and its cleanup
+  (closing a bag) runs before the node and rclpy shut down.
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
-import signal
 import sys
 import textwrap
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,13 +29,49 @@ HELP_WIDTH = 100
 START_TYPE_DESCRIPTION_SERVICE_PARAM = "start_type_description_service"
 
 
+INT64_MAX = 2**63 - 1  # the top of a ROS integer parameter's range
+
+
 @dataclass(frozen=True)
 class NodeParameter:
-    """A ROS parameter a node declares, listed in its --help."""
+    """A ROS parameter a node declares, listed in its --help. Its type is its default's; minimum
+    (integers only) is the lowest value the node accepts."""
 
     name: str
     default: Any
     description: str
+    minimum: int | None = None
+
+    def type_name(self) -> str:
+        if isinstance(self.default, bool):
+            return "bool"
+        if isinstance(self.default, (list, tuple)):
+            return "integer array"
+        return {int: "integer", float: "double", str: "string"}[type(self.default)]
+
+    def descriptor(self):
+        """The rcl_interfaces ParameterDescriptor: type, description and range (what --help says)."""
+        from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, ParameterType
+
+        kinds = {"bool": ParameterType.PARAMETER_BOOL, "integer": ParameterType.PARAMETER_INTEGER,
+                 "double": ParameterType.PARAMETER_DOUBLE, "string": ParameterType.PARAMETER_STRING,
+                 "integer array": ParameterType.PARAMETER_INTEGER_ARRAY}
+        descriptor = ParameterDescriptor(name=self.name, type=kinds[self.type_name()], description=self.description)
+        if self.minimum is not None:
+            descriptor.integer_range = [IntegerRange(from_value=self.minimum, to_value=INT64_MAX, step=1)]
+        return descriptor
+
+    def declare(self, node) -> Any:
+        """Declare on node with its descriptor; the value (a -p override or the default).
+        A value of the wrong type or below the minimum raises ValueError naming the parameter."""
+        from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+        try:
+            return node.declare_parameter(self.name, self.default, self.descriptor()).value
+        except (InvalidParameterTypeException, InvalidParameterValueException) as error:
+            kind = self.type_name()
+            rule = f"{'an' if kind[0] in 'aeiou' else 'a'} {kind}" + (f" >= {self.minimum}" if self.minimum is not None else "")
+            raise ValueError(f"parameter {self.name}: must be {rule} ({error})") from None
 
 
 @dataclass
@@ -71,7 +107,9 @@ def _parameter_epilog(parameters: Sequence[NodeParameter]) -> str:
         lines.append("  (none)")
     width = max((len(p.name) for p in parameters), default=0)
     for parameter in parameters:
-        lines.append(f"  {parameter.name:<{width}}  {parameter.description} (default: {parameter.default!r})")
+        bound = f", >= {parameter.minimum}" if parameter.minimum is not None else ""
+        lines.append(f"  {parameter.name:<{width}}  {parameter.description} ({parameter.type_name()}{bound}, "
+                     f"default: {parameter.default!r})")
     lines += [
         "",
         "ROS arguments follow --ros-args: -p name:=value, -r from:=to (remap), --params-file FILE,",
@@ -129,34 +167,39 @@ def lean_node_options(parameter_overrides: Iterable[Any] = ()) -> dict[str, Any]
     }
 
 
-def spin_events(nodes: Sequence[Any], context: Any = None) -> int:
-    """Spin `nodes` with an EventsExecutor until SIGINT/SIGTERM or context shutdown; return 0.
+@dataclass
+class StopRequest:
+    """Set by SIGINT / SIGTERM inside `stoppable_node`."""
 
-    The nodes are destroyed and the context shut down on the way out.
-    """
+    requested: bool = False
+
+
+@contextmanager
+def stoppable_node(node_name: str, ros_args: list[str] | None = None) -> Iterator[tuple[Any, Any, StopRequest]]:
+    """(node, EventsExecutor, stop request) for one node in this process; spin while not
+    stop.requested. On the way out the executor, the node and rclpy shut down and the previous
+    signal handlers come back."""
+    import signal
+
     import rclpy
-    from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
 
-    context = context or rclpy.get_default_context()
-    executor = EventsExecutor(context=context)
-    for node in nodes:
-        executor.add_node(node)
+    stop = StopRequest()
 
-    def request_shutdown(signum: int, _frame: Any) -> None:
-        context.try_shutdown()
+    def request_stop(_signum, _frame) -> None:
+        stop.requested = True
 
-    previous_handlers = {sig: signal.signal(sig, request_shutdown) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
+    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    node = rclpy.create_node(node_name, start_parameter_services=False)
+    executor = EventsExecutor()
+    executor.add_node(node)
     try:
-        while context.ok():
-            executor.spin_once(timeout_sec=0.5)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        yield node, executor, stop
     finally:
-        for sig, handler in previous_handlers.items():
-            signal.signal(sig, handler)
         executor.shutdown()
-        for node in nodes:
-            node.destroy_node()
-        context.try_shutdown()
-    return 0
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
