@@ -16,6 +16,13 @@ observation: paper
 # distribution = days of the day distribution's train split (v2g_ros/core/day_distribution.py).
 days: scenario
 days_config: null       # null: config/days_default.yaml
+# Where an action a in [-1, 1] lands (v2g_ros/core/env.py): sop = eq. (7)'s SOP limits of the plugged
+# EVs (the paper); feasible = the safety layer's interval (SOP, envelopes, eqs. 5 and 7), so every
+# action keeps the constraints but eq. (6) and the agent learns where inside them to be.
+action_range: sop
+# Training reward scale: fixed = the scenario's reward.scale; zero_day = each day's own cost of doing
+# nothing, so days of any size weigh alike and doing nothing returns -1 (docs/training.md).
+reward_normalization: fixed
 
 # Networks (paper Sec. III-A: fully connected, ReLU; sizes not given). 64x64 is the MAPPO/HATRPO
 # MPE default width (Yu et al. 2022; Kuba et al. 2022), ample for 28 inputs and one action.

@@ -43,7 +43,7 @@ def scale_free_checkpoint(path: Path) -> Path:
     from v2g_ros.rl.macpo import MACPO
 
     torch.manual_seed(7)
-    cfg = TrainConfig(observation="scale_free")
+    cfg = TrainConfig(observation="scale_free", action_range="feasible")
     dim = observation_dim("scale_free")
     algorithm = MACPO(4, dim, 1, cfg)
     normalizer = RunningNormalizer(np.zeros((4, dim)), np.full((4, dim), 0.01), 1.0, 10.0)  # inputs x 10

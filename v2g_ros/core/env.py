@@ -7,9 +7,12 @@ Agents are the EVAs. One step is one slot k (K = 20 per day); per step and day:
    E^k_g, sigma^2_k of those 24 loads, c^k and |E^k_g - E^{k-1}_g|, with E^k_g the battery energy
    (kWh) of EVA g's EVs plugged in during slot k and |E^k - E^{k-1}| the energy EVA g moved during
    slot k-1; docs/model.md), or `scale_free`, the dimensionless vector of observation.py.
-2. Action a_g in [-1, 1] maps linearly onto eq. (7)'s limits [P_min_g, P_max_g] = the sums of the
-   plugged-in EVs' grid-side SOP limits (battery.sop_limits_kw over one slot, divided by eta_ch /
-   times eta_dis to the grid side, capped by the charger). Out-of-range actions map past the limits.
+2. Action a_g in [-1, 1] maps linearly onto an interval of the action range given at construction:
+   `sop` (the paper's), eq. (7)'s limits [P_min_g, P_max_g] = the sums of the plugged-in EVs'
+   grid-side SOP limits (battery.sop_limits_kw over one slot, divided by eta_ch / times eta_dis to
+   the grid side, capped by the charger); `feasible`, the safety layer's interval of step 3 (every
+   action in [-1, 1] then keeps the envelopes and eqs. 5 and 7; only eq. 6 may still cut).
+   Out-of-range actions map past the interval's ends.
 3. Safety layer (v2g_ros.core.safety): projection onto the feasible set of eqs. (5)-(7) and every
    EV's envelope (lower envelopes raised by envelopes.grid_aware_lower_envelope_kwh so later forced
    charging fits the transformer); the cost is that of the unprojected power.
@@ -17,7 +20,9 @@ Agents are the EVAs. One step is one slot k (K = 20 per day); per step and day:
    allocate_grouped_from_intervals on the intervals of step 3, allocate_grouped's result bit for bit.
 5. Energies by battery.apply_power_kwh; at the end of the day the SOH by battery.age_over_trajectory.
 Reward (B,): the dense training reward of objective.py (per-step share of -(F1+F2+F3)/scale, the
-day's sum exact); info carries F1, F2, F3, sigma^2 and the paper's 1/(F1+F2+F3) at the last step.
+day's sum exact), scale = config reward.scale, or with reward_scale "zero_day" each day's own
+|F1 + F2 + F3| of doing nothing (every EVA asking 0 kW; at least MIN_DAY_SCALE_FRACTION of alpha
+P_lim^2), so doing nothing returns -1 on every day and days of any size weigh alike; info carries F1, F2, F3, sigma^2 and the paper's 1/(F1+F2+F3) at the last step.
 done is True after the K-th step (a time limit); step() after that raises until reset().
 """
 
@@ -46,6 +51,11 @@ GLOBAL_PER_AGENT = 7
 SCALE_FREE_GLOBAL_PER_AGENT = observation.SCALE_FREE_OBS_DIM - len(observation.COMMON_FEATURES)
 
 DaySampler = Callable[[int, int], Sequence[Scenario]]  # (seed, n_days) -> days sharing one EV population
+ACTION_RANGES = ("sop", "feasible")
+REWARD_SCALES = ("fixed", "zero_day")
+# Floor of a day's reward scale as a fraction of alpha P_lim^2 (0.01 * 3200^2 = 102,400 $ on the
+# paper's feeder): a day whose doing-nothing cost is near 0 (negative prices) keeps a finite scale.
+MIN_DAY_SCALE_FRACTION = 1e-3
 
 
 class EnvError(RuntimeError):
@@ -65,13 +75,21 @@ class V2GVecEnv:
     """B parallel days of the 4-EVA CMDP (contract in the helper brief and docs/model.md)."""
 
     def __init__(self, config, n_days: int = 1, seed: int = 0, scenarios: Sequence[Scenario] | None = None,
-                 observation_kind: str = "paper", day_sampler: DaySampler | None = None):
+                 observation_kind: str = "paper", day_sampler: DaySampler | None = None, action_range: str = "sop",
+                 reward_scale: str = "fixed"):
         """n_days days per reset: from `day_sampler(seed, n_days)` when given (seeds drawn from `seed`),
         else sampled from config (sample_scenario); or, when `scenarios` is given, always those days
-        (B = len(scenarios)). Agents observe `observation_kind` (core/observation.py)."""
+        (B = len(scenarios)). Agents observe `observation_kind` (core/observation.py); actions map onto
+        `action_range`; rewards are scaled by `reward_scale` (module docstring)."""
         from v2g_ros.core.scenario import sample_scenario
 
         observation.check_kind(observation_kind)
+        if action_range not in ACTION_RANGES:
+            raise EnvError(f"action_range = {action_range!r}: must be one of {', '.join(ACTION_RANGES)}")
+        if reward_scale not in REWARD_SCALES:
+            raise EnvError(f"reward_scale = {reward_scale!r}: must be one of {', '.join(REWARD_SCALES)}")
+        self.action_range = action_range
+        self.reward_scale_kind = reward_scale
         self.config = config
         self.battery_params = config.battery_params
         self.reward_scale = config.reward.scale
@@ -107,7 +125,19 @@ class V2GVecEnv:
                 self._profiles = scenario_module.scenario_profiles(self.config)
             scenarios = [self._sample(self.config, int(s), profiles=self._profiles) for s in day_seeds]
         self._load_days(scenarios)
+        if self.reward_scale_kind == "zero_day":
+            self.reward_scale = self._zero_power_day_scale(scenarios)
         return self._observe()
+
+    def _zero_power_day_scale(self, scenarios: Sequence[Scenario]) -> np.ndarray:
+        """(B,) each day's |F1 + F2 + F3| with every EVA asking 0 kW, floored (module docstring)."""
+        zero = V2GVecEnv(self.config, scenarios=scenarios)
+        zero.reset()
+        info = {}
+        for _ in range(zero.n_slots):
+            *_, info = zero.step_power_kw(np.zeros((zero.n_days, zero.n_agents)))
+        floor = MIN_DAY_SCALE_FRACTION * self.costs.alpha_per_kw2 * self.grid.transformer_limit_kw ** 2
+        return np.maximum(np.abs(np.asarray(info["objective_total"], dtype=float)), floor)
 
     def _load_days(self, scenarios: Sequence[Scenario]):
         first = scenarios[0]
@@ -277,8 +307,10 @@ class V2GVecEnv:
 
     # ------------------------------------------------------------------ step
     def action_to_power_kw(self, actions: np.ndarray) -> np.ndarray:
-        """Eq. (7) mapping of actions in [-1, 1] onto [P_min, P_max] of the current slot."""
-        return self.sop_low_kw + 0.5 * (np.asarray(actions, dtype=float) + 1.0) * (self.sop_high_kw - self.sop_low_kw)
+        """Actions in [-1, 1] linearly onto the current slot's interval of the action range: eq. (7)'s
+        [P_min, P_max] (`sop`) or the safety layer's feasible interval (`feasible`)."""
+        low, high = (self.sop_low_kw, self.sop_high_kw) if self.action_range == "sop" else (self.eva_low_kw, self.eva_high_kw)
+        return low + 0.5 * (np.asarray(actions, dtype=float) + 1.0) * (high - low)
 
     def step(self, actions: np.ndarray):
         if self._k is None or self._k >= self.n_slots:
@@ -416,11 +448,13 @@ def run_policy_day(scenario: Scenario, policy_fn: Callable[[np.ndarray], np.ndar
     """Run policy_fn(obs (n_agents, obs_dim)) -> actions (n_agents,) through one day of the env.
 
     The agents observe `observation_kind`, by default the policy's own (its `observation_kind`
-    attribute, as checkpoints carry it) or else the paper's."""
+    attribute, as checkpoints carry it) or else the paper's; actions map onto the policy's
+    `action_range` (default the paper's eq. 7 range)."""
     from v2g_ros.core.config import load_config
 
     kind = observation_kind or getattr(policy_fn, "observation_kind", "paper")
-    env = V2GVecEnv(config if config is not None else load_config(), scenarios=[scenario], observation_kind=kind)
+    env = V2GVecEnv(config if config is not None else load_config(), scenarios=[scenario], observation_kind=kind,
+                    action_range=getattr(policy_fn, "action_range", "sop"))
     obs = env.reset()
     info = {}
     for _ in range(env.n_slots):

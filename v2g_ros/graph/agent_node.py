@@ -52,7 +52,7 @@ class GraphPolicy:
         self.day, self.eva_id, self.kind = day, eva_id, policy
         self.version = 0
         self._policy: Callable | None = None
-        self.observation_kind = "paper"
+        self.observation_kind, self.action_range = "paper", "sop"
         if policy in FALLBACK_ACTIONS:
             return
         if policy != "checkpoint":
@@ -66,7 +66,7 @@ class GraphPolicy:
                                     "train one (v2g train) or run with policy:=zero|uncontrolled")
         self._policy = load_policy(str(path))
         self.version = int(getattr(self._policy, "version", 1))
-        self.observation_kind = self._policy.observation_kind
+        self.observation_kind, self.action_range = self._policy.observation_kind, self._policy.action_range
         self.day_context = slot_steps.day_context(day)
 
     def action(self, observation: Callable[[], np.ndarray]) -> float:
@@ -161,7 +161,10 @@ class EvaAgentNode(Node):
         msg = EvaSetpoint()
         msg.timeslot, msg.stamp_ns, msg.sender, msg.eva_id, msg.day = k, now_ns(), self.name, self.eva_id, grid.day
         msg.action = action
-        msg.power_kw = slot_steps.action_to_power_kw(action, aggregate.power_min_kw, aggregate.power_max_kw)
+        if self.policy.action_range == "feasible":
+            msg.power_kw = slot_steps.action_to_power_kw(action, aggregate.feasible_low_kw, aggregate.feasible_high_kw)
+        else:
+            msg.power_kw = slot_steps.action_to_power_kw(action, aggregate.power_min_kw, aggregate.power_max_kw)
         msg.policy_version = version
         self.setpoint_pub.publish(msg)
         self.diagnostics.count("setpoints_sent")

@@ -404,8 +404,9 @@ class NumpyMLPPolicy:
 class LoadedPolicy:
     """callable(obs (n_agents, obs_dim) raw) -> actions (n_agents,) in [-1, 1]; also takes (B, n_agents, obs_dim).
 
-    `observation_kind` is the observation the policy was trained on (its config's `observation`;
-    checkpoints written before the key existed observe the paper's 28 numbers)."""
+    `observation_kind` is the observation the policy was trained on (its config's `observation`) and
+    `action_range` the interval its actions map onto (`action_range`); checkpoints written before
+    those keys existed observe the paper's 28 numbers and act on eq. (7)'s SOP range."""
 
     def __init__(self, data: dict[str, Any]):
         self.algo: str = data["algo"]
@@ -413,6 +414,7 @@ class LoadedPolicy:
         self.obs_dim: int = data["obs_dim"]
         self.config: dict[str, Any] = data["config"]
         self.observation_kind: str = self.config.get("observation", "paper")
+        self.action_range: str = self.config.get("action_range", "sop")
         self.metadata: dict[str, Any] = data.get("metadata", {})
         self.normalizer = RunningNormalizer.from_state_dict(data["obs_normalizer"])  # arrays or tensors
         self.policies = [NumpyMLPPolicy.from_state_dict(state) for state in data["policies"]]

@@ -19,6 +19,8 @@ DEFAULT_TRAIN_CONFIG_NAME = "train_default.yaml"
 ALGORITHMS = ("macpo", "ppo")
 OBSERVATIONS = ("paper", "scale_free")  # core/observation.py
 TRAINING_DAYS = ("scenario", "distribution")
+ACTION_RANGES = ("sop", "feasible")  # core/env.py
+REWARD_NORMALIZATIONS = ("fixed", "zero_day")  # core/env.py
 
 
 class TrainConfigError(ValueError):
@@ -37,6 +39,8 @@ class TrainConfig:
     # train split of the day distribution (core/day_distribution.py, days_config)
     days: str = "scenario"
     days_config: str | None = None  # None: config/days_default.yaml
+    action_range: str = "sop"  # sop: eq. (7)'s SOP limits (the paper); feasible: the safety layer's interval
+    reward_normalization: str = "fixed"  # fixed: reward.scale; zero_day: each day's doing-nothing cost
     hidden_sizes: tuple[int, ...] = (64, 64)
     log_std_init: float = -0.5
     min_log_std: float | None = -3.0  # floor of the MACPO policies' learnable log std (None: unbounded)
@@ -148,6 +152,10 @@ def train_config_from_dict(data: dict[str, Any], source: str = "<dict>") -> Trai
         _fail(source, "observation", values["observation"], f"must be one of {OBSERVATIONS}")
     if "days" in values and values["days"] not in TRAINING_DAYS:
         _fail(source, "days", values["days"], f"must be one of {TRAINING_DAYS}")
+    if "action_range" in values and values["action_range"] not in ACTION_RANGES:
+        _fail(source, "action_range", values["action_range"], f"must be one of {ACTION_RANGES}")
+    if "reward_normalization" in values and values["reward_normalization"] not in REWARD_NORMALIZATIONS:
+        _fail(source, "reward_normalization", values["reward_normalization"], f"must be one of {REWARD_NORMALIZATIONS}")
     if "seed" in values and (not isinstance(values["seed"], int) or values["seed"] < 0):
         _fail(source, "seed", values["seed"], "must be a non-negative integer")
     return TrainConfig(**values)

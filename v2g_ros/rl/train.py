@@ -67,7 +67,7 @@ def default_env_factory(cfg: TrainConfig) -> VecEnv:
 
         day_sampler = functools.partial(sample_days, config, load_day_distribution(cfg.days_config), split="train")
     return V2GVecEnv(config, n_days=cfg.n_parallel_days, seed=cfg.seed, observation_kind=cfg.observation,
-                     day_sampler=day_sampler)
+                     day_sampler=day_sampler, action_range=cfg.action_range, reward_scale=cfg.reward_normalization)
 
 
 def make_algorithm(cfg: TrainConfig, env: VecEnv) -> MACPO | PPO:
