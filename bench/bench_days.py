@@ -68,7 +68,8 @@ def _history_change(config, strategy, day) -> float:
         indices, _ = evaluate_day(scenario, "MHVCS", strategy(scenario), state, soh, config.battery_params)
         return indices.dso_cost
 
-    derived = replace(day, profiles=replace(day.profiles, history_grid_load_kw=derived_history_kw(day.time, day.profiles.net_exogenous_kw())))
+    derived = replace(day, profiles=replace(day.profiles,
+                                            history_grid_load_kw=derived_history_kw(day.time, day.profiles.net_exogenous_kw())))
     true_cost = cost(day)
     return (cost(derived) - true_cost) / abs(true_cost)
 
@@ -104,7 +105,8 @@ def run() -> list[dict]:
     for split in SPLITS:
         shares = _day_shares(config, distribution, split)
         rows += [
-            {"benchmark": "days", "figure": f"{split}: days on which BL1 overloads the transformer ({CALLS * DAYS_PER_CALL} days)",
+            {"benchmark": "days",
+             "figure": f"{split}: days on which BL1 overloads the transformer ({CALLS * DAYS_PER_CALL} days)",
              "value": 100 * shares["overload"], "unit": "%", "command": COMMAND},
             {"benchmark": "days", "figure": f"{split}: sessions with a target unreachable at full power",
              "value": 100 * shares["unreachable"], "unit": "%", "command": COMMAND},

@@ -28,7 +28,8 @@ def run() -> list[dict]:
     config = load_config()
     strategy = MpcStrategy(config, config.battery_params)
     rows = []
-    for seed, figure in ((config.seed, "first day, incl. DPP compile"), (config.seed + 1, "next day (compiled problem re-solved)")):
+    for seed, figure in ((config.seed, "first day, incl. DPP compile"),
+                         (config.seed + 1, "next day (compiled problem re-solved)")):
         scenario = sample_scenario(config, seed)
         started = time.perf_counter()
         day = strategy(scenario)

@@ -129,7 +129,7 @@ def test_duplicate_yaml_key_is_refused_with_its_line(tmp_path):
     text = default_config_path().read_text()
     path = tmp_path / "dup.yaml"
     path.write_text(text.replace("  n_ev: 509 ", "  n_ev: 509\n  n_ev: 5090 ", 1))
-    line = next(i for i, l in enumerate(path.read_text().splitlines(), 1) if l.startswith("  n_ev: 5090"))
+    line = next(i for i, text_line in enumerate(path.read_text().splitlines(), 1) if text_line.startswith("  n_ev: 5090"))
     with pytest.raises(ConfigError) as error:
         load_config(path)
     assert str(error.value) == f"{path}: line {line}: key 'n_ev' given twice (first on line {line - 1}); each key may appear once"

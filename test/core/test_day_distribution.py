@@ -288,7 +288,8 @@ def _two_slot_day(config, base_kw, need_kwh, charger_kw):
     fleet = Fleet(ev_id=np.arange(n), eva_index=np.zeros(n, np.int64), arrival_slot=np.zeros(n, np.int64),
                   departure_slot=np.full(n, 2, np.int64), soc_arrival=soc_arrival,
                   soc_departure_target=soc_arrival + np.asarray(need_kwh) * config.eta_charge / 100.0,
-                  capacity_kwh=np.full(n, 100.0), p_charge_max_kw=np.full(n, charger_kw), p_discharge_max_kw=np.full(n, charger_kw),
+                  capacity_kwh=np.full(n, 100.0), p_charge_max_kw=np.full(n, charger_kw),
+                  p_discharge_max_kw=np.full(n, charger_kw),
                   soc_min=np.full(n, 0.2), soc_max=np.full(n, 0.9))
     profiles = Profiles(base_load_kw=np.full(2, base_kw), pv_kw=np.zeros(2), wind_kw=np.zeros(2), tariff_per_kwh=np.ones(2),
                         history_grid_load_kw=np.zeros(24))
@@ -336,7 +337,8 @@ def test_paper_settings_lie_in_the_training_part_of_the_ranges(config, distribut
     assert inside(base.peak_fraction, paper.profiles.base_load_kw.max() / limit_kw)  # 2257 kW = 0.705
     assert pd.Timestamp(spec.date).year == distribution.year
     assert pd.Timestamp(spec.date).month not in distribution.heldout_months
-    assert inside(distribution.renewables.pv_kwp, spec.pv_kwp) and inside(distribution.renewables.wind_turbines, spec.wind_n_turbines)
+    assert inside(distribution.renewables.pv_kwp, spec.pv_kwp)
+    assert inside(distribution.renewables.wind_turbines, spec.wind_n_turbines)
     assert paper.profiles.net_exogenous_kw().min() >= distribution.renewables.min_net_load_fraction * limit_kw
     tariff = distribution.tariff
     assert tariff.tou_periods("beijing") == spec.tariff_periods == profile_sources.ProfileSpec().tariff_periods
@@ -345,11 +347,14 @@ def test_paper_settings_lie_in_the_training_part_of_the_ranges(config, distribut
     assert inside(ranges.size_factor, 1.0)
     assert fleet.eva_sizes == (128, 127, 127, 127)
     (paper_class,) = ranges.mix("paper")
-    assert paper_class.capacity_kwh == (fleet.capacity_kwh, fleet.capacity_kwh) and paper_class.charger_kw == (fleet.p_charge_max_kw,)
+    assert paper_class.capacity_kwh == (fleet.capacity_kwh, fleet.capacity_kwh)
+    assert paper_class.charger_kw == (fleet.p_charge_max_kw,)
     assert fleet.p_discharge_max_kw == fleet.p_charge_max_kw and inside(ranges.no_v2g_share, 0.0)
     assert "paper" not in ranges.heldout_mixes
-    for value_range, value in ((ranges.arrival_hour_mean, fleet.arrival_hour.mean), (ranges.arrival_hour_std, fleet.arrival_hour.std),
-                               (ranges.departure_hour_mean, fleet.departure_hour.mean), (ranges.departure_hour_std, fleet.departure_hour.std),
+    for value_range, value in ((ranges.arrival_hour_mean, fleet.arrival_hour.mean),
+                               (ranges.arrival_hour_std, fleet.arrival_hour.std),
+                               (ranges.departure_hour_mean, fleet.departure_hour.mean),
+                               (ranges.departure_hour_std, fleet.departure_hour.std),
                                (ranges.soc_arrival_mean, fleet.soc_arrival.mean), (ranges.soc_arrival_std, fleet.soc_arrival.std),
                                (ranges.target_low, fleet.soc_departure_target.low),
                                (ranges.target_width, fleet.soc_departure_target.high - fleet.soc_departure_target.low)):

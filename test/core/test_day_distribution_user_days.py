@@ -142,7 +142,8 @@ def test_fleet_size_mismatch_is_refused_with_the_sessions_counts(tmp_path):
     series, _ = _series(tmp_path)
     sessions = _sessions(tmp_path)
     with pytest.raises(ConfigError, match=r"sessions\.csv: 4 EVs in EVAs of sizes \[1, 1, 1, 1\], but .*scenario\.yaml has "
-                                          r"fleet\.n_ev = 5, fleet\.eva_sizes = \[2, 1, 1, 1\]: set them to the sessions' counts"):
+                                          r"fleet\.n_ev = 5, fleet\.eva_sizes = \[2, 1, 1, 1\]: "
+                                          r"set them to the sessions' counts"):
         load_user_days(sessions, series, config)
     assert session_fleet_sizes(sessions, config) == (4, (1, 1, 1, 1))
 
@@ -154,7 +155,8 @@ def test_fleet_size_mismatch_is_refused_with_the_sessions_counts(tmp_path):
      r"row 8, column ev_id = '9': a second session of this EV on day 2024-03-06 \(the first is row 7\)"),
     ((9, 3, "2024-03-09T18:00", "2024-03-10T07:00", 0.6, 0.9, 80, 22, 22),
      r"row 8, column arrival = '2024-03-09T18:00': the session's day 2024-03-09 is not covered by the profiles series"),
-    ((9, 3, "2024-03-06T18:00", "2024-03-06T17:00", 0.6, 0.9, 80, 22, 22), r"row 8, column departure = .*departure before arrival"),
+    ((9, 3, "2024-03-06T18:00", "2024-03-06T17:00", 0.6, 0.9, 80, 22, 22),
+     r"row 8, column departure = .*departure before arrival"),
     ((9, 3, "18", "7", 0.6, 0.9, 80, 22, 22), r"row 8, column arrival = '18': must be an ISO time"),
 ])
 def test_bad_sessions_are_refused_naming_the_row(tmp_path, row, message):
@@ -169,7 +171,8 @@ def test_series_needs_iso_times_and_tariffs_in_the_days(tmp_path):
     series, frame = _series(tmp_path)
     frame.loc[40, "tariff_per_kwh"] = np.nan
     frame.to_csv(series, index=False)
-    with pytest.raises(ConfigError, match=r"series\.csv: row 41 \(line 42\), column 'tariff_per_kwh': value '' must be a finite number"):
+    with pytest.raises(ConfigError,
+                       match=r"series\.csv: row 41 \(line 42\), column 'tariff_per_kwh': value '' must be a finite number"):
         load_user_days(_sessions(tmp_path), series, config)
     frame["time"] = np.arange(len(frame)) % 24
     frame.to_csv(series, index=False)

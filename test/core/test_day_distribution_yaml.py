@@ -37,7 +37,8 @@ _DELETE = object()
 
 @pytest.mark.parametrize("key, value, message", [
     ("base_load.peak_fraction.low", 1.5, r"base_load\.peak_fraction\.low = 1\.5: must be <= 1\.0"),
-    ("base_load.peak_fraction.low", 0.99, r"base_load\.peak_fraction\.low = 0\.99: must be <= base_load\.peak_fraction\.high = 0\.95"),
+    ("base_load.peak_fraction.low", 0.99,
+     r"base_load\.peak_fraction\.low = 0\.99: must be <= base_load\.peak_fraction\.high = 0\.95"),
     ("base_load.profile_types", ["h0", "x9"], r"base_load\.profile_types = 'x9': unknown name"),
     ("base_load.heldout_types", ["g0", "g1", "g2", "g3", "g4", "g5", "g6", "l0", "l1", "l2"],
      r"base_load\.heldout_types = .*holds out every non-household type"),
@@ -47,15 +48,19 @@ _DELETE = object()
     ("renewables.pv_kwp.low", -5.0, r"renewables\.pv_kwp\.low = -5\.0: must be >= 0\.0"),
     ("renewables.pv_kwp.colour", "red", r"renewables\.pv_kwp\.colour = 'red': unknown key"),
     ("tariff.currency_scale.low", 0.0, r"tariff\.currency_scale\.low = 0\.0: must be > 0"),
-    ("tariff.day_ahead.spread.heldout", [1.5, 1.9], r"tariff\.day_ahead\.spread\.heldout = \[1\.5, 1\.9\]: must satisfy low = 0\.2 <= a < b <= high = 1\.6"),
+    ("tariff.day_ahead.spread.heldout", [1.5, 1.9],
+     r"tariff\.day_ahead\.spread\.heldout = \[1\.5, 1\.9\]: must satisfy low = 0\.2 <= a < b <= high = 1\.6"),
     ("tariff.day_ahead.width.low", 0.0, r"tariff\.day_ahead\.width\.low = 0\.0: must be > 0"),
     ("tariff.tou_families.day_night", [[0.0, 7.0, 0.35], [6.0, 24.0, 0.85]],
      r"tariff\.tou_families\.day_night: key 'tariff_periods' covers clock hour 6 2 times"),
-    ("tariff.tou_families.day_night", [[0.0, 7.0]], r"tariff\.tou_families\.day_night = \[\[0\.0, 7\.0\]\]: must be a list of \[start_hour, end_hour, price\]"),
+    ("tariff.tou_families.day_night", [[0.0, 7.0]],
+     r"tariff\.tou_families\.day_night = \[\[0\.0, 7\.0\]\]: must be a list of \[start_hour, end_hour, price\]"),
     ("tariff.heldout_tou_families", ["beijing", "day_night", "morning_evening_peaks", "evening_peak"],
      r"tariff\.heldout_tou_families = .*holds out every option"),
-    ("fleet.mixes.compact.0.chargers_kw", [[3.7, 0.5], [7.4, 0.4]], r"fleet\.mixes\.compact\[0\]\.chargers_kw = .*probabilities must sum to 1"),
-    ("fleet.mixes.compact.0.capacity_kwh", [40.0, 24.0], r"fleet\.mixes\.compact\[0\]\.capacity_kwh = \[40\.0, 24\.0\]: must be \[low, high\] with 0 < low <= high"),
+    ("fleet.mixes.compact.0.chargers_kw", [[3.7, 0.5], [7.4, 0.4]],
+     r"fleet\.mixes\.compact\[0\]\.chargers_kw = .*probabilities must sum to 1"),
+    ("fleet.mixes.compact.0.capacity_kwh", [40.0, 24.0],
+     r"fleet\.mixes\.compact\[0\]\.capacity_kwh = \[40\.0, 24\.0\]: must be \[low, high\] with 0 < low <= high"),
     ("fleet.mixes.compact.0.weight", 0.7, r"fleet\.mixes\.compact = \[0\.7, 0\.3, 0\.1\]: class weights must sum to 1"),
     ("fleet.heldout_mixes", ["hybrid"], r"fleet\.heldout_mixes = 'hybrid': unknown name"),
     ("fleet.size_factor.log_uniform", "yes", r"fleet\.size_factor\.log_uniform = 'yes': must be true or false"),
@@ -103,7 +108,8 @@ def test_a_population_that_never_fits_the_feeder_is_refused_naming_the_ranges(tm
     data["fleet"]["max_redraws"] = 2
     distribution = load_day_distribution(_write(tmp_path, data))
     with pytest.raises(ConfigError, match=r"no day of 3 drawn for a population of \d+ EVs .* fits the transformer with "
-                                          r"fleet\.headroom_margin = 0\.99: lower fleet\.size_factor or base_load\.peak_fraction"):
+                                          r"fleet\.headroom_margin = 0\.99: lower fleet\.size_factor or "
+                                          r"base_load\.peak_fraction"):
         sample_days(load_config(), distribution, 0, 1)
 
 

@@ -95,7 +95,8 @@ def test_negative_day_ahead_prices_and_a_full_feeder_load_are_accepted(tmp_path)
 def test_binary_file_is_refused_in_one_line(tmp_path):
     path = tmp_path / "profiles.csv"
     path.write_bytes(b"time,base_load_kw\n\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR")
-    with pytest.raises(ValueError, match=r"profiles.csv: not a text file \(NUL byte at offset 26\); the profile CSV must be UTF-8 text"):
+    with pytest.raises(ValueError,
+                       match=r"profiles.csv: not a text file \(NUL byte at offset 26\); the profile CSV must be UTF-8 text"):
         load_profiles_csv(path, TIME)
     path.write_bytes(b"time,base_load_kw\n\xff\xfe")
     with pytest.raises(ValueError, match=r"not a text file \(byte 0xff at offset 18 is not UTF-8\)"):
@@ -111,7 +112,8 @@ def test_missing_tariff_in_a_day_row_is_rejected(tmp_path):
 
 def test_wrong_number_of_rows_is_rejected(tmp_path):
     path = _write(tmp_path, _frame(_hours()).iloc[:21])
-    with pytest.raises(ValueError, match=r"has 21 data rows; expected 44 \(24 history slots before slot 0 \+ 20 day slots\) or 20"):
+    with pytest.raises(ValueError,
+                       match=r"has 21 data rows; expected 44 \(24 history slots before slot 0 \+ 20 day slots\) or 20"):
         load_profiles_csv(path, TIME)
 
 

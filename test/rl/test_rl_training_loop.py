@@ -137,8 +137,8 @@ def test_load_policy_rejects_wrong_shapes_and_files(tmp_path):
 
 
 def test_macpo_improves_the_toy_reward_and_logs_cases(tmp_path):
-    result = train(TrainConfig(episodes=60, n_parallel_days=8, hidden_sizes=(16,), max_kl=0.05), tmp_path / "learn", env_factory=toy_factory, progress=False,
-                   make_figures=True)
+    result = train(TrainConfig(episodes=60, n_parallel_days=8, hidden_sizes=(16,), max_kl=0.05), tmp_path / "learn",
+                   env_factory=toy_factory, progress=False, make_figures=True)
     means = result.summary["window_means"]["reward"]
     assert means["last"] > 0.6 * means["first"]  # tracking error at least 40 % smaller (rewards < 0)
     import pandas as pd
@@ -219,7 +219,9 @@ def test_a_run_killed_after_a_save_resumes_bit_identical(tmp_path, algo):
     assert all(torch.equal(end_resumed["algorithm"][k], end_straight["algorithm"][k]) for k in end_straight["algorithm"])
     assert torch.equal(end_resumed["torch_generator"], end_straight["torch_generator"])
     assert end_resumed["numpy_rng"] == end_straight["numpy_rng"]
-    strip = lambda line: line.rsplit(",", 2)[0]  # drop the timing columns (rollout_s, update_s)
+    def strip(line):
+        return line.rsplit(",", 2)[0]  # drop the timing columns (rollout_s, update_s)
+
     assert ([strip(x) for x in (out / "train_log.csv").read_text().splitlines()]
             == [strip(x) for x in (tmp_path / "straight" / "train_log.csv").read_text().splitlines()])
 

@@ -5,7 +5,8 @@ and BL5 (PPO) when their policy checkpoints exist, and MPC when asked for (--str
 same sampled days (one-year SOH over --days days; the one-day
 indices on the first day, seed --seed), prints the tables beside the paper's numbers, J = F1 + F2 + F3,
 its ratio to OPT and the share of the gap closed G (when zero and OPT run), and writes CSV, Markdown
-and PNG files into --out. Strategy names are those of `v2g simulate` (v2g_ros.core.evaluation). The days are planned by --workers processes (default one per
+and PNG files into --out. Strategy names are those of `v2g simulate` (v2g_ros.core.evaluation).
+The days are planned by --workers processes (default one per
 usable core); the SOH chain is applied in day order afterwards, so the tables do not depend on it.
 """
 

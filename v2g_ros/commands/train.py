@@ -1,7 +1,8 @@
 """Train the EVA agents by MACPO (or the BL5 single-agent PPO baseline) on the V2G environment.
 
 Writes into --out: train_log.csv (one row per episode), training_state.pt (resumable, written
-atomically every checkpoint_every_s seconds of wall time and at the end), policy.pt (the checkpoint eva_agent and `v2g evaluate` load) with
+atomically every checkpoint_every_s seconds of wall time and at the end), policy.pt (the checkpoint
+eva_agent and `v2g evaluate` load) with
 policy.json (command, seed, version, training-curve numbers), training_curve.png and
 learning_diagnostics.png. Defaults come from config/train_default.yaml (the paper's budget).
 """
@@ -29,7 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="what the agents observe: paper (the 28 raw numbers) or scale_free (core/observation.py)")
     parser.add_argument("--days", choices=TRAINING_DAYS, default=None,
                         help="training days: scenario (its day, sessions sampled) or distribution (core/day_distribution.py)")
-    parser.add_argument("--days-config", default=None, dest="days_config", help="day distribution YAML (default config/days_default.yaml)")
+    parser.add_argument("--days-config", default=None, dest="days_config",
+                        help="day distribution YAML (default config/days_default.yaml)")
     parser.add_argument("--out", default=None, help="output directory (default runs/train_<algo>_seed<seed>)")
     parser.add_argument("--resume", default=None, help="training_state.pt to continue from (same config but --episodes); "
                         "when its episode count is already reached, only exports policy.pt and the figures")

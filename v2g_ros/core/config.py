@@ -16,12 +16,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from v2g_ros.core.battery import BatteryParams
 from v2g_ros.core.errors import ConfigError
 from v2g_ros.core.inputs import (  # noqa: F401 (re-exported: the config's ranges and readers)
-    PlausibleRange, N_EV_RANGE, N_EVA_RANGE, N_SLOTS_RANGE, SLOT_HOURS_RANGE, SEED_RANGE, EV_CAPACITY_KWH_RANGE, EV_POWER_KW_RANGE, EFFICIENCY_RANGE, TRANSFORMER_KVA_RANGE, FEEDER_POWER_KW_RANGE, TIE_LINE_KW_RANGE, TARIFF_PER_KWH_RANGE, COST_RATE_RANGE, BATTERY_COST_PER_KWH_RANGE, ONE_OFF_COST_RANGE, REWARD_SCALE_RANGE, load_yaml_file, read_text_file,
+    PlausibleRange,
+    N_EV_RANGE, N_EVA_RANGE, N_SLOTS_RANGE, SLOT_HOURS_RANGE, SEED_RANGE,
+    EV_CAPACITY_KWH_RANGE, EV_POWER_KW_RANGE, EFFICIENCY_RANGE,
+    TRANSFORMER_KVA_RANGE, FEEDER_POWER_KW_RANGE, TIE_LINE_KW_RANGE,
+    TARIFF_PER_KWH_RANGE, COST_RATE_RANGE, BATTERY_COST_PER_KWH_RANGE, ONE_OFF_COST_RANGE, REWARD_SCALE_RANGE,
+    load_yaml_file, read_text_file,
 )
 from v2g_ros.core.pos.params import PosParams
 from v2g_ros.core.profiles import ProfileSpec

@@ -212,7 +212,8 @@ def _base_load(reader: _Reader) -> BaseLoadRanges:
         reader.fail(reader.full("household_types"), list(household), "must leave a non-household type for mixed days")
     for group, members in (("household", household), ("non-household", others)):
         if not split_options(members, heldout, "train"):
-            reader.fail(reader.full("heldout_types"), list(heldout), f"holds out every {group} type: mixed training days need one")
+            reader.fail(reader.full("heldout_types"), list(heldout),
+                        f"holds out every {group} type: mixed training days need one")
     ranges = BaseLoadRanges(
         profile_types=types, household_types=household, heldout_types=heldout,
         single_type_share=_probability(reader, "single_type_share"),
@@ -271,12 +272,14 @@ def _vehicle_class(reader: _Reader, key: str, raw) -> VehicleClass:
     sec = _Reader(reader.source, raw, key)
     weight = sec.number("weight", positive=True)
     capacity = sec.raw("capacity_kwh")
-    if (not isinstance(capacity, list) or len(capacity) != 2 or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in capacity)
+    if (not isinstance(capacity, list) or len(capacity) != 2
+            or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in capacity)
             or not 0 < capacity[0] <= capacity[1]):
         sec.fail(sec.full("capacity_kwh"), capacity, "must be [low, high] with 0 < low <= high (kWh)")
     chargers = sec.raw("chargers_kw")
     if (not isinstance(chargers, list) or not chargers
-            or any(not isinstance(c, list) or len(c) != 2 or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in c)
+            or any(not isinstance(c, list) or len(c) != 2
+                   or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in c)
                    or c[0] <= 0 or c[1] <= 0 for c in chargers)):
         sec.fail(sec.full("chargers_kw"), chargers, "must be a non-empty list of [kW > 0, probability > 0]")
     if abs(sum(c[1] for c in chargers) - 1.0) > _PROBABILITY_SUM_TOLERANCE:
@@ -372,9 +375,12 @@ def _check_against_config(config, distribution: DayDistribution) -> None:
     """The distribution's session statistics must fit the scenario's clip bounds and SOC limits."""
     fleet_cfg, ranges = config.fleet, distribution.fleet
     checks = (
-        ("fleet.arrival_hour_mean", ranges.arrival_hour_mean, fleet_cfg.arrival_hour.low, fleet_cfg.arrival_hour.high, "fleet.arrival_hour clip bounds"),
-        ("fleet.departure_hour_mean", ranges.departure_hour_mean, fleet_cfg.departure_hour.low, fleet_cfg.departure_hour.high, "fleet.departure_hour clip bounds"),
-        ("fleet.soc_arrival_mean", ranges.soc_arrival_mean, fleet_cfg.soc_arrival.low, fleet_cfg.soc_arrival.high, "fleet.soc_arrival clip bounds"),
+        ("fleet.arrival_hour_mean", ranges.arrival_hour_mean, fleet_cfg.arrival_hour.low, fleet_cfg.arrival_hour.high,
+         "fleet.arrival_hour clip bounds"),
+        ("fleet.departure_hour_mean", ranges.departure_hour_mean, fleet_cfg.departure_hour.low, fleet_cfg.departure_hour.high,
+         "fleet.departure_hour clip bounds"),
+        ("fleet.soc_arrival_mean", ranges.soc_arrival_mean, fleet_cfg.soc_arrival.low, fleet_cfg.soc_arrival.high,
+         "fleet.soc_arrival clip bounds"),
         ("fleet.target_low", ranges.target_low, fleet_cfg.soc_min, fleet_cfg.soc_max, "fleet.soc_min and fleet.soc_max"),
     )
     for key, value_range, low, high, bound in checks:
@@ -460,8 +466,10 @@ def _day_ahead_prices(rng: np.random.Generator, net_quarter_kw: np.ndarray, time
     level = shape.reference_level_per_kwh * currency_scale
     hour_of_step = np.arange(net_quarter_kw.size) // profile_sources.QUARTERS_PER_HOUR  # slot 0 starts on the hour
     n_hours = int(hour_of_step[-1]) + 1
-    hourly_net_kw = np.bincount(hour_of_step, weights=net_quarter_kw, minlength=n_hours) / np.bincount(hour_of_step, minlength=n_hours)
-    hourly = level * (1.0 + spread * np.tanh((hourly_net_kw / limit_kw - midpoint) / width)) + level * noise * rng.standard_normal(n_hours)
+    hourly_net_kw = (np.bincount(hour_of_step, weights=net_quarter_kw, minlength=n_hours)
+                     / np.bincount(hour_of_step, minlength=n_hours))
+    hourly = (level * (1.0 + spread * np.tanh((hourly_net_kw / limit_kw - midpoint) / width))
+              + level * noise * rng.standard_normal(n_hours))
     prices = profile_sources._slot_means(hourly[hour_of_step], time)
     return prices, {"kind": "day_ahead", "level_per_kwh": level, "spread": spread, "midpoint": midpoint,
                     "width": width, "noise": noise}
@@ -505,7 +513,8 @@ def _draw_day(rng: np.random.Generator, config, distribution: DayDistribution, p
     floor_kw = grid.tie_line_min_kw + renewables.min_net_load_fraction * limit_kw
     generation = pv[HISTORY_SLOTS:] + wind[HISTORY_SLOTS:]
     producing = generation > 0
-    renewable_scale = float(np.clip(np.min((base[HISTORY_SLOTS:][producing] - floor_kw) / generation[producing], initial=1.0), 0.0, 1.0))
+    renewable_scale = float(np.clip(np.min((base[HISTORY_SLOTS:][producing] - floor_kw) / generation[producing], initial=1.0),
+                                    0.0, 1.0))
     pv, wind, pv_quarter, wind_quarter = (renewable_scale * x for x in (pv, wind, pv_quarter, wind_quarter))
 
     currency_scale = tariff_ranges.currency_scale.draw(rng, split)
@@ -549,7 +558,8 @@ def _draw_day(rng: np.random.Generator, config, distribution: DayDistribution, p
         "fleet": {**population.source,
                   "arrival_hour": {"mean": arrival.mean, "std": arrival.std, "low": arrival.low, "high": arrival.high},
                   "departure_hour": {"mean": departure.mean, "std": departure.std, "low": departure.low, "high": departure.high},
-                  "soc_arrival": {"mean": soc_arrival.mean, "std": soc_arrival.std, "low": soc_arrival.low, "high": soc_arrival.high},
+                  "soc_arrival": {"mean": soc_arrival.mean, "std": soc_arrival.std,
+                                  "low": soc_arrival.low, "high": soc_arrival.high},
                   "soc_departure_target": {"low": target.low, "high": target.high}, "session_seed": session_seed},
     }
     history = base[:HISTORY_SLOTS] - pv[:HISTORY_SLOTS] - wind[:HISTORY_SLOTS]
@@ -616,7 +626,8 @@ def _draw_fitting_day(rng: np.random.Generator, config, distribution: DayDistrib
         if day_fits_feeder(day, config.battery_params, margin):
             day.profiles.source["redraws"] = redraws
             return day
-    raise ConfigError(f"{distribution.path}: no day of {max_redraws + 1} drawn for a population of {population.source['n_ev']} EVs "
+    raise ConfigError(f"{distribution.path}: no day of {max_redraws + 1} drawn for a population of "
+                      f"{population.source['n_ev']} EVs "
                       f"(mix {population.source['mix']}, seed {seed}, split {split}) fits the transformer with "
                       f"fleet.headroom_margin = {margin}: lower fleet.size_factor or base_load.peak_fraction")
 

@@ -534,7 +534,8 @@ def load_profiles_csv(path: str | Path, time: TimeAxis) -> Profiles:
     mismatch = np.flatnonzero(np.abs((clock_hours - expected_hours + 12) % 24 - 12) > 1e-9)
     if mismatch.size:
         row = int(mismatch[0])
-        _fail_row(path, row, "time", stamps.iloc[row], f"must be clock hour {expected_hours[row]:g} (row {n_history + 1} is slot 0 at "
+        _fail_row(path, row, "time", stamps.iloc[row],
+                  f"must be clock hour {expected_hours[row]:g} (row {n_history + 1} is slot 0 at "
                   f"start_hour {time.start_hour}, rows step by {time.slot_hours} h)")
 
     day = slice(n_history, None)

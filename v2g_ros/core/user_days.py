@@ -97,7 +97,8 @@ def load_user_days(sessions_csv: str | Path, profiles_csv: str | Path, config) -
     bad = np.flatnonzero((departure <= arrival).to_numpy())
     if bad.size:
         row = int(bad[0])
-        raise ConfigError(f"{sessions_csv}: row {row + 2}, column departure = {table['departure'].iloc[row]!r}: departure before arrival")
+        raise ConfigError(f"{sessions_csv}: row {row + 2}, column departure = {table['departure'].iloc[row]!r}: "
+                          "departure before arrival")
     # The day a session belongs to: the 24 h window ending at that day's horizon end holds its arrival.
     session_date = (arrival - pd.Timedelta(hours=time.start_hour + horizon_h - 24.0)).dt.date
     day_of_session = np.array([date_index.get(date, -1) for date in session_date])
@@ -121,7 +122,8 @@ def load_user_days(sessions_csv: str | Path, profiles_csv: str | Path, config) -
         row = int(repeated[0])
         earlier = int(np.flatnonzero((pair == pair.iloc[row]).to_numpy())[0])
         raise ConfigError(f"{sessions_csv}: row {row + 2}, column ev_id = {table['ev_id'].iloc[row]!r}: a second session of this "
-                          f"EV on day {days[day_of_session[row]].date()} (the first is row {earlier + 2}); one session per EV per day")
+                          f"EV on day {days[day_of_session[row]].date()} (the first is row {earlier + 2}); "
+                          "one session per EV per day")
 
     eva = values["eva"][first_row].astype(np.int64)
     sizes = np.bincount(eva, minlength=config.n_eva)
@@ -132,7 +134,8 @@ def load_user_days(sessions_csv: str | Path, profiles_csv: str | Path, config) -
     order = np.lexsort((ev_ids, eva))  # population index -> EV: contiguous EVA blocks, ids ascending
     position = np.empty_like(order)
     position[order] = np.arange(order.size)
-    population = {column: values[column][first_row][order] for column in ("capacity_kwh", "p_charge_max_kw", "p_discharge_max_kw")}
+    population = {column: values[column][first_row][order]
+                  for column in ("capacity_kwh", "p_charge_max_kw", "p_discharge_max_kw")}
     session_index = position[ev_of_session]  # population index of each session's EV
 
     slot0_of_session = np.array([days[d] for d in day_of_session], dtype="datetime64[ns]")
@@ -165,7 +168,8 @@ def load_user_days(sessions_csv: str | Path, profiles_csv: str | Path, config) -
         fleet = Fleet(ev_id=ev_ids[order].astype(np.int64), eva_index=eva[order], arrival_slot=fleet_arrival,
                       departure_slot=fleet_departure, soc_arrival=soc_arrival, soc_departure_target=soc_target,
                       capacity_kwh=population["capacity_kwh"], p_charge_max_kw=population["p_charge_max_kw"],
-                      p_discharge_max_kw=population["p_discharge_max_kw"], soc_min=np.full(n, soc_min), soc_max=np.full(n, soc_max))
+                      p_discharge_max_kw=population["p_discharge_max_kw"], soc_min=np.full(n, soc_min),
+                      soc_max=np.full(n, soc_max))
         result.append((start.date(), Scenario(
             time=time, fleet=fleet, profiles=_day_profiles(profiles_csv, sessions_csv, times, numbers, row_of[start], time,
                                                            n_sessions=sessions.size,
@@ -192,11 +196,13 @@ def _day_profiles(profiles_csv, sessions_csv, times: pd.Series, numbers: dict, f
     return Profiles(base_load_kw=numbers["base_load_kw"][day], pv_kw=numbers["pv_kw"][day], wind_kw=numbers["wind_kw"][day],
                     tariff_per_kwh=tariff, history_grid_load_kw=history,
                     source={"kind": "user_series", "profiles_file": str(profiles_csv), "sessions_file": str(sessions_csv),
-                            "date": str(times.iloc[first].date()), "slot0_start": str(times.iloc[first]), "history": history_source,
+                            "date": str(times.iloc[first].date()), "slot0_start": str(times.iloc[first]),
+                            "history": history_source,
                             "n_sessions": n_sessions, "n_sessions_without_a_whole_slot": n_short})
 
 
-def chronological_split_dates(dates, validation_fraction: float = 0.15, test_fraction: float = 0.15) -> tuple[datetime.date, datetime.date]:
+def chronological_split_dates(dates, validation_fraction: float = 0.15,
+                              test_fraction: float = 0.15) -> tuple[datetime.date, datetime.date]:
     """(validation_start, test_start): the last test_fraction of the sorted dates are test, the
     validation_fraction before them validation (each rounded to whole days), the rest train."""
     ordered = sorted(dates)

@@ -145,7 +145,8 @@ def per_day_table(results: dict[str, dict[str, DayRow]]) -> dict[str, dict[str, 
 def summarize(per_day: dict[str, dict[str, float]], exclude: tuple[str, ...] = (PAPER_DAY_LABEL,)) -> dict[str, float]:
     """One strategy's summary over its held-out days (the paper's day reported on its own)."""
     labels = [label for label in per_day if label not in exclude]
-    column = {key: np.array([per_day[label][key] for label in labels], dtype=float) for key in per_day[labels[0]]} if labels else {}
+    column = ({key: np.array([per_day[label][key] for label in labels], dtype=float) for key in per_day[labels[0]]}
+              if labels else {})
     out: dict[str, float] = {"days": len(labels)}
     if labels:
         out.update(objective_mean=float(column["objective"].mean()), dso_cost_mean=float(column["dso_cost"].mean()),
@@ -205,7 +206,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, help="scenario YAML (default scenario)")
     parser.add_argument("--days-config", default=None, help="day distribution YAML (default config/days_default.yaml)")
     parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-    parser.add_argument("--reuse", default=None, help="a --json of an earlier run: its rows of the same days and strategies are kept")
+    parser.add_argument("--reuse", default=None,
+                        help="a --json of an earlier run: its rows of the same days and strategies are kept")
     parser.add_argument("--json", default=None, help="write per-day rows and summaries here")
     parser.add_argument("--figure", default=None, help="write the per-day G figure here (PNG)")
 

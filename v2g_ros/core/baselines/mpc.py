@@ -107,7 +107,10 @@ def _clipped_normal_mean(dist) -> float:
     if dist.std == 0:
         return float(np.clip(dist.mean, dist.low, dist.high))
     alpha, beta = (dist.low - dist.mean) / dist.std, (dist.high - dist.mean) / dist.std
-    phi = lambda z: np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
+
+    def phi(z):
+        return np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
+
     return float(dist.low * ndtr(alpha) + dist.high * (1.0 - ndtr(beta)) + dist.mean * (ndtr(beta) - ndtr(alpha))
                  + dist.std * (phi(alpha) - phi(beta)))
 
@@ -172,7 +175,8 @@ def block_rows(stats: FleetStatistics, count: np.ndarray, eta_charge: float, dt_
     present = 1.0 - departure_cdf[arrival]  # P(departure > a): only those plug in
     with np.errstate(invalid="ignore", divide="ignore"):
         staying = np.where((slot >= arrival) & (present > 0), (1.0 - departure_cdf[slot]) / present, 0.0)
-        departed = np.where((slot + 1 > arrival) & (present > 0), (departure_cdf[slot + 1] - departure_cdf[arrival]) / present, 0.0)
+        departed = np.where((slot + 1 > arrival) & (present > 0),
+                            (departure_cdf[slot + 1] - departure_cdf[arrival]) / present, 0.0)
     capacity = count.reshape(-1)[:, None] * stats.capacity_kwh  # (G K, 1) kWh of the block
     staying = np.tile(staying, (n_eva, 1))
     departed = np.tile(departed, (n_eva, 1))
@@ -194,8 +198,12 @@ def block_rows(stats: FleetStatistics, count: np.ndarray, eta_charge: float, dt_
 
 def _representative_scenario(scenario: Scenario, stats: FleetStatistics, n_rows: int) -> Scenario:
     """n_rows copies of the statistics' EV on the day's axis (for the blocks' SOP headroom fractions)."""
-    full = lambda value: np.full(n_rows, float(value))
-    fleet = Fleet(ev_id=np.arange(n_rows), eva_index=np.zeros(n_rows, dtype=np.int64), arrival_slot=np.zeros(n_rows, dtype=np.int64),
+
+    def full(value):
+        return np.full(n_rows, float(value))
+
+    fleet = Fleet(ev_id=np.arange(n_rows), eva_index=np.zeros(n_rows, dtype=np.int64),
+                  arrival_slot=np.zeros(n_rows, dtype=np.int64),
                   departure_slot=np.full(n_rows, scenario.time.n_slots), soc_arrival=full(stats.soc_arrival_mean),
                   soc_departure_target=full(stats.soc_target_mean), capacity_kwh=full(stats.capacity_kwh),
                   p_charge_max_kw=full(stats.p_charge_max_kw), p_discharge_max_kw=full(stats.p_discharge_max_kw),
@@ -299,7 +307,8 @@ class MpcPlanner:
             delta_low_kwh=rows(limits.delta_low_kwh, blocks.delta_low_kwh),
             delta_high_kwh=rows(limits.delta_high_kwh, blocks.delta_high_kwh),
             net_exogenous_kw=net_load[first:],
-            grid_min_kw=np.where(past, np.minimum(net_load, scenario.grid.tie_line_min_kw), scenario.grid.tie_line_min_kw)[first:],
+            grid_min_kw=np.where(past, np.minimum(net_load, scenario.grid.tie_line_min_kw),
+                                 scenario.grid.tie_line_min_kw)[first:],
             grid_max_kw=np.where(past, np.maximum(net_load, scenario.grid.transformer_limit_kw),
                                  scenario.grid.transformer_limit_kw)[first:],
             tariff_per_kwh=scenario.profiles.tariff_per_kwh[first:],
