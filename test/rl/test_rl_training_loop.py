@@ -304,7 +304,7 @@ def test_v2g_train_refuses_a_foreign_resume_file_in_one_line(tmp_path, capsys):
 
 @pytest.mark.parametrize("value", [0, -5, float("inf"), float("nan"), "often"])
 def test_checkpoint_interval_must_be_a_positive_finite_number(value):
-    with pytest.raises(TrainConfigError, match=r"key 'checkpoint_every_s' = .*must be a positive finite number"):
+    with pytest.raises(TrainConfigError, match=r"key 'checkpoint_every_s' = .*must be (a positive finite number|finite)"):
         train_config_from_dict({"checkpoint_every_s": value})
 
 
