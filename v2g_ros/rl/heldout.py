@@ -85,13 +85,21 @@ def scenario_days(config, seeds: np.ndarray) -> list[tuple[str, object]]:
 
 
 def evaluate_one_day(scenario, strategies: dict[str, Callable], battery_params) -> dict[str, DayRow]:
-    """Every strategy on one day, each from the initial aging state."""
+    """Every strategy on one day, each from the initial aging state; a strategy whose solver fails on
+    the day gets a row of NaN (counted as failed_days in the summary)."""
+    from v2g_ros.core.baselines import StrategyError
     from v2g_ros.core.evaluation import evaluate_day, initial_aging
 
     rows = {}
     for name, strategy in strategies.items():
         state, soh = initial_aging(scenario.fleet.n_ev, battery_params)
-        indices, _ = evaluate_day(scenario, name, strategy(scenario), state, soh, battery_params)
+        try:
+            day = strategy(scenario)
+        except StrategyError as error:
+            print(f"heldout: {name} on day seed {scenario.seed}: {error}", file=sys.stderr)
+            rows[name] = DayRow(*([float("nan")] * 6), 0, 0, float("nan"))
+            continue
+        indices, _ = evaluate_day(scenario, name, day, state, soh, battery_params)
         rows[name] = DayRow(indices.objective_total, indices.dso_cost, indices.charging_cost, indices.degradation_cost,
                             indices.load_fluctuation_cost, indices.load_variance_kw2, indices.total_violations,
                             int(indices.violations["departure_short"]), indices.ev_energy_delivered_kwh)
@@ -149,8 +157,9 @@ def summarize(per_day: dict[str, dict[str, float]], exclude: tuple[str, ...] = (
               if labels else {})
     out: dict[str, float] = {"days": len(labels)}
     if labels:
-        out.update(objective_mean=float(column["objective"].mean()), dso_cost_mean=float(column["dso_cost"].mean()),
-                   load_variance_kw2_mean=float(column["load_variance_kw2"].mean()),
+        out["failed_days"] = int(np.isnan(column["dso_cost"]).sum())
+        out.update(objective_mean=float(np.nanmean(column["objective"])), dso_cost_mean=float(np.nanmean(column["dso_cost"])),
+                   load_variance_kw2_mean=float(np.nanmean(column["load_variance_kw2"])),
                    violations_total=int(column["violations"].sum()),
                    departures_short_total=int(column["departures_short"].sum()))
         if "gap_closed" in column:

@@ -61,7 +61,7 @@ from v2g_ros.core.baselines.optimisation import (
     degradation_cost_per_discharged_kwh,
     sop_headroom_fractions,
 )
-from v2g_ros.core.baselines.requirements import energy_limits, grid_side_power_limits_kw, power_caps_kw
+from v2g_ros.core.baselines.requirements import StrategyError, energy_limits, grid_side_power_limits_kw, power_caps_kw
 from v2g_ros.core.baselines.uncontrolled import reachable_departure_energy_kwh
 from v2g_ros.core.scenario import Fleet, Scenario, TimeAxis, sample_fleet
 
@@ -253,6 +253,10 @@ class MpcPlanner:
         self.rho = tuple(float(min(r.min(initial=1.0), b.min())) for r, b in zip(real, block))
         self.arrived = np.zeros(scenario.fleet.n_ev, dtype=bool)
         self.solve_time_s = 0.0
+        # Slots whose plan with the expected arrivals was infeasible (re-planned for the plugged EVs
+        # alone) and slots no plan was found for (0 kW proposed: the safety layer keeps every EV on track).
+        self.slots_without_expected_arrivals = 0
+        self.slots_without_plan = 0
 
     def problem(self, n_rows: int, k: int):
         """The compiled problem for at least n_rows rows from slot k on (sizes in buckets: few compiles per fleet)."""
@@ -263,7 +267,22 @@ class MpcPlanner:
         return compiled_problem(MPC_SPEC, self.scenario, rho, n_fixed_slots=n_slots - horizon), rows, n_slots - horizon
 
     def propose_kw(self, k: int, plugged: np.ndarray, energy_kwh: np.ndarray, realised_fleet_kw: np.ndarray) -> np.ndarray:
-        """(G,) EVA powers for slot k: plugged (N,) and energy_kwh (N,) now, realised_fleet_kw (k,) so far."""
+        """(G,) EVA powers for slot k: plugged (N,) and energy_kwh (N,) now, realised_fleet_kw (k,) so far.
+
+        When the expected arrivals make the plan infeasible (more expected energy than the night's
+        headroom), the slot is planned for the plugged EVs alone; when that fails too, 0 kW."""
+        try:
+            return self._plan_kw(k, plugged, energy_kwh, realised_fleet_kw, expect_arrivals=True)
+        except StrategyError:
+            self.slots_without_expected_arrivals += 1
+        try:
+            return self._plan_kw(k, plugged, energy_kwh, realised_fleet_kw, expect_arrivals=False)
+        except StrategyError:
+            self.slots_without_plan += 1
+            return np.zeros(self.stats.enrolled_per_eva.size)
+
+    def _plan_kw(self, k: int, plugged: np.ndarray, energy_kwh: np.ndarray, realised_fleet_kw: np.ndarray,
+                 expect_arrivals: bool) -> np.ndarray:
         scenario, stats = self.scenario, self.stats
         fleet = scenario.fleet
         n_eva = stats.enrolled_per_eva.size
@@ -281,6 +300,8 @@ class MpcPlanner:
                                    charge_cap, discharge_cap)
         arrived_per_eva = np.bincount(fleet.eva_index[self.arrived], minlength=n_eva).astype(float)
         count = expected_arrivals(stats, arrived_per_eva, k)
+        if not expect_arrivals:
+            count = np.zeros_like(count)
         blocks = block_rows(stats, count, scenario.eta_charge, scenario.time.slot_hours)
         # Rows: the plugged EVs, the expected blocks, empty rows up to the problem's size; slots from
         # `first` on (those before k and after `first` are realised: zero caps, their load fixed).
