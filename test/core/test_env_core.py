@@ -199,3 +199,29 @@ def test_random_fleets_under_any_actions_stay_feasible(config, seed, kind):
     leave = env.energy_trajectory[0, np.arange(n), departure]
     target = fleet.soc_departure_target * fleet.capacity_kwh
     assert np.all(leave[reachable] >= target[reachable] - 1e-6)
+
+
+def test_feasible_action_range_maps_onto_the_safety_interval(config):
+    env = V2GVecEnv(config, scenarios=days(config, [3, 4]), action_range="feasible")
+    env.reset()
+    for _ in range(6):  # into the evening, EVs plugged in
+        env.step(np.zeros((2, env.n_agents)))
+    np.testing.assert_allclose(env.action_to_power_kw(np.full((2, env.n_agents), -1.0)), env.eva_low_kw)
+    np.testing.assert_allclose(env.action_to_power_kw(np.ones((2, env.n_agents))), env.eva_high_kw)
+    midpoint = env.action_to_power_kw(np.zeros((2, env.n_agents)))
+    np.testing.assert_allclose(midpoint, 0.5 * (env.eva_low_kw + env.eva_high_kw))
+    _, _, cost, _, info = env.step(np.full((2, env.n_agents), -1.0))
+    assert not info["outside_eva_interval"].any()  # only eq. (6) could still cut
+    with pytest.raises(EnvError, match="action_range = 'box'"):
+        V2GVecEnv(config, action_range="box")
+
+
+def test_zero_day_reward_scale_makes_doing_nothing_return_minus_one(config):
+    env = V2GVecEnv(config, scenarios=days(config, [3, 4]), reward_scale="zero_day")
+    env.reset()
+    total = np.zeros(2)
+    for _ in range(env.n_slots):
+        _, reward, _, _, info = env.step_power_kw(np.zeros((2, env.n_agents)))
+        total += reward
+    np.testing.assert_allclose(total, -1.0, rtol=1e-12)
+    np.testing.assert_allclose(env.reward_scale, np.abs(info["objective_total"]), rtol=1e-12)
