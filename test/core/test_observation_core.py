@@ -50,7 +50,13 @@ def test_scale_free_worked_values():
     assert (o["mean_soc"], o["need_over_capacity"], o["plugged_share"]) == pytest.approx((0.5, 0.3, 0.5))
     # eq. (7): a = 2 (P - P_min) / (P_max - P_min) - 1 over [-100, 300]: 0 kW -> -0.5, 100 kW -> 0
     assert (o["feasible_low_action"], o["feasible_high_action"]) == pytest.approx((-0.5, 0.0))
-    assert o["hours_to_need"] == pytest.approx(0.1) and o["moved_over_capacity"] == pytest.approx(0.08)
+    assert o["slots_to_need"] == pytest.approx(0.1) and o["moved_over_capacity"] == pytest.approx(0.08)
+    # valley fill of the 3 slots left (0.4, 0.6, 0.8 of P_lim): the need 0.03 scaled by the enrolled
+    # share 0.5 to the fleet's 0.06 fills the lowest slot to 0.46; this EVA's share now 0.5 * 0.06 = 0.03,
+    # in eq. (7)'s [-0.1, 0.3] at a = -0.35 and in the feasible [0, 0.1] at a = -0.4
+    assert o["slots_left"] == pytest.approx(3 / 24) and o["valley_level"] == pytest.approx(0.46)
+    assert o["valley_power"] == pytest.approx(0.03)
+    assert (o["valley_sop_action"], o["valley_feasible_action"]) == pytest.approx((-0.35, -0.4))
 
 
 def test_empty_group_and_flat_tariff_are_defined():
@@ -58,7 +64,8 @@ def test_empty_group_and_flat_tariff_are_defined():
                   plugged_capacity_kwh=0.0, energy_needed_kwh=0.0, energy_moved_kwh=0.0, plugged_count=0.0)
     o = named(scale_free_observation(day(tariff=(0.2,) * K), 0, np.zeros((1, 24)), empty)[0, 0])
     assert o["tariff_now"] == 0.5 and o["tariff_spread_weight"] == 0.0
-    assert all(o[name] == 0.0 for name in ("mean_soc", "feasible_low_action", "feasible_high_action", "hours_to_need"))
+    assert all(o[name] == 0.0 for name in ("mean_soc", "feasible_low_action", "feasible_high_action", "slots_to_need",
+                                                  "valley_power", "valley_sop_action"))
     assert np.all(np.isfinite(list(o.values())))
 
 
@@ -85,6 +92,15 @@ def test_fleet_observation_is_the_fleet_as_one_group():
                                atol=1e-7)
 
 
+def test_valley_level_fills_the_lowest_slots_left():
+    forecast = np.array([[0.5, 0.1, 0.3, 0.9] + [0.0] * 20])
+    # 3 slots left: 0.1 and 0.3 are filled to 0.4 (0.3 + 0.1 = 0.4 of energy); 0.5 stays above
+    assert obs_module.valley_level(forecast, np.array([3.0]), np.array([0.4]))[0] == pytest.approx(0.4)
+    assert obs_module.valley_level(forecast, np.array([3.0]), np.array([0.0]))[0] == pytest.approx(0.1)
+    # every slot left covered: (0.1 + 0.3 + 0.5 + 2.0) / 3
+    assert obs_module.valley_level(forecast, np.array([3.0]), np.array([2.0]))[0] == pytest.approx(2.9 / 3)
+
+
 def test_paper_observation_layout():
     window = np.arange(24.0)[None, :]
     o = paper_observation(window, np.array([0.7]), np.array([[10.0, 20.0]]), np.array([[-3.0, 4.0]]))
@@ -96,6 +112,6 @@ def test_paper_observation_layout():
 
 def test_feature_names_cover_the_vector():
     assert len(FEATURES) == obs_module.SCALE_FREE_OBS_DIM == len(set(FEATURES))
-    assert len(COMMON_FEATURES) == 9 + 2 * FORECAST_SLOTS
+    assert len(COMMON_FEATURES) == 10 + 2 * FORECAST_SLOTS
     with pytest.raises(ValueError, match="observation = 'raw'"):
         obs_module.observation_dim("raw")

@@ -9,9 +9,10 @@ another feeder's kW and another tariff's currency as inputs it never saw.
 
 ``scale_free``: every number dimensionless, so one policy can act on feeders, seasons, tariffs and
 fleets of other sizes. Powers are divided by the transformer limit P_lim = S cos(phi), energies by
-P_lim * 1 h, prices are placed within the day's known tariff. Three blocks:
+P_lim * dt (one slot at the limit), prices are placed within the day's known tariff. Three blocks:
 
-- common (every agent alike): the slot of the day k/K and its clock hour (sin, cos); the exogenous
+- common (every agent alike): the slot of the day k/K, the slots left (K - k) / FORECAST_SLOTS and
+  the clock hour (sin, cos); the exogenous
   load now, the mean and standard deviation of the 24-load window; the day-ahead forecast of the
   exogenous load for the next FORECAST_SLOTS slots (0 past the day's end); the tariff now and its
   forecast, each as (c - c_min) / (c_max - c_min) over the day (0.5 for a flat tariff); the tariff's
@@ -20,11 +21,17 @@ P_lim * 1 h, prices are placed within the day's known tariff. Three blocks:
 - extensive (sums over the group's EVs, so a fleet's values are the sums of its EVAs'): eq. (7)'s
   limits [P_min, P_max] and the safety layer's feasible interval [low, high] over P_lim; the stored
   energy E^k, the plugged capacity, the energy its plugged EVs still need for their departure
-  targets and |E^k - E^{k-1}| over P_lim * 1 h; the EVs plugged and enrolled over the fleet's size.
+  targets and |E^k - E^{k-1}| over P_lim * dt; the EVs plugged and enrolled over the fleet's size.
 - derived (ratios of the extensive block): the plugged EVs' mean SOC and their need over their
   capacity, the feasible interval in action coordinates (where a in [-1, 1] lands, eq. 7's linear
-  map; both 0 when P_min = P_max), the share of enrolled EVs plugged, the hours at P_max the need
-  takes (clipped to [0, MAX_HOURS_TO_NEED]) and the energy moved over the plugged capacity.
+  map; both 0 when P_min = P_max), the share of enrolled EVs plugged, the slots at P_max the need
+  takes (clipped to [0, MAX_SLOTS_TO_NEED]) and the energy moved over the plugged capacity; and the
+  valley fill of the day-ahead forecast: the level L at which the group's need, scaled to the whole
+  fleet by its enrolled share, fills the remaining slots' exogenous load from below
+  (sum_j max(L - x_j, 0) = need / enrolled share, in P_lim and P_lim * dt), the group's share of the
+  fleet power that fill asks for now (enrolled share * max(L - x_k, 0)) and where that power lands in
+  the action coordinates of eq. (7)'s range and of the feasible interval (clipped to +-VALLEY_ACTION_CLIP).
+  The fill is a reference the policy may follow or not (tariff, degradation, arrivals still to come).
 
 `scale_free_observation` is the one function computing it; the in-process environment
 (core/env.py) and the graph's eva_agent both call it with their own inputs, so the graph equals
@@ -45,19 +52,24 @@ PAPER_OBS_DIM = HISTORY_SLOTS + 4
 FORECAST_SLOTS = 24
 # (c_max - c_min) / (alpha P_lim 1 h) on the paper's day: 0.8 CNY/kWh / (0.01 * 3200) = 0.025.
 PRICE_WEIGHT_SCALE = 40.0
-MAX_HOURS_TO_NEED = 24.0  # a need that takes longer at P_max than a day reads as one day
+MAX_SLOTS_TO_NEED = 24.0  # a need that takes longer at P_max than 24 slots reads as 24
+VALLEY_ACTION_CLIP = 2.0  # the valley-fill power in action coordinates: beyond +-2 only "far outside"
 
-COMMON_FEATURES = ("slot_fraction", "hour_sin", "hour_cos", "exogenous_now", "window_mean", "window_std") + tuple(
+COMMON_FEATURES = ("slot_fraction", "slots_left", "hour_sin", "hour_cos", "exogenous_now", "window_mean",
+                   "window_std") + tuple(
     f"exogenous_forecast_{i}" for i in range(FORECAST_SLOTS)) + ("tariff_now",) + tuple(
     f"tariff_forecast_{i}" for i in range(FORECAST_SLOTS)) + ("tariff_spread_weight", "tariff_level_weight")
 EXTENSIVE_FEATURES = ("sop_low", "sop_high", "feasible_low", "feasible_high", "energy", "plugged_capacity",
                       "energy_needed", "energy_moved", "plugged_count", "enrolled_count")
 DERIVED_FEATURES = ("mean_soc", "need_over_capacity", "feasible_low_action", "feasible_high_action",
-                    "plugged_share", "hours_to_need", "moved_over_capacity")
+                    "plugged_share", "slots_to_need", "moved_over_capacity", "valley_level", "valley_power",
+                    "valley_sop_action", "valley_feasible_action")
 FEATURES = COMMON_FEATURES + EXTENSIVE_FEATURES + DERIVED_FEATURES
 SCALE_FREE_OBS_DIM = len(FEATURES)
 _COMMON = len(COMMON_FEATURES)
 _EXTENSIVE = slice(_COMMON, _COMMON + len(EXTENSIVE_FEATURES))
+_SLOTS_LEFT = COMMON_FEATURES.index("slots_left")
+_FORECAST = slice(COMMON_FEATURES.index("exogenous_forecast_0"), COMMON_FEATURES.index("exogenous_forecast_0") + FORECAST_SLOTS)
 
 
 def observation_dim(kind: str) -> int:
@@ -165,43 +177,68 @@ def common_features(day: DayContext, k: int, window_kw: np.ndarray) -> np.ndarra
     price_unit = day.alpha_per_kw2 * limit * 1.0  # currency per kWh of alpha * P_lim over one hour
     exogenous_now = day.exogenous_kw[:, slot] if k < n_slots else window[:, -1]
     columns = [
-        np.full(b, k / n_slots), np.full(b, np.sin(hour)), np.full(b, np.cos(hour)), exogenous_now / limit,
-        window.mean(axis=1) / limit, window.std(axis=1) / limit,
+        np.full(b, k / n_slots), np.full(b, (n_slots - k) / FORECAST_SLOTS), np.full(b, np.sin(hour)),
+        np.full(b, np.cos(hour)), exogenous_now / limit, window.mean(axis=1) / limit, window.std(axis=1) / limit,
     ]
     common = np.empty((b, _COMMON))
-    common[:, :6] = np.stack(columns, axis=1)
-    common[:, 6:6 + FORECAST_SLOTS] = _forecast(day.exogenous_kw, k) / limit
+    common[:, :_FORECAST.start] = np.stack(columns, axis=1)
+    common[:, _FORECAST] = _forecast(day.exogenous_kw, k) / limit
     position = _tariff_position(tariff, low, spread)
-    common[:, 6 + FORECAST_SLOTS] = position[:, slot]
-    common[:, 7 + FORECAST_SLOTS:7 + 2 * FORECAST_SLOTS] = _forecast(position, k)
-    common[:, 7 + 2 * FORECAST_SLOTS] = PRICE_WEIGHT_SCALE * spread / price_unit
-    common[:, 8 + 2 * FORECAST_SLOTS] = PRICE_WEIGHT_SCALE * tariff.mean(axis=1) / price_unit
+    tariff_now = _FORECAST.stop
+    common[:, tariff_now] = position[:, slot]
+    common[:, tariff_now + 1:tariff_now + 1 + FORECAST_SLOTS] = _forecast(position, k)
+    common[:, tariff_now + 1 + FORECAST_SLOTS] = PRICE_WEIGHT_SCALE * spread / price_unit
+    common[:, tariff_now + 2 + FORECAST_SLOTS] = PRICE_WEIGHT_SCALE * tariff.mean(axis=1) / price_unit
     return common
 
 
 def extensive_features(day: DayContext, group: GroupState) -> np.ndarray:
-    """(B, G, len(EXTENSIVE_FEATURES)): the group's sums over P_lim (kW), P_lim * 1 h (kWh) or the fleet size."""
+    """(B, G, len(EXTENSIVE_FEATURES)): the group's sums over P_lim (kW), P_lim * dt (kWh) or the fleet size."""
     limit = day.transformer_limit_kw
+    slot_energy = limit * day.slot_hours  # kWh of one slot at the limit
     fleet = np.asarray(day.fleet_size, dtype=float)[:, None]
     return np.stack([
         group.sop_low_kw / limit, group.sop_high_kw / limit, group.feasible_low_kw / limit,
-        group.feasible_high_kw / limit, group.energy_kwh / limit, group.plugged_capacity_kwh / limit,
-        group.energy_needed_kwh / limit, np.abs(group.energy_moved_kwh) / limit,
+        group.feasible_high_kw / limit, group.energy_kwh / slot_energy, group.plugged_capacity_kwh / slot_energy,
+        group.energy_needed_kwh / slot_energy, np.abs(group.energy_moved_kwh) / slot_energy,
         group.plugged_count / fleet, group.enrolled_count / fleet,
     ], axis=-1)
 
 
-def derived_features(extensive: np.ndarray) -> np.ndarray:
-    """(..., len(DERIVED_FEATURES)) from the extensive block (its own units cancel in every ratio)."""
+def valley_level(forecast: np.ndarray, slots_left: np.ndarray, energy: np.ndarray) -> np.ndarray:
+    """(...,) the level L with sum_{j < slots_left} max(L - x_j, 0) = energy (water filling of the
+    forecast x (..., FORECAST_SLOTS) from below; energy in units of x times one slot)."""
+    n = np.arange(1, forecast.shape[-1] + 1)
+    inside = n <= slots_left[..., None]
+    ordered = np.sort(np.where(inside, forecast, np.inf), axis=-1)
+    levels = (energy[..., None] + np.cumsum(np.where(inside, ordered, 0.0), axis=-1)) / n
+    # the fill covers the n lowest slots while the level stays at or above the n-th lowest
+    covered = inside & (ordered <= levels)
+    last = np.maximum(covered.sum(axis=-1) - 1, 0)
+    return np.take_along_axis(levels, last[..., None], axis=-1)[..., 0]
+
+
+def _action(power: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Where power lands in the action coordinates of [low, high] (eq. 7: a = 2 (P - low) / (high - low) - 1); 0 when empty."""
+    span = high - low
+    return np.where(span > 0.0, 2.0 * _ratio(power - low, span) - 1.0, 0.0)
+
+
+def derived_features(extensive: np.ndarray, common: np.ndarray) -> np.ndarray:
+    """(..., len(DERIVED_FEATURES)) from the extensive block and the common block (broadcast over the groups)."""
     (sop_low, sop_high, feasible_low, feasible_high, energy, capacity, needed, moved, plugged,
      enrolled) = np.moveaxis(extensive, -1, 0)
-    span = sop_high - sop_low
-    # eq. (7): a = 2 (P - P_min) / (P_max - P_min) - 1
-    low_action = np.where(span > 0.0, 2.0 * _ratio(feasible_low - sop_low, span) - 1.0, 0.0)
-    high_action = np.where(span > 0.0, 2.0 * _ratio(feasible_high - sop_low, span) - 1.0, 0.0)
-    hours = np.clip(_ratio(needed, sop_high), 0.0, MAX_HOURS_TO_NEED)
-    return np.stack([_ratio(energy, capacity), _ratio(needed, capacity), low_action, high_action,
-                     _ratio(plugged, enrolled), hours, _ratio(moved, capacity)], axis=-1)
+    slots_to_need = np.clip(_ratio(needed, sop_high), 0.0, MAX_SLOTS_TO_NEED)
+    forecast = np.broadcast_to(common[..., None, _FORECAST], extensive.shape[:-1] + (FORECAST_SLOTS,))
+    slots_left = np.rint(common[..., None, _SLOTS_LEFT] * FORECAST_SLOTS)
+    level = valley_level(forecast, np.broadcast_to(slots_left, needed.shape), _ratio(needed, enrolled))
+    valley_power = enrolled * np.maximum(level - forecast[..., 0], 0.0)
+    return np.stack([_ratio(energy, capacity), _ratio(needed, capacity),
+                     _action(feasible_low, sop_low, sop_high), _action(feasible_high, sop_low, sop_high),
+                     _ratio(plugged, enrolled), slots_to_need, _ratio(moved, capacity), level, valley_power,
+                     np.clip(_action(valley_power, sop_low, sop_high), -VALLEY_ACTION_CLIP, VALLEY_ACTION_CLIP),
+                     np.clip(_action(valley_power, feasible_low, feasible_high), -VALLEY_ACTION_CLIP,
+                             VALLEY_ACTION_CLIP)], axis=-1)
 
 
 def scale_free_observation(day: DayContext, k: int, window_kw: np.ndarray, group: GroupState) -> np.ndarray:
@@ -212,7 +249,7 @@ def scale_free_observation(day: DayContext, k: int, window_kw: np.ndarray, group
     obs = np.empty((b, g, SCALE_FREE_OBS_DIM), dtype=np.float32)
     obs[:, :, :_COMMON] = common[:, None, :]
     obs[:, :, _EXTENSIVE] = extensive
-    obs[:, :, _EXTENSIVE.stop:] = derived_features(extensive)
+    obs[:, :, _EXTENSIVE.stop:] = derived_features(extensive, common)
     return obs
 
 
@@ -226,5 +263,5 @@ def fleet_observation(agent_obs: np.ndarray) -> np.ndarray:
     fleet = obs[..., :1, :].copy()
     summed = obs[..., _EXTENSIVE].sum(axis=-2)
     fleet[..., 0, _EXTENSIVE] = summed
-    fleet[..., 0, _EXTENSIVE.stop:] = derived_features(summed)
+    fleet[..., 0, _EXTENSIVE.stop:] = derived_features(summed[..., None, :], fleet[..., 0, :_COMMON])[..., 0, :]
     return fleet
