@@ -13,9 +13,12 @@ scenario_config: null   # null: config/scenario_default.yaml
 # day-ahead forecasts, the EVA's feasible interval); docs/training.md.
 observation: paper
 # Training days: scenario = the scenario's day with sessions sampled per day (the paper's setting);
-# distribution = days of the day distribution's train split (v2g_ros/core/day_distribution.py).
+# distribution = days of the day distribution's train split (v2g_ros/core/day_distribution.py);
+# user = the train split (by date) of the user's own multi-day data (docs/days.md), the two files below.
 days: scenario
 days_config: null       # null: config/days_default.yaml
+user_sessions_csv: null
+user_profiles_csv: null
 # Where an action a in [-1, 1] lands (v2g_ros/core/env.py): sop = eq. (7)'s SOP limits of the plugged
 # EVs (the paper); feasible = the safety layer's interval (SOP, envelopes, eqs. 5 and 7), so every
 # action keeps the constraints but eq. (6) and the agent learns where inside them to be.

@@ -246,3 +246,30 @@ def test_an_absent_days_single_point_at_the_previous_departure_soc_ages_like_no_
         soh_next, _ = battery.age_over_trajectory(next_day, state, params)
         sohs.append((soh_absent[0], soh_next[0]))
     assert sohs[0] == pytest.approx(sohs[1], rel=0, abs=1e-12)
+
+
+def test_user_split_and_day_sampler_draw_the_training_days(user_days, tmp_path):
+    from v2g_ros.core.user_days import day_sampler, user_split
+
+    config, _, days = user_days
+    train = user_split(tmp_path / "sessions.csv", tmp_path / "series.csv", config, "train")
+    expected = split_by_date(days, *chronological_split_dates([d for d, _ in days]))["train"]
+    assert [d for d, _ in train] == [d for d, _ in expected]
+    sample = day_sampler(train)
+    drawn = sample(11, 5)
+    picks = np.random.default_rng(11).integers(0, len(train), size=5)
+    assert [s.profiles.source for s in drawn] == [train[i][1].profiles.source for i in picks]
+    with pytest.raises(ValueError, match="split = 'holdout'"):
+        user_split(tmp_path / "sessions.csv", tmp_path / "series.csv", config, "holdout")
+
+
+def test_v2g_train_on_the_users_days(user_days, tmp_path):
+    from v2g_ros.rl.config import TrainConfig
+    from v2g_ros.rl.train import train
+
+    _, _, days = user_days
+    cfg = TrainConfig(episodes=2, n_parallel_days=2, hidden_sizes=(8,), days="user", observation="scale_free",
+                      scenario_config=str(tmp_path / "scenario.yaml"), user_sessions_csv=str(tmp_path / "sessions.csv"),
+                      user_profiles_csv=str(tmp_path / "series.csv"))
+    result = train(cfg, tmp_path / "run", progress=False, make_figures=False)
+    assert result.episodes == 2 and result.policy_path.is_file()

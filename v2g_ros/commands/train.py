@@ -29,9 +29,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--observation", choices=OBSERVATIONS, default=None,
                         help="what the agents observe: paper (the 28 raw numbers) or scale_free (core/observation.py)")
     parser.add_argument("--days", choices=TRAINING_DAYS, default=None,
-                        help="training days: scenario (its day, sessions sampled) or distribution (core/day_distribution.py)")
+                        help="training days: scenario (its day, sessions sampled), distribution (core/day_distribution.py) "
+                             "or user (the train split by date of --sessions / --profiles)")
     parser.add_argument("--days-config", default=None, dest="days_config",
                         help="day distribution YAML (default config/days_default.yaml)")
+    parser.add_argument("--sessions", default=None, dest="user_sessions_csv",
+                        help="--days user: sessions CSV spanning many days (docs/days.md)")
+    parser.add_argument("--profiles", default=None, dest="user_profiles_csv",
+                        help="--days user: profiles time series spanning the same days")
     parser.add_argument("--out", default=None, help="output directory (default runs/train_<algo>_seed<seed>)")
     parser.add_argument("--resume", default=None, help="training_state.pt to continue from (same config but --episodes); "
                         "when its episode count is already reached, only exports policy.pt and the figures")
@@ -45,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = load_train_config(args.config, algo=args.algo, episodes=args.episodes, seed=args.seed,
                                 n_parallel_days=args.n_parallel_days, scenario_config=args.scenario_config,
-                                observation=args.observation, days=args.days, days_config=args.days_config)
+                                observation=args.observation, days=args.days, days_config=args.days_config,
+                                user_sessions_csv=args.user_sessions_csv, user_profiles_csv=args.user_profiles_csv)
     except (TrainConfigError, FileNotFoundError) as error:
         print(f"v2g train: {error}", file=sys.stderr)
         return 2

@@ -228,3 +228,25 @@ def split_by_date(days, validation_start: datetime.date, test_start: datetime.da
         name = "train" if date < validation_start else "validation" if date < test_start else "test"
         split[name].append((date, scenario))
     return split
+
+
+def user_split(sessions_csv: str | Path, profiles_csv: str | Path, config, split: str) -> list[tuple[datetime.date, Scenario]]:
+    """The days of one split ("train", "validation", "test") of the user's data, split chronologically
+    (chronological_split_dates' default fractions)."""
+    if split not in USER_SPLITS:
+        raise ValueError(f"split = {split!r}: must be one of {', '.join(USER_SPLITS)}")
+    days = load_user_days(sessions_csv, profiles_csv, config)
+    return split_by_date(days, *chronological_split_dates([date for date, _ in days]))[split]
+
+
+def day_sampler(days: list[tuple[datetime.date, Scenario]]):
+    """(seed, n_days) -> n_days of `days` drawn uniformly with replacement (the env's day sampler)."""
+    scenarios = [scenario for _, scenario in days]
+    if not scenarios:
+        raise ValueError("no days to train on (the train split is empty)")
+
+    def sample(seed: int, n_days: int) -> list[Scenario]:
+        picks = np.random.default_rng(seed).integers(0, len(scenarios), size=n_days)
+        return [scenarios[i] for i in picks]
+
+    return sample

@@ -18,7 +18,7 @@ from v2g_ros.core.config import load_yaml_file
 DEFAULT_TRAIN_CONFIG_NAME = "train_default.yaml"
 ALGORITHMS = ("macpo", "ppo")
 OBSERVATIONS = ("paper", "scale_free")  # core/observation.py
-TRAINING_DAYS = ("scenario", "distribution")
+TRAINING_DAYS = ("scenario", "distribution", "user")
 ACTION_RANGES = ("sop", "feasible")  # core/env.py
 REWARD_NORMALIZATIONS = ("fixed", "zero_day")  # core/env.py
 
@@ -39,6 +39,8 @@ class TrainConfig:
     # train split of the day distribution (core/day_distribution.py, days_config)
     days: str = "scenario"
     days_config: str | None = None  # None: config/days_default.yaml
+    user_sessions_csv: str | None = None  # days: user: the sessions CSV spanning many days (docs/days.md)
+    user_profiles_csv: str | None = None  # days: user: the profiles time series
     action_range: str = "sop"  # sop: eq. (7)'s SOP limits (the paper); feasible: the safety layer's interval
     reward_normalization: str = "fixed"  # fixed: reward.scale; zero_day: each day's doing-nothing cost
     hidden_sizes: tuple[int, ...] = (64, 64)
@@ -152,6 +154,10 @@ def train_config_from_dict(data: dict[str, Any], source: str = "<dict>") -> Trai
         _fail(source, "observation", values["observation"], f"must be one of {OBSERVATIONS}")
     if "days" in values and values["days"] not in TRAINING_DAYS:
         _fail(source, "days", values["days"], f"must be one of {TRAINING_DAYS}")
+    if values.get("days") == "user":
+        for key in ("user_sessions_csv", "user_profiles_csv"):
+            if not values.get(key):
+                _fail(source, key, values.get(key), "days: user needs the user's sessions CSV and profiles series")
     if "action_range" in values and values["action_range"] not in ACTION_RANGES:
         _fail(source, "action_range", values["action_range"], f"must be one of {ACTION_RANGES}")
     if "reward_normalization" in values and values["reward_normalization"] not in REWARD_NORMALIZATIONS:

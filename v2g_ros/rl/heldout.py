@@ -4,7 +4,9 @@ The days: `--days N` days of the day distribution's held-out split (core/day_dis
 its own seed stream and the profile types, months, tariff shapes and fleet mixes that training
 never draws; docs/days.md), labelled heldout-<seed>, plus the paper's day (day_distribution.paper_day,
 labelled "paper"). `--source scenario` instead takes the configured scenario's days with sessions of
-seeds first_seed.. (seeds below the training offset, so never training days).
+seeds first_seed.. (seeds below the training offset, so never training days); `--source user` the
+test (or validation) split by date of the user's own multi-day data (--sessions, --profiles;
+core/user_days.py), labelled by date, which training on `days: user` never sees.
 
 Every day starts from the paper's initial aging state (w = 50) and every schedule is measured by
 core.evaluation.evaluate_day (the physics, constraint checks and prices of `v2g evaluate`); learned
@@ -207,8 +209,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a checkpoint to evaluate under a name (repeatable)")
     parser.add_argument("--strategies", default="zero,OPT",
                         help="comma-separated strategies of `v2g evaluate` (zero, BL1-BL4, OPT, MPC; default zero,OPT)")
-    parser.add_argument("--source", choices=("distribution", "scenario"), default="distribution",
-                        help="held-out days of the day distribution (default) or the scenario's sessions")
+    parser.add_argument("--source", choices=("distribution", "scenario", "user"), default="distribution",
+                        help="held-out days of the day distribution (default), the scenario's sessions or the user's data")
+    parser.add_argument("--sessions", default=None, help="--source user: sessions CSV spanning many days")
+    parser.add_argument("--profiles", default=None, help="--source user: profiles time series")
+    parser.add_argument("--split", choices=("test", "validation"), default="test", help="--source user: which split")
     parser.add_argument("--days", type=int, default=100, help="held-out days (default 100)")
     parser.add_argument("--first-seed", type=int, default=0, help="first held-out seed (default 0)")
     parser.add_argument("--no-paper-day", action="store_true", help="leave out the paper's day (distribution source)")
@@ -233,6 +238,18 @@ def run(args: argparse.Namespace) -> int:
 
         days = distribution_days(config, load_day_distribution(args.days_config), args.days, args.first_seed,
                                  paper_day=not args.no_paper_day)
+    elif args.source == "user":
+        from v2g_ros.core.config import ConfigError
+        from v2g_ros.core.user_days import user_split
+
+        if not (args.sessions and args.profiles):
+            print("heldout: --source user needs --sessions CSV and --profiles CSV", file=sys.stderr)
+            return 2
+        try:
+            days = [(str(date), scenario) for date, scenario in user_split(args.sessions, args.profiles, config, args.split)]
+        except (ConfigError, ValueError) as error:
+            print(f"heldout: {error}", file=sys.stderr)
+            return 2
     else:
         days = scenario_days(config, heldout_seeds(args.days, args.first_seed))
     strategies: dict[str, Callable] = {}

@@ -66,6 +66,11 @@ def default_env_factory(cfg: TrainConfig) -> VecEnv:
         from v2g_ros.core.day_distribution import load_day_distribution, sample_days
 
         day_sampler = functools.partial(sample_days, config, load_day_distribution(cfg.days_config), split="train")
+    elif cfg.days == "user":
+        from v2g_ros.core import user_days
+
+        day_sampler = user_days.day_sampler(user_days.user_split(cfg.user_sessions_csv, cfg.user_profiles_csv, config,
+                                                                 "train"))
     return V2GVecEnv(config, n_days=cfg.n_parallel_days, seed=cfg.seed, observation_kind=cfg.observation,
                      day_sampler=day_sampler, action_range=cfg.action_range, reward_scale=cfg.reward_normalization)
 
