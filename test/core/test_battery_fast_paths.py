@@ -1,5 +1,6 @@
 """Fast paths of battery.py against the general ones, bit for bit: the SOP from a precomputed cell count
-and an SOC already clipped to [0, 1], and the one-hour energy step without its products by 1.0."""
+and an SOC already clipped to [0, 1]; and the energy step equal to its plain formula for every slot
+length (a shortcut for one-hour slots must not change a bit)."""
 
 import numpy as np
 import pytest

@@ -230,10 +230,7 @@ def parallel_strings(capacity_kwh: np.ndarray, params: BatteryParams) -> np.ndar
 def apply_power_kwh(energy_kwh, power_kw, dt_h: float, eta_charge: float, eta_discharge: float) -> np.ndarray:
     """Battery energy after one slot of grid-side power (SOC by energy counting with efficiency)."""
     power_kw = np.asarray(power_kw, dtype=float)
-    charge_kwh, discharge_kwh = eta_charge * power_kw, power_kw
-    if dt_h != 1.0:  # x * 1.0 == x: one-hour slots skip the products
-        charge_kwh, discharge_kwh = charge_kwh * dt_h, power_kw * dt_h
-    delta_kwh = np.where(power_kw > 0, charge_kwh, discharge_kwh / eta_discharge)
+    delta_kwh = np.where(power_kw > 0, eta_charge * power_kw * dt_h, power_kw * dt_h / eta_discharge)
     return np.asarray(energy_kwh, dtype=float) + delta_kwh
 
 
@@ -241,10 +238,7 @@ def _sop_limits_a(soc: np.ndarray, params: BatteryParams, horizon_h: float, soc_
                   soc_in_unit_interval: bool = False):
     """(SOC limits, terminal-voltage limits, U_oc): the first two as (discharge, charge) in A."""
     q_ah = params.cell_capacity_ah
-    soc_limit = (q_ah * (soc - soc_min), q_ah * (soc_max - soc))
-    if horizon_h != 1.0:  # x / 1.0 == x: one-hour slots skip the division
-        soc_limit = tuple(limit / horizon_h for limit in soc_limit)
-    soc_limit = tuple(np.maximum(limit, 0.0) for limit in soc_limit)
+    soc_limit = tuple(np.maximum(limit / horizon_h, 0.0) for limit in (q_ah * (soc - soc_min), q_ah * (soc_max - soc)))
     uoc_v, resistance_ohm = _ocv_and_resistance(soc, params, horizon_h, soc_in_unit_interval)
     # The paper's |.| would allow charging when U_oc is already above U_max: clip at 0 instead.
     voltage_limit = (np.maximum((uoc_v - params.cell_voltage_min_v) / resistance_ohm, 0.0),
@@ -515,8 +509,7 @@ def _mean_c_rates(soc_trajectory: np.ndarray, dt_h: float, reference: float) -> 
     rate = np.empty(flat.size)
     np.subtract(flat[1:], flat[:-1], out=rate[:-1])
     rate[-1] = np.nan
-    if dt_h != 1.0:  # x / 1.0 == x
-        rate /= dt_h
+    rate /= dt_h
     in_row = np.ones(n_points)
     in_row[-1] = 0.0  # the last step of a row runs into the next row
     means = []

@@ -336,20 +336,14 @@ class V2GVecEnv:
                                                      feasible_sums=False)  # the safety layer's EVA intervals stand
         power = allocation.power_kw
         new_energy = battery.apply_power_kwh(self.energy_kwh, power, self.dt_h, self.eta_charge, self.eta_discharge)
-        # battery-side power (new - old) / dt per EVA, and the energy it moved (times dt; with dt = 1 h both
-        # are the energy change itself: x / 1.0 * 1.0 == x)
-        one_hour = self.dt_h == 1.0
-        energy_change = new_energy - self.energy_kwh
-        if one_hour:
-            self.eva_energy_moved_kwh = energy_change @ self.eva_one_hot
-        else:
-            self.eva_energy_moved_kwh = ((energy_change / self.dt_h) @ self.eva_one_hot) * self.dt_h
+        # battery-side power (new - old) / dt per EVA, and the energy it moved (that power times dt)
+        self.eva_energy_moved_kwh = (((new_energy - self.energy_kwh) / self.dt_h) @ self.eva_one_hot) * self.dt_h
         self.energy_kwh = new_energy
         self._energy_by_boundary[k + 1] = new_energy
         self._ev_power_by_slot[k] = power
         delivered = allocation.delivered_kw
         self.eva_power_kw[:, :, k] = delivered
-        self.eva_battery_power_kw[:, :, k] = self.eva_energy_moved_kwh if one_hour else self.eva_energy_moved_kwh / self.dt_h
+        self.eva_battery_power_kw[:, :, k] = self.eva_energy_moved_kwh / self.dt_h
         self.costs_history[:, k, :] = projection.cost
         self.tracking_error_history[:, k, :] = allocation.tracking_error_kw
         total = delivered.sum(axis=1)

@@ -88,9 +88,7 @@ def ev_power_intervals_kw(
 
 def _power_for_energy_change(delta_kwh: np.ndarray, eta_charge: float, eta_discharge: float, dt_h: float) -> np.ndarray:
     """Grid-side power that changes the battery energy by delta_kwh in one slot (scenario.py convention)."""
-    power_kw = delta_kwh * eta_discharge
-    if dt_h != 1.0:  # x / 1.0 == x: hourly slots skip the division
-        power_kw /= dt_h
+    power_kw = delta_kwh * eta_discharge / dt_h
     if not isinstance(power_kw, np.ndarray):  # scalars
         return np.where(delta_kwh > 0, delta_kwh / (eta_charge * dt_h), power_kw)
     # charging where delta > 0, in place: np.where(delta > 0, delta / (eta_ch dt), discharge) element for element
