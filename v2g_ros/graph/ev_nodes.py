@@ -92,11 +92,10 @@ class SharedSlotData:
     of its EV nodes in turn (subscribe()), instead of one subscription per EV node: DDS delivered
     each broadcast to each of the 127 readers of an EVA's host process separately (a sample, a
     listener wake-up and an acknowledgement per reader, ~0.3 ms of CPU each on this machine), 3-4
-    broadcasts per EV node and slot, more than half of a 509-EV step (bench_graph.py --phases,
-    docs/graph.md "Performance"). Each node still takes its own part: it checks the message, takes
-    its own setpoint entry or role, and publishes its own state, proposal and vote on its own
-    publishers. Identical bytes are
-    the identical message: what each node receives is what its own subscription would deliver."""
+    broadcasts per EV node and slot, more than half of a 509-EV step (bench_graph.py --phases).
+    Each node still takes its own part: it checks the message, takes its own setpoint entry or role,
+    and publishes its own state, proposal and vote on its own publishers. Identical bytes are the
+    identical message: what each node receives is what its own subscription would deliver."""
 
     def __init__(self, day: DayModel, eva_id: int):
         self.eva_id = eva_id
