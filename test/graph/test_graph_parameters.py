@@ -13,6 +13,8 @@ from v2g_ros.graph.entry import NodeParameter, lean_node_options, parse_node_arg
 
 EVA_ID = NodeParameter("eva_id", 0, "index of the EVA", minimum=0)
 TIMEOUT = NodeParameter("slot_timeout_s", 40.0, "longest wait, s")
+POSITIVE_WAIT = NodeParameter("ev_timeout_s", 5.0, "wait, s", minimum=0.0, above_minimum=True)
+PACING = NodeParameter("slot_period_s", 0.0, "pacing, s", minimum=0.0)
 
 
 def declared(parameter: NodeParameter, override: str | None):
@@ -60,3 +62,43 @@ def test_help_lists_type_range_and_default(capsys):
     out = capsys.readouterr().out
     assert "index of the EVA (integer, >= 0, default: 0)" in out
     assert "longest wait, s (double, default: 40.0)" in out
+
+
+def test_a_double_range_is_a_floating_point_range_from_the_minimum_up():
+    for parameter in (POSITIVE_WAIT, PACING):
+        (interval,) = parameter.descriptor().floating_point_range
+        assert (interval.from_value, interval.to_value, interval.step) == (0.0, float("inf"), 0.0)
+        assert not parameter.descriptor().integer_range
+    assert not TIMEOUT.descriptor().floating_point_range
+
+
+def test_a_double_range_accepts_its_minimum_unless_the_value_must_exceed_it():
+    assert declared(PACING, "0.0") == 0.0
+    assert declared(POSITIVE_WAIT, "0.25") == 0.25
+    with pytest.raises(ValueError, match=r"parameter ev_timeout_s: must be a double > 0.0 \(got 0.0\)"):
+        declared(POSITIVE_WAIT, "0.0")
+    with pytest.raises(ValueError, match=r"parameter ev_timeout_s: must be a double > 0.0 \("):
+        declared(POSITIVE_WAIT, "-1.0")
+    with pytest.raises(ValueError, match=r"parameter slot_period_s: must be a double >= 0.0 \("):
+        declared(PACING, "-0.5")
+
+
+def test_help_lists_a_double_range(capsys):
+    with pytest.raises(SystemExit):
+        parse_node_args(["--help"], "a node", (POSITIVE_WAIT, PACING), prog="node")
+    out = capsys.readouterr().out
+    assert "wait, s (double, > 0.0, default: 5.0)" in out
+    assert "pacing, s (double, >= 0.0, default: 0.0)" in out
+
+
+@pytest.mark.parametrize("executable", ["dso_grid", "pos_allocator"])
+def test_every_timeout_of_the_nodes_must_be_positive(executable):
+    import subprocess
+    import sys
+
+    help_text = subprocess.run([sys.executable, "-m", "v2g_ros.nodes", executable, "--help"], capture_output=True,
+                               text=True, check=True).stdout
+    lines = [line.split() for line in help_text.splitlines() if "_timeout_s " in line]
+    timeouts = {words[0] for words in lines if "(double," in words and words[words.index("(double,") + 1] == ">"}
+    expected = {"slot_timeout_s", "ev_timeout_s", "agent_timeout_s", "pos_round_timeout_s", "startup_timeout_s"}
+    assert timeouts == expected and len(lines) == len(expected)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import math
 import sys
 import textwrap
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -35,12 +36,26 @@ INT64_MAX = 2**63 - 1  # the top of a ROS integer parameter's range
 @dataclass(frozen=True)
 class NodeParameter:
     """A ROS parameter a node declares, listed in its --help. Its type is its default's; minimum
-    (integers only) is the lowest value the node accepts."""
+    (integers and doubles) is the lowest value the node accepts, or the bound every value must
+    exceed when above_minimum (a timeout > 0 s: ROS ranges include their ends, so the node checks
+    that itself)."""
 
     name: str
     default: Any
     description: str
-    minimum: int | None = None
+    minimum: int | float | None = None
+    above_minimum: bool = False
+
+    def bound(self) -> str:
+        """The range in words: ">= 0", "> 0.0"; "" without a minimum."""
+        if self.minimum is None:
+            return ""
+        return f"{'>' if self.above_minimum else '>='} {self.minimum}"
+
+    def rule(self) -> str:
+        """The accepted values in words: "a double > 0.0", "an integer >= 0"."""
+        kind = self.type_name()
+        return f"{'an' if kind[0] in 'aeiou' else 'a'} {kind}" + (f" {self.bound()}" if self.bound() else "")
 
     def type_name(self) -> str:
         if isinstance(self.default, bool):
@@ -51,27 +66,34 @@ class NodeParameter:
 
     def descriptor(self):
         """The rcl_interfaces ParameterDescriptor: type, description and range (what --help says)."""
-        from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, ParameterType
+        from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
         kinds = {"bool": ParameterType.PARAMETER_BOOL, "integer": ParameterType.PARAMETER_INTEGER,
                  "double": ParameterType.PARAMETER_DOUBLE, "string": ParameterType.PARAMETER_STRING,
                  "integer array": ParameterType.PARAMETER_INTEGER_ARRAY}
         descriptor = ParameterDescriptor(name=self.name, type=kinds[self.type_name()], description=self.description)
-        if self.minimum is not None:
-            descriptor.integer_range = [IntegerRange(from_value=self.minimum, to_value=INT64_MAX, step=1)]
+        if self.minimum is None:
+            return descriptor
+        if descriptor.type == ParameterType.PARAMETER_INTEGER:
+            lowest = self.minimum + 1 if self.above_minimum else self.minimum
+            descriptor.integer_range = [IntegerRange(from_value=lowest, to_value=INT64_MAX, step=1)]
+        elif descriptor.type == ParameterType.PARAMETER_DOUBLE:  # step 0: any value in the range
+            descriptor.floating_point_range = [FloatingPointRange(from_value=float(self.minimum), to_value=math.inf,
+                                                                  step=0.0)]
         return descriptor
 
     def declare(self, node) -> Any:
         """Declare on node with its descriptor; the value (a -p override or the default).
-        A value of the wrong type or below the minimum raises ValueError naming the parameter."""
+        A value of the wrong type or outside the range raises ValueError naming the parameter."""
         from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
         try:
-            return node.declare_parameter(self.name, self.default, self.descriptor()).value
+            value = node.declare_parameter(self.name, self.default, self.descriptor()).value
         except (InvalidParameterTypeException, InvalidParameterValueException) as error:
-            kind = self.type_name()
-            rule = f"{'an' if kind[0] in 'aeiou' else 'a'} {kind}" + (f" >= {self.minimum}" if self.minimum is not None else "")
-            raise ValueError(f"parameter {self.name}: must be {rule} ({error})") from None
+            raise ValueError(f"parameter {self.name}: must be {self.rule()} ({error})") from None
+        if self.above_minimum and self.minimum is not None and not value > self.minimum:
+            raise ValueError(f"parameter {self.name}: must be {self.rule()} (got {value})")
+        return value
 
 
 @dataclass
@@ -107,7 +129,7 @@ def _parameter_epilog(parameters: Sequence[NodeParameter]) -> str:
         lines.append("  (none)")
     width = max((len(p.name) for p in parameters), default=0)
     for parameter in parameters:
-        bound = f", >= {parameter.minimum}" if parameter.minimum is not None else ""
+        bound = f", {parameter.bound()}" if parameter.bound() else ""
         lines.append(f"  {parameter.name:<{width}}  {parameter.description} ({parameter.type_name()}{bound}, "
                      f"default: {parameter.default!r})")
     lines += [

@@ -30,10 +30,13 @@ COMMON_PARAMETERS = (
 # of them and check them at start-up, each with the values it is given (one `/**` params file gives
 # every node the same).
 TIMEOUT_PARAMETERS = (
-    NodeParameter("slot_timeout_s", 40.0, "the DSO's longest wait for the EVAs' reports of one slot phase, s"),
-    NodeParameter("ev_timeout_s", 5.0, "wait for a slot's EV states before marking the silent ones unavailable, s"),
-    NodeParameter("agent_timeout_s", 10.0, "wait for the agent's setpoint before holding the last one, s"),
-    NodeParameter("pos_round_timeout_s", 5.0, "wait for a round's proposal and votes, s"),
+    NodeParameter("slot_timeout_s", 40.0, "the DSO's longest wait for the EVAs' reports of one slot phase, s",
+                  minimum=0.0, above_minimum=True),
+    NodeParameter("ev_timeout_s", 5.0, "wait for a slot's EV states before marking the silent ones unavailable, s",
+                  minimum=0.0, above_minimum=True),
+    NodeParameter("agent_timeout_s", 10.0, "wait for the agent's setpoint before holding the last one, s",
+                  minimum=0.0, above_minimum=True),
+    NodeParameter("pos_round_timeout_s", 5.0, "wait for a round's proposal and votes, s", minimum=0.0, above_minimum=True),
     NodeParameter("consensus", "topics", "PoS rounds with the EV nodes over topics, or local (rule allocation)"),
     NodeParameter("batched", False, "talk to the EVs through EvStateArray / EvSetpointArray"),
 )

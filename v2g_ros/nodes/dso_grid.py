@@ -12,10 +12,12 @@ def main(argv=None) -> int:
     from v2g_ros.graph.dso_node import DsoGridNode
 
     parameters = TIMEOUT_PARAMETERS + (
-        NodeParameter("startup_timeout_s", 120.0, "longest wait for the first reports (process start), s"),
+        NodeParameter("startup_timeout_s", 120.0, "longest wait for the first reports (process start), s",
+                      minimum=0.0, above_minimum=True),
         NodeParameter("result_path", "", "write the day's indices as JSON here (empty: do not)"),
         NodeParameter("day", 0, "index of the simulated day, carried in the messages", minimum=0),
-        NodeParameter("slot_period_s", 0.0, "open a slot no sooner than this after the previous one, s (0: at once)"),
+        NodeParameter("slot_period_s", 0.0, "open a slot no sooner than this after the previous one, s (0: at once)",
+                      minimum=0.0),
     )
 
     def make(day, v, options):

@@ -12,7 +12,8 @@ def main(argv=None) -> int:
 
     parameters = TIMEOUT_PARAMETERS + (
         NodeParameter("eva_id", 0, "index of the EVA", minimum=0),
-        NodeParameter("startup_timeout_s", 120.0, "slot 0's waits for the EVs and the agent (process start), s"),
+        NodeParameter("startup_timeout_s", 120.0, "slot 0's waits for the EVs and the agent (process start), s",
+                      minimum=0.0, above_minimum=True),
         NodeParameter("result_path", "", "write the EVA's day (per-EV energies and powers) as .npz here"),
     )
 

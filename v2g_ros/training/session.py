@@ -42,7 +42,7 @@ TRAINING_PARAMETERS = (
     NodeParameter("n_graphs", 1, "parallel graphs B of the noise stream", minimum=1),
     NodeParameter("graph_index", 0, "this graph's position b in sorted graph_id order", minimum=0),
     NodeParameter("min_policy_version", 0, "do not act before holding at least this policy version", minimum=0),
-    NodeParameter("reward_scale", 0.0, "training reward scale (0: the scenario config's reward.scale)"),
+    NodeParameter("reward_scale", 0.0, "training reward scale (0: the scenario config's reward.scale)", minimum=0.0),
     NodeParameter("transitions_topic", TRANSITIONS_TOPIC, "RolloutTransition topic"),
     NodeParameter("policy_topic", POLICY_TOPIC, "PolicyUpdate topic"),
 )
@@ -65,7 +65,7 @@ def declare_training_parameters(node: Node) -> TrainingSettings | None:
     values = {p.name: p.declare(node) for p in TRAINING_PARAMETERS}
     if not values.pop("trainer"):
         return None
-    if values["reward_scale"] <= 0:
+    if values["reward_scale"] == 0:
         from v2g_ros.core.config import load_config
 
         config = node.declare_parameter("config", "").value or None
