@@ -58,10 +58,12 @@ def test_a_bad_value_names_the_parameter_and_the_rule(parameter, value, rule):
 
 def test_help_lists_type_range_and_default(capsys):
     with pytest.raises(SystemExit):
-        parse_node_args(["--help"], "a node", (EVA_ID, TIMEOUT), prog="node")
+        parse_node_args(["--help"], "a node", (EVA_ID, TIMEOUT, POSITIVE_WAIT, PACING), prog="node")
     out = capsys.readouterr().out
     assert "index of the EVA (integer, >= 0, default: 0)" in out
     assert "longest wait, s (double, default: 40.0)" in out
+    assert "wait, s (double, > 0.0, default: 5.0)" in out
+    assert "pacing, s (double, >= 0.0, default: 0.0)" in out
 
 
 def test_a_double_range_is_a_floating_point_range_from_the_minimum_up():
@@ -81,14 +83,6 @@ def test_a_double_range_accepts_its_minimum_unless_the_value_must_exceed_it():
         declared(POSITIVE_WAIT, "-1.0")
     with pytest.raises(ValueError, match=r"parameter slot_period_s: must be a double >= 0.0 \("):
         declared(PACING, "-0.5")
-
-
-def test_help_lists_a_double_range(capsys):
-    with pytest.raises(SystemExit):
-        parse_node_args(["--help"], "a node", (POSITIVE_WAIT, PACING), prog="node")
-    out = capsys.readouterr().out
-    assert "wait, s (double, > 0.0, default: 5.0)" in out
-    assert "pacing, s (double, >= 0.0, default: 0.0)" in out
 
 
 @pytest.mark.parametrize("executable", ["dso_grid", "pos_allocator"])
