@@ -18,7 +18,7 @@ alpha sigma^2, the J of `v2g evaluate`'s gap table), F1 + F2 + F3 with psi f1 in
 target; with `zero` and `OPT` among the strategies also G = (J_zero - J_X) / (J_zero - J_OPT)
 (core.evaluation.gap_closed: 1 = optimal, 0 = no better than doing nothing, < 0 = worse) and J_X / J_OPT.
 
-Run: python -m v2g_ros.rl.heldout --policy MHVCS=checkpoints/macpo_default.pt
+Run: v2g heldout (or python -m v2g_ros.rl.heldout) --policy MHVCS=checkpoints/macpo_default.pt
          --policy BL5=checkpoints/ppo_bl5_default.pt --strategies zero,OPT,MPC --days 100
          --json heldout.json --figure heldout_gap.png [--workers 2] [--reuse earlier.json]
 """
