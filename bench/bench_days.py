@@ -37,7 +37,10 @@ from v2g_ros.rl.strategies import learned_strategy  # noqa: E402
 from v2g_ros.core.profiles import derived_history_kw  # noqa: E402
 
 COMMAND = ".venv/bin/python bench/bench_days.py"
-CHECKPOINT = REPO / "checkpoints" / "macpo_default.pt"
+# The paper-day checkpoint (paper observation: the 24 raw history loads) and the distribution's
+# (scale-free observation: the history enters as the window's mean and spread only).
+CHECKPOINTS = {"macpo_default.pt": REPO / "checkpoints" / "macpo_default.pt",
+               "macpo_days.pt": REPO / "checkpoints" / "macpo_days.pt"}
 CALLS, DAYS_PER_CALL = 40, 5
 WARM_UP = ("import time; start = time.perf_counter(); "
            "from v2g_ros.core.config import load_config; "
@@ -91,17 +94,18 @@ def run() -> list[dict]:
         {"benchmark": "days", "figure": "sample_days(..., 5) after the warm-up, per day",
          "value": best_s / (CALLS * DAYS_PER_CALL) * 1e3, "unit": "ms", "command": COMMAND},
     ]
-    strategy = learned_strategy(CHECKPOINT, config)
-    distribution_changes = [_history_change(config, strategy, day) for seed in range(5)
-                            for day in sample_days(config, distribution, seed, 2)]
-    rows += [
-        {"benchmark": "days", "figure": "MHVCS (shipped checkpoint) DSO cost change with derived history: the paper's day",
-         "value": 100 * _history_change(config, strategy, paper_day(config)), "unit": "%", "command": COMMAND},
-        {"benchmark": "days", "figure": "... 10 training days: median |change|",
-         "value": 100 * float(np.median(np.abs(distribution_changes))), "unit": "%", "command": COMMAND},
-        {"benchmark": "days", "figure": "... 10 training days: largest |change|",
-         "value": 100 * float(np.max(np.abs(distribution_changes))), "unit": "%", "command": COMMAND},
-    ]
+    for name, path in CHECKPOINTS.items():
+        strategy = learned_strategy(path, config)
+        distribution_changes = [_history_change(config, strategy, day) for seed in range(5)
+                                for day in sample_days(config, distribution, seed, 2)]
+        rows += [
+            {"benchmark": "days", "figure": f"MHVCS ({name}) DSO cost change with derived history: the paper's day",
+             "value": 100 * _history_change(config, strategy, paper_day(config)), "unit": "%", "command": COMMAND},
+            {"benchmark": "days", "figure": f"... ({name}) 10 training days: median |change|",
+             "value": 100 * float(np.median(np.abs(distribution_changes))), "unit": "%", "command": COMMAND},
+            {"benchmark": "days", "figure": f"... ({name}) 10 training days: largest |change|",
+             "value": 100 * float(np.max(np.abs(distribution_changes))), "unit": "%", "command": COMMAND},
+        ]
     for split in SPLITS:
         shares = _day_shares(config, distribution, split)
         rows += [
