@@ -31,14 +31,14 @@ def empty_eva_config(tmp_path):
 def test_an_eva_without_evs_completes_its_slots_at_once_with_power_zero(tmp_path):
     from graph_harness import bringup_args, day_results, running_graph, write_params
 
-    from v2g_ros.commands import bringup
+    from v2g_ros.graph import launch
 
     log_dir = tmp_path / "logs"
     # A startup wait far beyond the day's timeout: waiting it out for the empty EVA fails the day.
     params = write_params(tmp_path, "long_startup.yaml", {"startup_timeout_s": 3600.0})
     args = bringup_args(empty_eva_config(tmp_path), log_dir, SEED, params_files=[params])
     with running_graph(args) as processes:
-        error = bringup.wait_for_day(processes, args.day_timeout_s)
+        error = launch.wait_for_day(processes, args.day_timeout_s)
     assert error is None, error
     dso, evas = day_results(log_dir)
     n_slots = len(dso["grid_load_kw"])
