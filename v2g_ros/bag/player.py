@@ -261,6 +261,16 @@ class BagPlayer:
                                "(same ROS_DOMAIN_ID)?")
             self.executor.spin_once(timeout_sec=0.05)
 
+    def _publish(self, item) -> None:
+        """Publish a recorded message; Ctrl-C is an interruption even when it lands inside the publish
+        call (rclpy's SIGINT handler invalidates the context before Python raises KeyboardInterrupt)."""
+        try:
+            self.publishers[item.topic].publish(item.data)
+        except Exception:  # rclpy's RCLError "context is invalid"; anything else is re-raised
+            if not self.node.context.ok():
+                raise KeyboardInterrupt from None
+            raise
+
     def play_timed(self, report: PlayReport) -> None:
         offsets = timed_offsets_s(self.items, self.settings.rate)
         t0 = time.monotonic()
@@ -270,7 +280,7 @@ class BagPlayer:
             delay_s = t0 + offset_s - time.monotonic()
             if delay_s > 0:
                 time.sleep(delay_s)
-            self.publishers[item.topic].publish(item.data)
+            self._publish(item)
             report.timing_errors_s.append(time.monotonic() - t0 - offset_s)
             report.published += 1
 
