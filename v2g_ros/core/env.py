@@ -22,7 +22,8 @@ Agents are the EVAs. One step is one slot k (K = 20 per day); per step and day:
 Reward (B,): the dense training reward of objective.py (per-step share of -(F1+F2+F3)/scale, the
 day's sum exact), scale = config reward.scale, or with reward_scale "zero_day" each day's own
 |F1 + F2 + F3| of doing nothing (every EVA asking 0 kW; at least MIN_DAY_SCALE_FRACTION of alpha
-P_lim^2), so doing nothing returns -1 on every day and days of any size weigh alike; info carries F1, F2, F3, sigma^2 and the paper's 1/(F1+F2+F3) at the last step.
+P_lim^2), so doing nothing returns -1 on every day and days of any size weigh alike; info carries
+F1, F2, F3, sigma^2 and the paper's 1/(F1+F2+F3) at the last step.
 done is True after the K-th step (a time limit); step() after that raises until reset().
 """
 
@@ -53,8 +54,8 @@ SCALE_FREE_GLOBAL_PER_AGENT = observation.SCALE_FREE_OBS_DIM - len(observation.C
 DaySampler = Callable[[int, int], Sequence[Scenario]]  # (seed, n_days) -> days sharing one EV population
 ACTION_RANGES = ("sop", "feasible")
 REWARD_SCALES = ("fixed", "zero_day")
-# Floor of a day's reward scale as a fraction of alpha P_lim^2 (0.01 * 3200^2 = 102,400 $ on the
-# paper's feeder): a day whose doing-nothing cost is near 0 (negative prices) keeps a finite scale.
+# Floor of a day's reward scale as a fraction of alpha P_lim^2 (102 $ on the paper's feeder, where
+# alpha P_lim^2 = 0.01 * 3200^2): a day whose doing-nothing cost is near 0 (negative prices) keeps a finite scale.
 MIN_DAY_SCALE_FRACTION = 1e-3
 
 
@@ -231,8 +232,8 @@ class V2GVecEnv:
                                                                       soc_in_unit_interval=True)
             # battery-side SOP to grid side: charging p gives eta_ch p to the battery; discharging takes |p| / eta_dis.
             self.p_charge_kw = np.where(self.plugged, np.minimum(self.charger_charge_kw, sop_charge / self.eta_charge), 0.0)
-            self.p_discharge_kw = np.where(self.plugged, np.minimum(self.charger_discharge_kw, sop_discharge * self.eta_discharge),
-                                           0.0)
+            self.p_discharge_kw = np.where(self.plugged,
+                                           np.minimum(self.charger_discharge_kw, sop_discharge * self.eta_discharge), 0.0)
         self.sop_low_kw = -(self.p_discharge_kw @ self.eva_one_hot)  # eq. (7)
         self.sop_high_kw = self.p_charge_kw @ self.eva_one_hot
         # Per-EV [low, high] with the SOP limits and with infinite ones (rows 2-3), computed once for
