@@ -29,10 +29,10 @@ import yaml
 from v2g_ros.core import profiles as profile_sources
 from v2g_ros.core.config import ClippedNormal, ConfigError, UniformRange, _Reader, default_config_path
 from v2g_ros.core.scenario import Profiles, Scenario, TimeAxis, sample_fleet, sample_scenario
+from v2g_ros.core.time_axis import HISTORY_SLOTS
 
 SPLITS = ("train", "heldout")
 DEFAULT_DAYS_NAME = "days_default.yaml"
-HISTORY_SLOTS = profile_sources.HISTORY_SLOTS
 _PROBABILITY_SUM_TOLERANCE = 1e-6
 
 

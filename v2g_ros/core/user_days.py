@@ -36,8 +36,8 @@ from v2g_ros.core.scenario import (
     departure_slot_from_hours,
     read_sessions_table,
 )
+from v2g_ros.core.time_axis import HISTORY_SLOTS
 
-HISTORY_SLOTS = profile_sources.HISTORY_SLOTS
 POPULATION_COLUMNS = ("eva", "capacity_kwh", "p_charge_max_kw", "p_discharge_max_kw")
 USER_SPLITS = ("train", "validation", "test")
 
