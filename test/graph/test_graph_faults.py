@@ -332,7 +332,10 @@ def test_killed_agent_is_covered_by_a_held_setpoint_and_resumes_after_restart(tm
     held_slots = np.flatnonzero(held)
     assert held_slots.size >= 2 and np.all(np.diff(held_slots) == 1) and held_slots[0] >= kill_slot
     assert not held[-4:].any()
-    assert dict(zip(evas[2]["counter_names"], evas[2]["counter_values"]))["agent_silent_slots"] == held_slots.size
+    # Every hold sent is counted; on the restart slot the agent's own setpoint may reach the DSO before
+    # the hold does, so one counted hold may go unused.
+    holds_sent = dict(zip(evas[2]["counter_names"], evas[2]["counter_values"]))["agent_silent_slots"]
+    assert holds_sent in (held_slots.size, held_slots.size + 1)
     # The held setpoint is the previous projected power, kept inside this slot's feasible interval:
     # the DSO's projection took it unchanged (no violation charged to EVA 2 on held slots).
     np.testing.assert_allclose(evas[2]["budget_kw"][held_slots], evas[2]["setpoint_kw"][held_slots], atol=1e-6)
