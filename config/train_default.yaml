@@ -23,6 +23,9 @@ user_profiles_csv: null
 # EVs (the paper); feasible = the safety layer's interval (SOP, envelopes, eqs. 5 and 7), so every
 # action keeps the constraints but eq. (6) and the agent learns where inside them to be.
 action_range: sop
+# What an action of 0 means (v2g_ros/core/observation.py): none = the action itself (the paper); flat_load =
+# a correction to the flat-load rule (needs observation: scale_free), so an untrained policy acts as the rule.
+action_reference: none
 # Training reward scale: fixed = the scenario's reward.scale; zero_day = each day's own cost of doing
 # nothing, so days of any size weigh alike and doing nothing returns -1 (docs/training.md).
 reward_normalization: fixed

@@ -40,7 +40,7 @@ def test_unreachable_targets_are_reported(tmp_path, capsys):
     assert "EV 1 cannot reach its target" in capsys.readouterr().err
 
 
-def test_zero_and_mpc_print_the_dso_cost_and_energy_without_solver_output(tmp_path, capsys):
+def test_zero_mpc_and_flat_print_the_dso_cost_and_energy_without_solver_output(tmp_path, capsys):
     import yaml
 
     from v2g_ros.core.config import default_config_path
@@ -49,7 +49,7 @@ def test_zero_and_mpc_print_the_dso_cost_and_energy_without_solver_output(tmp_pa
     data["fleet"].update(n_ev=12, eva_sizes=[3, 3, 3, 3])
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(data))
     rows = {}
-    for name in ("zero", "MPC"):
+    for name in ("zero", "MPC", "FLAT"):
         assert simulate.main(["--config", str(tmp_path / "c.yaml"), "--strategy", name]) == 0
         out = capsys.readouterr().out
         lines = out.splitlines()
@@ -59,6 +59,8 @@ def test_zero_and_mpc_print_the_dso_cost_and_energy_without_solver_output(tmp_pa
         rows[name] = {line.split("  ")[0]: line.split("  ")[-1].split()[0].replace(",", "") for line in lines[:-1]}
     delivered = "EV energy delivered (battery side, kWh)"
     dso = "DSO cost (charging + degradation + load fluctuation)"
-    # both bring every EV to its target: the same fleet needs about the same energy, MPC at a lower cost
-    assert float(rows["MPC"][delivered]) >= float(rows["zero"][delivered]) - 1e-3
-    assert float(rows["MPC"][dso]) < float(rows["zero"][dso])
+    # all bring every EV to its target: the same fleet needs about the same energy, MPC and the
+    # flat-load rule at a lower cost
+    for name in ("MPC", "FLAT"):
+        assert float(rows[name][delivered]) >= float(rows["zero"][delivered]) - 1e-3
+        assert float(rows[name][dso]) < float(rows["zero"][dso])

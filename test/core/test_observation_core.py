@@ -101,6 +101,28 @@ def test_valley_level_fills_the_lowest_slots_left():
     assert obs_module.valley_level(forecast, np.array([3.0]), np.array([2.0]))[0] == pytest.approx(2.9 / 3)
 
 
+def test_flat_load_reference_levels_the_slots_left():
+    window = np.full((1, 24), 500.0)
+    # slot 1, 3 slots left (0.4, 0.6, 0.8 of P_lim): the fleet's need 0.06 makes them flat at
+    # (1.8 + 0.06) / 3 = 0.62; this EVA's share now 0.5 * (0.62 - 0.4) = 0.11 of P_lim (110 kW),
+    # in eq. (7)'s [-100, 300] kW at a = 2 * 210 / 400 - 1 = 0.05, above the feasible [0, 100] kW (a = 1.2 -> 1)
+    o = scale_free_observation(day(), 1, window, group())
+    assert obs_module.flat_load_power(o)[0, 0] == pytest.approx(0.11)
+    assert obs_module.reference_action(o, "flat_load", "sop")[0, 0] == pytest.approx(0.05)
+    assert obs_module.reference_action(o, "flat_load", "feasible")[0, 0] == pytest.approx(1.0)
+    assert obs_module.reference_action(o, "none", "feasible")[0, 0] == 0.0
+    # a falling forecast asks for discharge: slot 0 of (0.8, 0.6, 0.4, 0.2) is flat at (2.0 + 0.06) / 4 = 0.515,
+    # 0.5 * (0.515 - 0.8) = -0.1425 of P_lim, in [-200, 300] kW at a = 2 * 57.5 / 500 - 1 = -0.77
+    falling = scale_free_observation(day(exogenous=(800.0, 600.0, 400.0, 200.0)), 0, window, group(sop_low_kw=-200.0))
+    assert obs_module.flat_load_power(falling)[0, 0] == pytest.approx(-0.1425)
+    assert obs_module.reference_action(falling, "flat_load", "sop")[0, 0] == pytest.approx(-0.77)
+    # an EVA with no EV enrolled asks for nothing
+    empty = scale_free_observation(day(), 1, window, group(enrolled_count=0.0, energy_needed_kwh=0.0))
+    assert obs_module.flat_load_power(empty)[0, 0] == 0.0
+    with pytest.raises(ValueError, match="action_reference"):
+        obs_module.reference_action(o, "valley", "sop")
+
+
 def test_paper_observation_layout():
     window = np.arange(24.0)[None, :]
     o = paper_observation(window, np.array([0.7]), np.array([[10.0, 20.0]]), np.array([[-3.0, 4.0]]))

@@ -34,27 +34,30 @@ def in_process_day(config_path, policy: str, checkpoint: Path | None = None):
     return scenario, run_policy_day(scenario, lambda obs: np.full(obs.shape[0], action), config)
 
 
-def scale_free_checkpoint(path: Path) -> Path:
+def scale_free_checkpoint(path: Path, action_reference: str = "none") -> Path:
     """An untrained MACPO on the scale-free observation with a normaliser that makes its actions move
-    with the observation: the graph's agents must compute that observation as the env does."""
+    with the observation: the graph's agents must compute that observation (and, with an action
+    reference, the reference's action) as the env does."""
     import torch
 
     from v2g_ros.rl.config import TrainConfig
     from v2g_ros.rl.macpo import MACPO
 
     torch.manual_seed(7)
-    cfg = TrainConfig(observation="scale_free", action_range="feasible")
+    cfg = TrainConfig(observation="scale_free", action_range="feasible", action_reference=action_reference)
     dim = observation_dim("scale_free")
     algorithm = MACPO(4, dim, 1, cfg)
     normalizer = RunningNormalizer(np.zeros((4, dim)), np.full((4, dim), 0.01), 1.0, 10.0)  # inputs x 10
     return save_policy_checkpoint(path, "macpo", 4, dim, cfg.to_dict(), algorithm.policy_state(), normalizer)
 
 
-@pytest.mark.parametrize("policy, batched", [("uncontrolled", False), ("zero", True), ("scale_free", True)],
-                         ids=["per-ev-pos-rounds-uncontrolled", "batched-zero", "batched-scale-free-checkpoint"])
+@pytest.mark.parametrize("policy, batched", [("uncontrolled", False), ("zero", True), ("none", True), ("flat_load", True)],
+                         ids=["per-ev-pos-rounds-uncontrolled", "batched-zero", "batched-scale-free-checkpoint",
+                              "batched-flat-load-reference-checkpoint"])
 def test_graph_day_equals_in_process_day(tmp_path, policy, batched):
     config_path = small_config(tmp_path)
-    checkpoint = scale_free_checkpoint(tmp_path / "scale_free.pt") if policy == "scale_free" else None
+    checkpoint = (scale_free_checkpoint(tmp_path / "scale_free.pt", action_reference=policy)
+                  if policy in ("none", "flat_load") else None)
     args = bringup_args(config_path, tmp_path / "logs", SEED, policy="checkpoint" if checkpoint else policy,
                         batched=batched, checkpoint=checkpoint)
     with running_graph(args) as processes:

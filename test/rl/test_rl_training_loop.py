@@ -312,3 +312,12 @@ def test_checkpoint_interval_default_is_the_yaml_one():
     assert load_train_config().checkpoint_every_s == TrainConfig().checkpoint_every_s == 120.0
     with pytest.raises(TrainConfigError, match=r"key 'checkpoint_every' = 500: unknown key"):
         train_config_from_dict({"checkpoint_every": 500})
+
+
+def test_action_reference_is_checked_against_the_observation():
+    assert train_config_from_dict({"observation": "scale_free", "action_reference": "flat_load"}).action_reference == "flat_load"
+    with pytest.raises(TrainConfigError, match=r"key 'action_reference' = 'flat_load'.*needs observation: scale_free"):
+        train_config_from_dict({"action_reference": "flat_load"})
+    with pytest.raises(TrainConfigError, match=r"key 'action_reference' = 'valley'.*must be one of"):
+        train_config_from_dict({"observation": "scale_free", "action_reference": "valley"})
+    assert load_train_config(Path(__file__).resolve().parents[2] / "config" / "train_flat.yaml").action_reference == "flat_load"

@@ -12,7 +12,9 @@ Agents are the EVAs. One step is one slot k (K = 20 per day); per step and day:
    grid-side SOP limits (battery.sop_limits_kw over one slot, divided by eta_ch / times eta_dis to
    the grid side, capped by the charger); `feasible`, the safety layer's interval of step 3 (every
    action in [-1, 1] then keeps the envelopes and eqs. 5 and 7; only eq. 6 may still cut).
-   Out-of-range actions map past the interval's ends.
+   Out-of-range actions map past the interval's ends. With the action reference `flat_load` (a
+   scale-free observation only) the action applied is clip(a_ref + a_g, -1, 1), a_ref the flat-load
+   rule's action (observation.reference_action): the policy learns a correction to that rule.
 3. Safety layer (v2g_ros.core.safety): projection onto the feasible set of eqs. (5)-(7) and every
    EV's envelope (lower envelopes raised by envelopes.grid_aware_lower_envelope_kwh so later forced
    charging fits the transformer); the cost is that of the unprojected power.
@@ -77,11 +79,12 @@ class V2GVecEnv:
 
     def __init__(self, config, n_days: int = 1, seed: int = 0, scenarios: Sequence[Scenario] | None = None,
                  observation_kind: str = "paper", day_sampler: DaySampler | None = None, action_range: str = "sop",
-                 reward_scale: str = "fixed"):
+                 reward_scale: str = "fixed", action_reference: str = "none"):
         """n_days days per reset: from `day_sampler(seed, n_days)` when given (seeds drawn from `seed`),
         else sampled from config (sample_scenario); or, when `scenarios` is given, always those days
         (B = len(scenarios)). Agents observe `observation_kind` (core/observation.py); actions map onto
-        `action_range`; rewards are scaled by `reward_scale` (module docstring)."""
+        `action_range`, as corrections to `action_reference` (observation.reference_action; a scale-free
+        observation only); rewards are scaled by `reward_scale` (module docstring)."""
         from v2g_ros.core.scenario import sample_scenario
 
         observation.check_kind(observation_kind)
@@ -89,7 +92,15 @@ class V2GVecEnv:
             raise EnvError(f"action_range = {action_range!r}: must be one of {', '.join(ACTION_RANGES)}")
         if reward_scale not in REWARD_SCALES:
             raise EnvError(f"reward_scale = {reward_scale!r}: must be one of {', '.join(REWARD_SCALES)}")
+        if action_reference not in observation.ACTION_REFERENCES:
+            raise EnvError(f"action_reference = {action_reference!r}: must be one of "
+                           f"{', '.join(observation.ACTION_REFERENCES)}")
+        if action_reference != "none" and observation_kind != "scale_free":
+            raise EnvError(f"action_reference = {action_reference!r} reads the scale-free observation: "
+                           f"observation = {observation_kind!r} has no forecast to read")
         self.action_range = action_range
+        self.action_reference = action_reference
+        self._reference_action = None  # (B, G) a_ref of the slot just observed
         self.reward_scale_kind = reward_scale
         self.config = config
         self.battery_params = config.battery_params
@@ -264,7 +275,9 @@ class V2GVecEnv:
         if self.observation_kind == "paper":
             tariff = self.tariff[:, min(self._k, self.n_slots - 1)]
             return observation.paper_observation(window, tariff, self._eva_energy_kwh(), self.eva_energy_moved_kwh)
-        return observation.scale_free_observation(self.day_context, self._k, window, self._group_state())
+        obs = observation.scale_free_observation(self.day_context, self._k, window, self._group_state())
+        self._reference_action = observation.reference_action(obs, self.action_reference, self.action_range)
+        return obs
 
     def _group_state(self) -> observation.GroupState:
         """Each EVA's sums for the scale-free observation (zeros once the day is over)."""
@@ -309,9 +322,13 @@ class V2GVecEnv:
     # ------------------------------------------------------------------ step
     def action_to_power_kw(self, actions: np.ndarray) -> np.ndarray:
         """Actions in [-1, 1] linearly onto the current slot's interval of the action range: eq. (7)'s
-        [P_min, P_max] (`sop`) or the safety layer's feasible interval (`feasible`)."""
+        [P_min, P_max] (`sop`) or the safety layer's feasible interval (`feasible`); with an action
+        reference the action applied is clip(a_ref + a, -1, 1)."""
         low, high = (self.sop_low_kw, self.sop_high_kw) if self.action_range == "sop" else (self.eva_low_kw, self.eva_high_kw)
-        return low + 0.5 * (np.asarray(actions, dtype=float) + 1.0) * (high - low)
+        actions = np.asarray(actions, dtype=float)
+        if self.action_reference != "none":
+            actions = np.clip(self._reference_action + actions, -1.0, 1.0)
+        return low + 0.5 * (actions + 1.0) * (high - low)
 
     def step(self, actions: np.ndarray):
         if self._k is None or self._k >= self.n_slots:
@@ -444,12 +461,13 @@ def run_policy_day(scenario: Scenario, policy_fn: Callable[[np.ndarray], np.ndar
 
     The agents observe `observation_kind`, by default the policy's own (its `observation_kind`
     attribute, as checkpoints carry it) or else the paper's; actions map onto the policy's
-    `action_range` (default the paper's eq. 7 range)."""
+    `action_range` (default the paper's eq. 7 range) as corrections to its `action_reference` (default none)."""
     from v2g_ros.core.config import load_config
 
     kind = observation_kind or getattr(policy_fn, "observation_kind", "paper")
     env = V2GVecEnv(config if config is not None else load_config(), scenarios=[scenario], observation_kind=kind,
-                    action_range=getattr(policy_fn, "action_range", "sop"))
+                    action_range=getattr(policy_fn, "action_range", "sop"),
+                    action_reference=getattr(policy_fn, "action_reference", "none"))
     obs = env.reset()
     info = {}
     for _ in range(env.n_slots):

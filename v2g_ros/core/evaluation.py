@@ -20,7 +20,8 @@ Strategies by name (STRATEGY_NAMES, one registry for `v2g simulate` and `v2g eva
   zero     every EVA asks 0 kW through the environment (the safety layer still charges what the EVs
            need to reach their targets): doing nothing;
   BL1-BL4  the offline baselines, OPT the perfect-foresight optimum (v2g_ros.core.baselines);
-  MPC      online re-planning every slot with expected arrivals (v2g_ros.core.baselines.mpc).
+  MPC      online re-planning every slot with expected arrivals (v2g_ros.core.baselines.mpc);
+  FLAT     the flat-load rule online through the environment (FlatLoadRule).
 
 The one-year SOH (Table I, Fig. 7): the same EV population (sample_scenario keeps ids and EVAs) through
 n_days sampled days, sample_scenario(config, seed + day). Reading of the paper's "one year": between
@@ -289,6 +290,18 @@ class ZeroStrategy:
 
     def __call__(self, scenario: Scenario) -> StrategyDay:
         return run_power_day(scenario, self.config, _zero_power)
+
+
+class FlatLoadRule:
+    """The flat-load rule as a policy: every action 0 on the flat_load reference, so each EVA asks for
+    its share of the power that would make the remaining slots' load flat (observation.flat_load_power)."""
+
+    observation_kind = "scale_free"
+    action_range = "feasible"
+    action_reference = "flat_load"
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros(np.shape(obs)[-2])
 
 
 # A gap J_zero - J_OPT below this fraction of the costs is solver noise: nothing to close.

@@ -33,6 +33,15 @@ P_lim * dt (one slot at the limit), prices are placed within the day's known tar
   the action coordinates of eq. (7)'s range and of the feasible interval (clipped to +-VALLEY_ACTION_CLIP).
   The fill is a reference the policy may follow or not (tariff, degradation, arrivals still to come).
 
+An action reference (`action_reference`, recorded in checkpoints) moves what a policy's action means:
+with ``flat_load`` the environment and eva_agent apply clip(a_ref + a, -1, 1), where a_ref is where
+`flat_load_power` lands in the action range, so a policy's action is a correction to that rule and an
+untrained policy (a = 0) acts as the rule. `flat_load_power` reads the scale-free observation only:
+the level L = (sum_{j < n} x_j + need / e) / n that the remaining n slots' exogenous forecast x (in
+P_lim) plus the group's need, scaled to the fleet by its enrolled share e, would make flat, and the
+group's share of the fleet power that level asks for now, e (L - x_k). Unlike the valley fill it asks
+for discharge (V2G) where the forecast lies above L; the safety layer keeps it within the limits.
+
 `scale_free_observation` is the one function computing it; the in-process environment
 (core/env.py) and the graph's eva_agent both call it with their own inputs, so the graph equals
 the in-process run. BL5 (one agent for the whole fleet) acts on `fleet_observation`, the same
@@ -48,6 +57,7 @@ import numpy as np
 from v2g_ros.core.time_axis import HISTORY_SLOTS
 
 OBSERVATION_KINDS = ("paper", "scale_free")
+ACTION_REFERENCES = ("none", "flat_load")  # what an action of 0 means (module docstring)
 PAPER_OBS_DIM = HISTORY_SLOTS + 4
 FORECAST_SLOTS = 24
 # (c_max - c_min) / (alpha P_lim 1 h) on the paper's day: 0.8 CNY/kWh / (0.01 * 3200) = 0.025.
@@ -68,6 +78,7 @@ FEATURES = COMMON_FEATURES + EXTENSIVE_FEATURES + DERIVED_FEATURES
 SCALE_FREE_OBS_DIM = len(FEATURES)
 _COMMON = len(COMMON_FEATURES)
 _EXTENSIVE = slice(_COMMON, _COMMON + len(EXTENSIVE_FEATURES))
+_FEATURE = {name: index for index, name in enumerate(FEATURES)}
 _SLOTS_LEFT = COMMON_FEATURES.index("slots_left")
 _FORECAST = slice(COMMON_FEATURES.index("exogenous_forecast_0"), COMMON_FEATURES.index("exogenous_forecast_0") + FORECAST_SLOTS)
 
@@ -239,6 +250,30 @@ def derived_features(extensive: np.ndarray, common: np.ndarray) -> np.ndarray:
                      np.clip(_action(valley_power, sop_low, sop_high), -VALLEY_ACTION_CLIP, VALLEY_ACTION_CLIP),
                      np.clip(_action(valley_power, feasible_low, feasible_high), -VALLEY_ACTION_CLIP,
                              VALLEY_ACTION_CLIP)], axis=-1)
+
+
+def flat_load_power(obs: np.ndarray) -> np.ndarray:
+    """(...,) the flat-load rule's power for each group (in P_lim) from scale-free observations (..., SCALE_FREE_OBS_DIM)."""
+    obs = np.asarray(obs, dtype=np.float64)
+    forecast = obs[..., _FORECAST]
+    slots_left = np.clip(np.rint(obs[..., _SLOTS_LEFT] * FORECAST_SLOTS), 1, FORECAST_SLOTS)
+    inside = np.arange(FORECAST_SLOTS) < slots_left[..., None]
+    enrolled = obs[..., _FEATURE["enrolled_count"]]
+    need = _ratio(obs[..., _FEATURE["energy_needed"]], enrolled)
+    level = (np.where(inside, forecast, 0.0).sum(axis=-1) + need) / slots_left
+    return enrolled * (level - forecast[..., 0])
+
+
+def reference_action(obs: np.ndarray, action_reference: str, action_range: str) -> np.ndarray:
+    """(...,) a_ref: where the reference's power lands in the action coordinates of `action_range`
+    (eq. 7's SOP limits or the feasible interval), clipped to [-1, 1]; 0 for the reference ``none``."""
+    if action_reference not in ACTION_REFERENCES:
+        raise ValueError(f"action_reference = {action_reference!r}: must be one of {', '.join(ACTION_REFERENCES)}")
+    obs = np.asarray(obs, dtype=np.float64)
+    if action_reference == "none":
+        return np.zeros(obs.shape[:-1])
+    low, high = ("sop_low", "sop_high") if action_range == "sop" else ("feasible_low", "feasible_high")
+    return np.clip(_action(flat_load_power(obs), obs[..., _FEATURE[low]], obs[..., _FEATURE[high]]), -1.0, 1.0)
 
 
 def scale_free_observation(day: DayContext, k: int, window_kw: np.ndarray, group: GroupState) -> np.ndarray:

@@ -2,7 +2,8 @@
 
 Policy (ROS parameter `policy`): `checkpoint` (default) loads the MACPO checkpoint of parameter
 `checkpoint` (core rl.checkpoint.load_policy; default the shipped checkpoints/macpo_default.pt) and
-feeds it the observation the checkpoint was trained on (core observation.py, as the in-process env computes it); `zero` (action 0,
+feeds it the observation the checkpoint was trained on (core observation.py, as the in-process env computes it),
+applying its action reference as the env does; `zero` (action 0,
 the middle of the SOP range) and `uncontrolled` (action +1, charge at the SOP maximum, the safety
 projection keeps every EV in its envelope) need no checkpoint. The choice is logged and reported in
 policy_version (0 for the fallbacks), never taken silently.
@@ -23,6 +24,7 @@ import numpy as np
 from rclpy.node import Node
 from v2g_interfaces.msg import EvaSetpoint, EvStateArray, GridState
 
+from v2g_ros.core import observation as observation_module
 from v2g_ros.core.days import DayModel
 from v2g_ros.graph import slot_steps, topics
 from v2g_ros.graph.lockstep import Diagnostics
@@ -52,7 +54,7 @@ class GraphPolicy:
         self.day, self.eva_id, self.kind = day, eva_id, policy
         self.version = 0
         self._policy: Callable | None = None
-        self.observation_kind, self.action_range = "paper", "sop"
+        self.observation_kind, self.action_range, self.action_reference = "paper", "sop", "none"
         if policy in FALLBACK_ACTIONS:
             return
         if policy != "checkpoint":
@@ -67,6 +69,7 @@ class GraphPolicy:
         self._policy = load_policy(str(path))
         self.version = int(getattr(self._policy, "version", 1))
         self.observation_kind, self.action_range = self._policy.observation_kind, self._policy.action_range
+        self.action_reference = self._policy.action_reference
         self.day_context = slot_steps.day_context(day)
 
     def action(self, observation: Callable[[], np.ndarray]) -> float:
@@ -74,8 +77,14 @@ class GraphPolicy:
             return FALLBACK_ACTIONS[self.kind]
         # The checkpoint maps (n_agents, obs_dim) -> (n_agents,), each agent's row by its own network;
         # this agent only knows its own row, so it fills every row with it and keeps its entry.
-        rows = np.tile(observation(), (self.day.n_eva, 1))
-        return float(np.asarray(self._policy(rows))[self.eva_id])
+        own = observation()
+        rows = np.tile(own, (self.day.n_eva, 1))
+        action = float(np.asarray(self._policy(rows))[self.eva_id])
+        if self.action_reference == "none":
+            return action
+        # the policy corrects its reference rule, as in the env (observation.reference_action)
+        reference = float(observation_module.reference_action(own, self.action_reference, self.action_range))
+        return float(np.clip(reference + action, -1.0, 1.0))
 
 
 class EvaAgentNode(Node):

@@ -405,8 +405,10 @@ class LoadedPolicy:
     """callable(obs (n_agents, obs_dim) raw) -> actions (n_agents,) in [-1, 1]; also takes (B, n_agents, obs_dim).
 
     `observation_kind` is the observation the policy was trained on (its config's `observation`) and
-    `action_range` the interval its actions map onto (`action_range`); checkpoints written before
-    those keys existed observe the paper's 28 numbers and act on eq. (7)'s SOP range."""
+    `action_range` the interval its actions map onto (`action_range`), `action_reference` the rule its
+    actions correct (observation.reference_action, applied by the env and eva_agent, not here);
+    checkpoints written before those keys existed observe the paper's 28 numbers and act on eq. (7)'s
+    SOP range without a reference."""
 
     def __init__(self, data: dict[str, Any]):
         self.algo: str = data["algo"]
@@ -415,6 +417,7 @@ class LoadedPolicy:
         self.config: dict[str, Any] = data["config"]
         self.observation_kind: str = self.config.get("observation", "paper")
         self.action_range: str = self.config.get("action_range", "sop")
+        self.action_reference: str = self.config.get("action_reference", "none")
         self.metadata: dict[str, Any] = data.get("metadata", {})
         self.normalizer = RunningNormalizer.from_state_dict(data["obs_normalizer"])  # arrays or tensors
         self.policies = [NumpyMLPPolicy.from_state_dict(state) for state in data["policies"]]

@@ -20,6 +20,7 @@ ALGORITHMS = ("macpo", "ppo")
 OBSERVATIONS = ("paper", "scale_free")  # core/observation.py
 TRAINING_DAYS = ("scenario", "distribution", "user")
 ACTION_RANGES = ("sop", "feasible")  # core/env.py
+ACTION_REFERENCES = ("none", "flat_load")  # core/observation.py
 REWARD_NORMALIZATIONS = ("fixed", "zero_day")  # core/env.py
 
 
@@ -42,6 +43,7 @@ class TrainConfig:
     user_sessions_csv: str | None = None  # days: user: the sessions CSV spanning many days (docs/days.md)
     user_profiles_csv: str | None = None  # days: user: the profiles time series
     action_range: str = "sop"  # sop: eq. (7)'s SOP limits (the paper); feasible: the safety layer's interval
+    action_reference: str = "none"  # none: a is the action (the paper); flat_load: a corrects the flat-load rule
     reward_normalization: str = "fixed"  # fixed: reward.scale; zero_day: each day's doing-nothing cost
     hidden_sizes: tuple[int, ...] = (64, 64)
     log_std_init: float = -0.5
@@ -160,6 +162,11 @@ def train_config_from_dict(data: dict[str, Any], source: str = "<dict>") -> Trai
                 _fail(source, key, values.get(key), "days: user needs the user's sessions CSV and profiles series")
     if "action_range" in values and values["action_range"] not in ACTION_RANGES:
         _fail(source, "action_range", values["action_range"], f"must be one of {ACTION_RANGES}")
+    if "action_reference" in values and values["action_reference"] not in ACTION_REFERENCES:
+        _fail(source, "action_reference", values["action_reference"], f"must be one of {ACTION_REFERENCES}")
+    if values.get("action_reference", "none") != "none" and values.get("observation", "paper") != "scale_free":
+        _fail(source, "action_reference", values["action_reference"],
+              "needs observation: scale_free (the rule reads its forecast)")
     if "reward_normalization" in values and values["reward_normalization"] not in REWARD_NORMALIZATIONS:
         _fail(source, "reward_normalization", values["reward_normalization"], f"must be one of {REWARD_NORMALIZATIONS}")
     if "seed" in values and (not isinstance(values["seed"], int) or values["seed"] < 0):

@@ -72,7 +72,8 @@ def default_env_factory(cfg: TrainConfig) -> VecEnv:
         day_sampler = user_days.day_sampler(user_days.user_split(cfg.user_sessions_csv, cfg.user_profiles_csv, config,
                                                                  "train"))
     return V2GVecEnv(config, n_days=cfg.n_parallel_days, seed=cfg.seed, observation_kind=cfg.observation,
-                     day_sampler=day_sampler, action_range=cfg.action_range, reward_scale=cfg.reward_normalization)
+                     day_sampler=day_sampler, action_range=cfg.action_range, reward_scale=cfg.reward_normalization,
+                     action_reference=cfg.action_reference)
 
 
 def make_algorithm(cfg: TrainConfig, env: VecEnv) -> MACPO | PPO:
