@@ -19,6 +19,7 @@ from v2g_ros.core.observation import observation_dim  # noqa: E402
 from v2g_ros.rl.checkpoint import load_policy, save_policy_checkpoint  # noqa: E402
 from v2g_ros.rl.normalizer import RunningNormalizer  # noqa: E402
 from v2g_ros.core.scenario import sample_scenario  # noqa: E402
+from v2g_ros.core.evaluation import FlatLoadRule  # noqa: E402
 from v2g_ros.graph.agent_node import FALLBACK_ACTIONS  # noqa: E402
 from graph_harness import small_config  # noqa: E402
 
@@ -30,6 +31,8 @@ def in_process_day(config_path, policy: str, checkpoint: Path | None = None):
     scenario = sample_scenario(config, SEED)
     if checkpoint is not None:
         return scenario, run_policy_day(scenario, load_policy(checkpoint), config)
+    if policy == "flat_load":  # the rule: FLAT in the evaluation, policy:=flat_load in the graph
+        return scenario, run_policy_day(scenario, FlatLoadRule(), config)
     action = FALLBACK_ACTIONS[policy]
     return scenario, run_policy_day(scenario, lambda obs: np.full(obs.shape[0], action), config)
 
@@ -51,13 +54,14 @@ def scale_free_checkpoint(path: Path, action_reference: str = "none") -> Path:
     return save_policy_checkpoint(path, "macpo", 4, dim, cfg.to_dict(), algorithm.policy_state(), normalizer)
 
 
-@pytest.mark.parametrize("policy, batched", [("uncontrolled", False), ("zero", True), ("none", True), ("flat_load", True)],
-                         ids=["per-ev-pos-rounds-uncontrolled", "batched-zero", "batched-scale-free-checkpoint",
-                              "batched-flat-load-reference-checkpoint"])
+@pytest.mark.parametrize("policy, batched", [("uncontrolled", False), ("zero", True), ("flat_load", True),
+                                             ("checkpoint:none", True), ("checkpoint:flat_load", True)],
+                         ids=["per-ev-pos-rounds-uncontrolled", "batched-zero", "batched-flat-load-rule",
+                              "batched-scale-free-checkpoint", "batched-flat-load-reference-checkpoint"])
 def test_graph_day_equals_in_process_day(tmp_path, policy, batched):
     config_path = small_config(tmp_path)
-    checkpoint = (scale_free_checkpoint(tmp_path / "scale_free.pt", action_reference=policy)
-                  if policy in ("none", "flat_load") else None)
+    checkpoint = (scale_free_checkpoint(tmp_path / "scale_free.pt", action_reference=policy.partition(":")[2])
+                  if policy.startswith("checkpoint:") else None)
     args = bringup_args(config_path, tmp_path / "logs", SEED, policy="checkpoint" if checkpoint else policy,
                         batched=batched, checkpoint=checkpoint)
     with running_graph(args) as processes:
@@ -65,7 +69,7 @@ def test_graph_day_equals_in_process_day(tmp_path, policy, batched):
     assert error is None, error
     dso, evas = day_results(tmp_path / "logs")
     scenario, expected = in_process_day(config_path, policy, checkpoint)
-    if checkpoint is not None:  # the policy's actions vary with what it observes
+    if checkpoint is not None or policy == "flat_load":  # the policy's actions vary with what it observes
         assert np.ptp(expected.eva_power_kw) > 1.0
     fleet = scenario.fleet
 

@@ -24,8 +24,8 @@ from v2g_ros.graph import launch
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default="", help="scenario YAML (default: config/scenario_default.yaml)")
     parser.add_argument("--seed", type=int, default=-1, help="day seed (default: the config's seed)")
-    parser.add_argument("--policy", default="checkpoint", choices=["checkpoint", "zero", "uncontrolled"],
-                        help="agent policy: the MACPO checkpoint, or a documented fallback")
+    parser.add_argument("--policy", default="checkpoint", choices=["checkpoint", "flat_load", "zero", "uncontrolled"],
+                        help="agent policy: the MACPO checkpoint, the flat-load rule, or a documented fallback")
     parser.add_argument("--checkpoint", default="", help="MACPO checkpoint (default: checkpoints/macpo_default.pt)")
     parser.add_argument("--batched", action="store_true", help="EV hosts use the batched array messages")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a random free-looking one)")

@@ -2,10 +2,11 @@
 
 Policy (ROS parameter `policy`): `checkpoint` (default) loads the MACPO checkpoint of parameter
 `checkpoint` (core rl.checkpoint.load_policy; default the shipped checkpoints/macpo_default.pt) and
-feeds it the observation the checkpoint was trained on (core observation.py, as the in-process env computes it),
-applying its action reference as the env does; `zero` (action 0,
-the middle of the SOP range) and `uncontrolled` (action +1, charge at the SOP maximum, the safety
-projection keeps every EV in its envelope) need no checkpoint. The choice is logged and reported in
+feeds it the observation the checkpoint was trained on (core observation.py, as the in-process env
+computes it), applying its action reference as the env does; `zero` (action 0, the middle of the
+SOP range), `uncontrolled` (action +1, charge at the SOP maximum, the safety projection keeps every
+EV in its envelope) and `flat_load` (the flat-load rule of core observation.py on the scale-free
+observation, the strategy FLAT of the in-process evaluation) need no checkpoint. The choice is logged and reported in
 policy_version (0 for the fallbacks), never taken silently.
 
 Training over topics sits in the layer above (v2g_ros.training.session): the eva_agent executable
@@ -32,6 +33,7 @@ from v2g_ros.graph.messages import ledger_arrays, now_ns
 from v2g_ros.graph.validation import Rejection, validate_grid_state
 
 FALLBACK_ACTIONS = {"zero": 0.0, "uncontrolled": 1.0}
+RULE_POLICIES = ("flat_load",)
 
 
 def default_checkpoint_path() -> Path:
@@ -57,15 +59,19 @@ class GraphPolicy:
         self.observation_kind, self.action_range, self.action_reference = "paper", "sop", "none"
         if policy in FALLBACK_ACTIONS:
             return
+        if policy in RULE_POLICIES:  # acts as FlatLoadRule does in the env: action 0 on its reference
+            self.observation_kind, self.action_range, self.action_reference = "scale_free", "feasible", policy
+            self.day_context = slot_steps.day_context(day)
+            return
         if policy != "checkpoint":
             raise ValueError(f"eva_agent parameter policy = {policy!r}: must be one of "
-                             f"'checkpoint', {', '.join(repr(p) for p in FALLBACK_ACTIONS)}")
+                             f"'checkpoint', {', '.join(repr(p) for p in (*FALLBACK_ACTIONS, *RULE_POLICIES))}")
         from v2g_ros.rl.checkpoint import load_policy
 
         path = Path(checkpoint) if checkpoint else default_checkpoint_path()
         if not path.is_file():
             raise FileNotFoundError(f"eva_agent parameter checkpoint = {str(path)!r}: no such file; "
-                                    "train one (v2g train) or run with policy:=zero|uncontrolled")
+                                    "train one (v2g train) or run with policy:=flat_load|zero|uncontrolled")
         self._policy = load_policy(str(path))
         self.version = int(getattr(self._policy, "version", 1))
         self.observation_kind, self.action_range = self._policy.observation_kind, self._policy.action_range
@@ -73,6 +79,8 @@ class GraphPolicy:
         self.day_context = slot_steps.day_context(day)
 
     def action(self, observation: Callable[[], np.ndarray]) -> float:
+        if self.kind in RULE_POLICIES:
+            return float(observation_module.reference_action(observation(), self.action_reference, self.action_range))
         if self._policy is None:
             return FALLBACK_ACTIONS[self.kind]
         # The checkpoint maps (n_agents, obs_dim) -> (n_agents,), each agent's row by its own network;

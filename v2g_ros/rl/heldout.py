@@ -281,7 +281,7 @@ def run(args: argparse.Namespace) -> int:
                                                "days": {label: dict(s.profiles.source) for label, s in days}},
                                               indent=1, default=str))
     if args.figure:
-        learned = [item.partition("=")[0] for item in args.policy] + [n for n in strategies if n == "MPC"]
+        learned = [item.partition("=")[0] for item in args.policy] + [n for n in strategies if n in ("MPC", "FLAT")]
         if learned and ZERO in strategies and OPTIMUM in strategies:
             plot_gap(table, Path(args.figure), learned)
     return 0
