@@ -18,7 +18,8 @@ import time
 from pathlib import Path
 
 from v2g_ros.commands.day_indices import format_indices
-from v2g_ros.graph import launch
+from v2g_ros.core.errors import ConfigError
+from v2g_ros.graph import deployment, launch
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -50,6 +51,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--graph-index", type=int, default=0, help="with --train: this graph's row b of the B days")
     parser.add_argument("--external-trainer", action="store_true",
                         help="with --train: do not start a trainer; one runs already (several graphs share it)")
+    # Several machines (v2g_ros.graph.deployment, docs/deployment.md).
+    parser.add_argument("--transport", default="localhost", choices=["localhost", "network", "discovery-server"],
+                        help="DDS discovery: this machine only, unicast to --peers, or Fast DDS discovery servers")
+    parser.add_argument("--address", default="", help="this host's IPv4 address on the graph's network")
+    parser.add_argument("--peers", default="", help="network: every host's address, comma-separated")
+    parser.add_argument("--discovery-servers", default="",
+                        help="discovery-server: running servers' ADDRESS:PORT, comma-separated (none: start one here)")
+    parser.add_argument("--plan", default="", help="deployment plan YAML (host -> address, processes); with --host")
+    parser.add_argument("--host", default="", help="with --plan: start this host's share of the graph")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,22 +72,37 @@ def run(args: argparse.Namespace) -> int:
         return run_session(args, config)
     log_dir = Path(args.log_dir) if args.log_dir else Path(tempfile.mkdtemp(prefix="v2g_bringup_"))
     n_eva = launch.prepare(config, args.seed if args.seed >= 0 else config.seed, log_dir)
-    processes = launch.graph_processes(args, n_eva, log_dir)
-    env = launch.graph_environment(args.domain_id)
+    try:
+        share = deployment.host_share(args, launch.graph_processes(args, n_eva, log_dir), log_dir)
+    except ConfigError as error:
+        print(f"v2g bringup: {error}", file=sys.stderr)
+        return 1
+    processes = share.processes
+    env = launch.graph_environment(share.domain_id, share.transport)
     started = time.monotonic()
-    print(f"v2g bringup: {len(processes)} processes, ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, logs in {log_dir}",
-          flush=True)
+    print(f"v2g bringup: {len(processes)} processes, ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, "
+          f"transport {share.transport.kind}, logs in {log_dir}", flush=True)
     error = None
     try:
+        launch.start(share.helpers, env)  # a discovery server, before its clients
         launch.start(processes, env)
-        error = launch.wait_for_day(processes, args.day_timeout_s)
+        if share.runs_dso:
+            error = launch.wait_for_day(processes, args.day_timeout_s)
+        else:  # another host runs the DSO: this share ends when its nodes see the day's end
+            launch.wait_for_exit(processes, args.day_timeout_s)
+            if any(p.process.poll() is None for p in processes):
+                error = f"this host's share did not finish within {args.day_timeout_s} s"
     except KeyboardInterrupt:
         error = "interrupted (Ctrl-C)"
     finally:
         launch.stop(processes, args.shutdown_timeout_s)
+        launch.stop(share.helpers, args.shutdown_timeout_s)
     failed = launch.failed_processes(processes)
     result_path = log_dir / "dso_result.json"
-    if error is None and result_path.is_file():
+    if not share.runs_dso:
+        if error is None:
+            print(f"this host's share completed in {time.monotonic() - started:.1f} s")
+    elif error is None and result_path.is_file():
         indices = json.loads(result_path.read_text())
         print(json.dumps(indices, indent=1) if args.json else format_indices(indices))
         print(f"day completed in {time.monotonic() - started:.1f} s")

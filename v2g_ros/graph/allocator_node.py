@@ -97,6 +97,7 @@ class PosAllocatorNode(Node):
         self.aggregate: slot_steps.EvaAggregate | None = None
         self.gate = SetpointGate(topics.agent_name(eva_id))  # the slot's opening, setpoint and budget
         self.gate.open(0)
+        self.early_grid: dict[int, list[GridState]] = {}  # openings of slots the DSO reached first
         self.held_setpoint_kw = 0.0
         n_slots = day.n_slots
         self.energy_log = np.full((len(self.ev_ids), n_slots + 1), np.nan)
@@ -292,6 +293,11 @@ class PosAllocatorNode(Node):
             self.finished = True
             return
         if msg.phase != GridState.PHASE_OPEN:
+            return
+        if self.timeslot < msg.timeslot <= self.day.n_slots:
+            # The DSO is ahead: it closed slots without this EVA (a link down). Kept until this
+            # allocator reaches that slot, so it catches up on the DSO's budgets instead of stalling.
+            self.early_grid.setdefault(msg.timeslot, []).append(msg)
             return
         rejection = validate_grid_budget(msg, self.day.n_eva, self.eva_id,
                                          (topics.agent_name(self.eva_id), self.name, ""),
@@ -493,6 +499,8 @@ class PosAllocatorNode(Node):
         msg.ev_id = typed_array("I", ev_ids[addressed])
         msg.power_kw = typed_array("d", np.where(active, power, 0.0)[addressed])
         self.ev_setpoints_pub.publish(msg)
+        for early in self.early_grid.pop(k + 1, []):
+            self.on_grid(early)
         if self._collected():  # every EV lost: no state to wait for, the slot closes at once
             self.finish_collection()
 

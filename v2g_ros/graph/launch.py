@@ -196,12 +196,13 @@ def claim_domain_id() -> int:
     raise RuntimeError(f"every ROS domain id in 1..{MAX_DOMAIN_ID - 1} is held by another process; pass --domain-id")
 
 
-def graph_environment(domain_id: int | None) -> dict[str, str]:
-    """The environment of the graph's processes: this process's, on domain_id (None: a claimed one)."""
+def graph_environment(domain_id: int | None, setting: transport.Transport = transport.Transport()) -> dict[str, str]:
+    """The environment of the graph's processes: this process's, on domain_id (None: a claimed one),
+    with the transport setting (default: localhost)."""
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else claim_domain_id())
-    # UDP, discovery on 127.0.0.1, no shared memory: stale /dev/shm state stalled graphs (graph/transport.py).
-    transport.apply_graph_transport(env)
+    # UDP, no shared memory: stale /dev/shm state stalled graphs (graph/transport.py).
+    transport.apply_graph_transport(env, setting)
     env["PYTHONUNBUFFERED"] = "1"
     return env
 

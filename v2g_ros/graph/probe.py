@@ -33,17 +33,20 @@ READY_TIMEOUT_S = 60.0
 class GraphProbe:
     """The parent's handle on the probe node of domain `domain_id`."""
 
-    def __init__(self, domain_id: int, phase_evas: int = 0):
-        from v2g_ros.graph import launch
+    def __init__(self, domain_id: int, phase_evas: int = 0, setting=None, command_prefix: tuple[str, ...] = ()):
+        """setting: the graph's transport (graph/transport.py; None: localhost); command_prefix runs
+        the child elsewhere (netns.LabNetwork.host_command's `ip netns exec NS`)."""
+        from v2g_ros.graph import launch, transport
 
         self.open_slot = -1
         self.opened_at: dict[int, float] = {}  # slot -> monotonic time its opening was received
         self.day_ended_at: float | None = None
         # (phase name, eva, timeslot) -> monotonic time of its first message (phase_evas > 0 only)
         self.phase_at: dict[tuple[str, int, int], float] = {}
-        command = [sys.executable, "-m", "v2g_ros.graph.probe"] + (["--phases", str(phase_evas)] if phase_evas else [])
-        self.process = subprocess.Popen(command, stdin=subprocess.PIPE,
-                                        stdout=subprocess.PIPE, env=launch.graph_environment(domain_id), text=True,
+        command = [*command_prefix, sys.executable, "-m", "v2g_ros.graph.probe"]
+        command += ["--phases", str(phase_evas)] if phase_evas else []
+        env = launch.graph_environment(domain_id, setting or transport.Transport())
+        self.process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, text=True,
                                         bufsize=1)
         self._await("ready", READY_TIMEOUT_S)
 

@@ -1,4 +1,20 @@
-"""Fast DDS transport of the graph's processes: UDP within this machine, no shared memory.
+"""Fast DDS transport of the graph's processes: UDP only, never shared memory, in one of three settings.
+
+- `localhost` (the default): every process on this machine, discovery on 127.0.0.1 (below).
+- `network`: the processes spread over hosts; each announces its host's address on the graph's
+  network (`address`) and looks for peers by unicast at every host's address (`peers`, Fast DDS
+  initial peers): no multicast, which routers and many clouds drop. Every process sends its
+  discovery announcements to every peer address for MAX_PARTICIPANTS_PER_DOMAIN participant ids:
+  with H hosts and P processes the discovery traffic grows as P x H x 32 datagrams per period and
+  every participant learns every other (P x P matches): fine for tens of processes.
+- `discovery-server`: Fast DDS Discovery Server (the ROS 2 way for large graphs): each process is a
+  CLIENT of the servers (`servers`, "address:port") and announces itself to them only; a server
+  tells each client of the endpoints it has matching ones for. Discovery traffic grows with P, not
+  P x H, and needs no peer list; but a server is one more process to run (and to keep reachable:
+  clients that lose every server discover nothing new, matched endpoints keep talking).
+  `discovery_server_command` starts one (bringup does for a plan or when none is given).
+
+Where the processes share one machine (localhost):
 
 Why (docs/graph.md, "The start-up stall"): with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, this
 rmw_fastrtps always adds Fast DDS's shared-memory (SHM) transport, even under
@@ -28,13 +44,23 @@ nodes by hand.
 
 from __future__ import annotations
 
+import hashlib
 import os
+import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
+
+from v2g_ros.core.errors import ConfigError
 
 PROFILES_FILE_ENV = "FASTDDS_DEFAULT_PROFILES_FILE"
 DISCOVERY_RANGE_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
-# Participant ids probed on 127.0.0.1: a graph has 13 processes, plus probes, recorders, restarts.
+LOCALHOST, NETWORK, DISCOVERY_SERVER = "localhost", "network", "discovery-server"
+KINDS = (LOCALHOST, NETWORK, DISCOVERY_SERVER)
+DEFAULT_SERVER_PORT = 11811  # Fast DDS's default discovery server port
+LOOPBACK_ADDRESS = "127.0.0.1"
+PROFILE_FILE_PREFIX = "v2g_ros_fastdds_"  # <tempdir>/<prefix><kind>_<digest>.xml
+# Participant ids probed at each initial peer: a graph has 13 processes, plus probes, recorders, restarts.
 MAX_PARTICIPANTS_PER_DOMAIN = 32
 # UDP socket buffers: a slot's bursts (an allocator receives one EvState from each of its EVs at
 # once, every EV writer's acknowledgements) overflowed the kernel's default 208 kB receive buffer
@@ -42,31 +68,103 @@ MAX_PARTICIPANTS_PER_DOMAIN = 32
 # waits for the writer's next heartbeat to be resent. 4 MB is this machine's net.core.rmem_max
 # (the kernel caps a larger request there).
 SOCKET_BUFFER_BYTES = 4 * 1024 * 1024
+# The discovery server executable of the Fast DDS wheel (beside this interpreter); its first
+# argument 42 selects the server mode (what `fastdds discovery` passes it).
+DISCOVERY_SERVER_EXECUTABLE = "fast-discovery-server"
+DISCOVERY_SERVER_MODE = "42"
 
-PROFILE_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
-<!-- v2g_ros graph processes: UDPv4, discovery on 127.0.0.1 only, no shared memory (v2g_ros/graph/transport.py) -->
+
+@dataclass(frozen=True)
+class Transport:
+    """A transport setting. address: this host's IPv4 address on the graph's network (network,
+    discovery-server; empty with discovery-server: any of the host's); peers: every host's address
+    (network); servers: "address:port" of every discovery server (discovery-server)."""
+
+    kind: str = LOCALHOST
+    address: str = ""
+    peers: tuple[str, ...] = ()
+    servers: tuple[str, ...] = ()
+
+    def check(self, where: str = "transport") -> None:
+        """ConfigError (one line naming where, the field and the rule) for an incomplete setting."""
+        if self.kind not in KINDS:
+            raise ConfigError(f"{where}: kind {self.kind!r} is not one of {', '.join(KINDS)}")
+        for value in (self.address, *self.peers):
+            if value:
+                check_ipv4(value, where)
+        if self.kind == NETWORK and not self.address:
+            raise ConfigError(f"{where}: network needs this host's address (--address)")
+        if self.kind == NETWORK and not self.peers:
+            raise ConfigError(f"{where}: network needs the peers' addresses (--peers ADDR,ADDR...)")
+        if self.kind == DISCOVERY_SERVER:
+            if not self.servers:
+                raise ConfigError(f"{where}: discovery-server needs at least one server (ADDRESS:PORT)")
+            for server in self.servers:
+                parse_locator(server, where)
+
+
+def check_ipv4(address: str, where: str) -> str:
+    parts = address.split(".")
+    if len(parts) != 4 or not all(p.isdigit() and int(p) <= 255 for p in parts):
+        raise ConfigError(f"{where}: {address!r} is not an IPv4 address (a.b.c.d)")
+    return address
+
+
+def parse_locator(locator: str, where: str = "discovery server") -> tuple[str, int]:
+    """("a.b.c.d", port) of "a.b.c.d:port" (the port defaults to DEFAULT_SERVER_PORT)."""
+    address, _, port = locator.partition(":")
+    check_ipv4(address, where)
+    if port and not (port.isdigit() and 0 < int(port) < 65536):
+        raise ConfigError(f"{where}: port {port!r} of {locator!r} is not in 1..65535")
+    return address, int(port) if port else DEFAULT_SERVER_PORT
+
+
+def _locators(addresses, indent: str) -> str:
+    return "\n".join(f"{indent}<locator><udpv4><address>{a}</address></udpv4></locator>" for a in addresses)
+
+
+def profile_xml(transport: Transport = Transport()) -> str:
+    """The default participant profile of the graph's processes for a setting."""
+    if transport.kind == LOCALHOST:
+        unicast, peers = [LOOPBACK_ADDRESS], [LOOPBACK_ADDRESS]
+    else:  # announce only this host's address: a loopback or other interface's is no use to a peer
+        unicast = [transport.address] if transport.address else []
+        peers = list(dict.fromkeys(transport.peers)) if transport.kind == NETWORK else []
+    discovery = ""
+    if transport.kind == DISCOVERY_SERVER:
+        servers = "\n".join(f"              <locator><udpv4><address>{a}</address><port>{p}</port></udpv4></locator>"
+                            for a, p in (parse_locator(s) for s in transport.servers))
+        discovery = ("          <discovery_config>\n            <discoveryProtocol>CLIENT</discoveryProtocol>\n"
+                     f"            <discoveryServersList>\n{servers}\n            </discoveryServersList>\n"
+                     "          </discovery_config>\n")
+    builtin = discovery
+    if unicast:
+        builtin += (f"          <metatrafficUnicastLocatorList>\n{_locators(unicast, '            ')}\n"
+                    "          </metatrafficUnicastLocatorList>\n")
+    if peers:
+        builtin += f"          <initialPeersList>\n{_locators(peers, '            ')}\n          </initialPeersList>\n"
+    default_unicast = ""
+    if transport.kind != LOCALHOST and unicast:
+        default_unicast = (f"        <defaultUnicastLocatorList>\n{_locators(unicast, '          ')}\n"
+                           "        </defaultUnicastLocatorList>\n")
+    return f"""<?xml version="1.0" encoding="UTF-8" ?>
+<!-- v2g_ros graph processes, transport {transport.kind}: UDPv4 only, no shared memory (v2g_ros/graph/transport.py) -->
 <dds>
   <profiles xmlns="http://www.eprosima.com">
     <transport_descriptors>
       <transport_descriptor>
-        <transport_id>v2g_udp_loopback</transport_id>
+        <transport_id>v2g_udp</transport_id>
         <type>UDPv4</type>
         <maxInitialPeersRange>{MAX_PARTICIPANTS_PER_DOMAIN}</maxInitialPeersRange>
         <sendBufferSize>{SOCKET_BUFFER_BYTES}</sendBufferSize>
         <receiveBufferSize>{SOCKET_BUFFER_BYTES}</receiveBufferSize>
       </transport_descriptor>
     </transport_descriptors>
-    <participant profile_name="v2g_graph_udp_loopback" is_default_profile="true">
+    <participant profile_name="v2g_graph_udp" is_default_profile="true">
       <rtps>
         <builtin>
-          <metatrafficUnicastLocatorList>
-            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
-          </metatrafficUnicastLocatorList>
-          <initialPeersList>
-            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
-          </initialPeersList>
-        </builtin>
-        <userTransports><transport_id>v2g_udp_loopback</transport_id></userTransports>
+{builtin}        </builtin>
+{default_unicast}        <userTransports><transport_id>v2g_udp</transport_id></userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
@@ -75,29 +173,81 @@ PROFILE_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
 """
 
 
-def profile_path() -> Path:
-    """The profile file, (re)written when missing or different; atomic, so concurrent bringups agree."""
-    path = Path(tempfile.gettempdir()) / "v2g_ros_fastdds_udp_loopback.xml"
-    if not path.is_file() or path.read_text() != PROFILE_XML:
+def server_profile_xml(address: str, port: int) -> str:
+    """A discovery server's profile: SERVER listening on address:port, UDPv4 only (no shared memory,
+    which would reach processes of other network namespaces on this machine)."""
+    return f"""<?xml version="1.0" encoding="UTF-8" ?>
+<!-- v2g_ros discovery server on {address}:{port} (v2g_ros/graph/transport.py) -->
+<dds>
+  <profiles xmlns="http://www.eprosima.com">
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>v2g_udp</transport_id>
+        <type>UDPv4</type>
+        <sendBufferSize>{SOCKET_BUFFER_BYTES}</sendBufferSize>
+        <receiveBufferSize>{SOCKET_BUFFER_BYTES}</receiveBufferSize>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="v2g_discovery_server" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config><discoveryProtocol>SERVER</discoveryProtocol></discovery_config>
+          <metatrafficUnicastLocatorList>
+            <locator><udpv4><address>{address}</address><port>{port}</port></udpv4></locator>
+          </metatrafficUnicastLocatorList>
+        </builtin>
+        <userTransports><transport_id>v2g_udp</transport_id></userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+"""
+
+
+def _written(name: str, text: str) -> Path:
+    """A profile file in the temporary directory, named by its content, (re)written when missing or
+    different; atomic, so concurrent bringups agree."""
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    path = Path(tempfile.gettempdir()) / f"{PROFILE_FILE_PREFIX}{name}_{digest}.xml"
+    if not path.is_file() or path.read_text() != text:
         with tempfile.NamedTemporaryFile("w", dir=path.parent, prefix=path.name, delete=False) as staged:
-            staged.write(PROFILE_XML)
+            staged.write(text)
         os.replace(staged.name, path)
     return path
 
 
+def profile_path(transport: Transport = Transport()) -> Path:
+    return _written(transport.kind, profile_xml(transport))
+
+
+def transport_environment(transport: Transport = Transport()) -> dict[str, str]:
+    """The environment variables that give a process the setting: the profile, and discovery range
+    SUBNET, under which rmw_fastrtps leaves the transports to the profile (LOCALHOST adds SHM)."""
+    return {PROFILES_FILE_ENV: str(profile_path(transport)), DISCOVERY_RANGE_ENV: "SUBNET"}
+
+
 def loopback_udp_environment() -> dict[str, str]:
-    """The environment variables that give a process the graph's transport."""
-    return {PROFILES_FILE_ENV: str(profile_path()), DISCOVERY_RANGE_ENV: "SUBNET"}
+    """The environment variables of the default (localhost) setting."""
+    return transport_environment(Transport())
 
 
-def apply_graph_transport(env: dict[str, str]) -> None:
-    """Give a graph process's environment the loopback UDP transport, unless it names a Fast DDS
-    profile of its own: then that profile decides, with discovery kept on this machine (LOCALHOST)."""
-    own_profile = env.get(PROFILES_FILE_ENV)
-    if own_profile and Path(own_profile) != profile_path():
-        env[DISCOVERY_RANGE_ENV] = "LOCALHOST"
+def apply_graph_transport(env: dict[str, str], transport: Transport = Transport()) -> None:
+    """Give a graph process's environment the setting. A Fast DDS profile of the user's own (not one
+    of these files) wins; with localhost, discovery then stays on this machine (LOCALHOST)."""
+    own_profile = env.get(PROFILES_FILE_ENV, "")
+    if own_profile and not Path(own_profile).name.startswith(PROFILE_FILE_PREFIX):
+        if transport.kind == LOCALHOST:
+            env[DISCOVERY_RANGE_ENV] = "LOCALHOST"
     else:
-        env.update(loopback_udp_environment())
+        env.update(transport_environment(transport))
+
+
+def discovery_server_command(locator: str) -> list[str]:
+    """The command line of a discovery server listening on locator ("address:port")."""
+    address, port = parse_locator(locator)
+    executable = Path(sys.executable).parent / DISCOVERY_SERVER_EXECUTABLE
+    return [str(executable), DISCOVERY_SERVER_MODE, "-x", str(_written("server", server_profile_xml(address, port)))]
 
 
 if __name__ == "__main__":
