@@ -333,6 +333,27 @@ def test_opening_and_budget_of_k_while_collecting_k_wait_for_the_collection(day,
     np.testing.assert_array_equal(allocator.setpoint_log[:2], [AGENT_KW, 1.0])
 
 
+def test_an_allocator_slots_behind_works_through_the_dsos_later_slots(day, allocator, evs):
+    # Cut off during slot 0 (a link down): the DSO closed slots 1 and 2 without this EVA (budgets
+    # of 0 kW) and opened slot 3. When the link is back those GridStates arrive before this
+    # allocator has its slot-0 budget; they wait for their slots instead of being lost.
+    _report_states(allocator, evs)
+    allocator.on_grid(_opening(0))
+    later = [(1, SlotBudget(0.0, 0.0, "", True)), (2, SlotBudget(0.0, 0.0, "", True))]
+    for k, budget in later:
+        allocator.on_grid(_opening(k))
+        allocator.on_grid(_budget(day, k, budget))
+    allocator.on_grid(_opening(3))
+    assert allocator.diagnostics.rejected_total == 0 and not allocator.ev_setpoints_pub.messages
+    allocator.on_grid(_budget(day, 0, CUT))  # slot 0's budget, resent
+    for _ in range(3):  # the EVs apply slot k's setpoints; their states close k + 1's collection
+        _apply_setpoints(allocator, evs)
+    assert [m.timeslot for m in allocator.ev_setpoints_pub.messages] == [0, 1, 2]
+    np.testing.assert_array_equal(allocator.budget_log[:3], [BUDGET_KW, 0.0, 0.0])
+    assert allocator.timeslot == 3 and allocator.gate.opened  # slot 3 opened: the agent's wait runs
+    assert not allocator.agent_timer.is_canceled() and allocator.diagnostics.rejected_total == 0
+
+
 def test_an_opening_during_the_collection_starts_the_agents_wait_when_it_closes(day, allocator, evs):
     allocator.on_grid(_opening(0))
     assert allocator.agent_timer.is_canceled()

@@ -3,7 +3,9 @@
 Starts dso_grid, one eva_agent and one pos_allocator per EVA and one ev_battery host process per
 EVA (hosting that EVA's per-EV nodes, or one batched node with --batched), each with its own log
 file in --log-dir, on a fresh ROS_DOMAIN_ID (unless --domain-id), talking UDP within this machine
-(v2g_ros/graph/transport.py): the launch plan of v2g_ros.graph.launch. Waits for the DSO to finish
+(v2g_ros/graph/transport.py; --transport network or discovery-server for several machines, and
+--plan FILE --host NAME to start one host's share: docs/deployment.md): the launch plan of
+v2g_ros.graph.launch. A host without dso_grid waits for its own processes to see the day's end. Waits for the DSO to finish
 the day, prints the day's indices, then stops every process: SIGINT, then SIGTERM and SIGKILL after
 --shutdown-timeout-s (also on Ctrl-C). Exits 1 if any node exited with an error or the day did not complete.
 """

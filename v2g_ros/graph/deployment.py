@@ -150,7 +150,8 @@ def host_share(args, processes: list[NodeProcess], log_dir: Path) -> HostShare:
     if not getattr(args, "plan", ""):
         if getattr(args, "host", ""):
             raise ConfigError("--host needs --plan FILE (the deployment plan naming the hosts)")
-        setting = transport.Transport(args.transport, args.address, _split(args.peers), _split(args.discovery_servers))
+        setting = transport.Transport(args.transport, args.address, transport.split_list(args.peers),
+                                      transport.split_list(args.discovery_servers))
         helpers = []
         if setting.kind == transport.DISCOVERY_SERVER and not setting.servers:  # none given: start one here
             locator = f"{setting.address or transport.LOOPBACK_ADDRESS}:{transport.DEFAULT_SERVER_PORT}"
@@ -169,8 +170,4 @@ def host_share(args, processes: list[NodeProcess], log_dir: Path) -> HostShare:
     helpers = [_server_helper(server_locators(plan)[0], log_dir)] if plan.server_host == args.host else []
     mine = set(plan.processes[args.host])
     return HostShare([p for p in processes if p.name in mine], helpers, setting, domain_id)
-
-
-def _split(text: str) -> tuple[str, ...]:
-    return tuple(item.strip() for item in (text or "").split(",") if item.strip())
 

@@ -6,9 +6,9 @@ benchmarks and the probe all launch through this module.
 The graph: dso_grid, and per EVA one ev_battery host (its per-EV nodes, or one batched node), one
 pos_allocator and one eva_agent, each an OS process with its own log file (`python -m
 v2g_ros.nodes NODE`, the installed executables' entry points). The day is built once (prepare) and
-handed to every node as a day file. The processes talk UDP within this machine
-(v2g_ros/graph/transport.py) on a ROS domain claimed with a lock file (claim_domain_id). stop sends
-SIGINT, then SIGTERM and SIGKILL, each after a timeout.
+handed to every node as a day file. The processes talk UDP within this machine by default
+(v2g_ros/graph/transport.py; graph/deployment.py spreads them over hosts) on a ROS domain claimed
+with a lock file (claim_domain_id). stop sends SIGINT, then SIGTERM and SIGKILL, each after a timeout.
 """
 
 from __future__ import annotations

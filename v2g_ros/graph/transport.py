@@ -14,9 +14,13 @@
   clients that lose every server discover nothing new, matched endpoints keep talking).
   `discovery_server_command` starts one (bringup does for a plan or when none is given).
 
-Where the processes share one machine (localhost):
+network and discovery-server pin the announced unicast locators (discovery and user data) to
+`address`, so peers never get a loopback or other interface's address; an interface whitelist
+instead kept processes in different network namespaces from ever matching. No setting uses shared
+memory: /dev/shm is one for every network namespace of a machine, so SHM would even join "hosts"
+that no network link joins (graph/netns.py).
 
-Why (docs/graph.md, "The start-up stall"): with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, this
+localhost, and why no shared memory (docs/graph.md, "The start-up stall"): with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, this
 rmw_fastrtps always adds Fast DDS's shared-memory (SHM) transport, even under
 FASTDDS_BUILTIN_TRANSPORTS=UDPv4 or an XML profile without it (checked: /proc/<pid>/maps still maps
 /dev/shm/fastdds_port*). Its port segments, port locks and semaphores live in /dev/shm, are shared by
@@ -38,8 +42,8 @@ then reached the graph seconds late). Such a process discovers the graph and tal
 
 The UDP socket buffers are 4 MB (SOCKET_BUFFER_BYTES): with the default ones the kernel dropped
 datagrams of every slot's bursts and the lost samples waited for their writers' heartbeats.
-`python -m v2g_ros.graph.transport` writes the profile and prints the variables for running the
-nodes by hand.
+`python -m v2g_ros.graph.transport [--transport KIND --address A --peers A,B --discovery-servers A:P]`
+writes the profile of a setting and prints the variables for running the nodes by hand.
 """
 
 from __future__ import annotations
@@ -117,6 +121,11 @@ def parse_locator(locator: str, where: str = "discovery server") -> tuple[str, i
     if port and not (port.isdigit() and 0 < int(port) < 65536):
         raise ConfigError(f"{where}: port {port!r} of {locator!r} is not in 1..65535")
     return address, int(port) if port else DEFAULT_SERVER_PORT
+
+
+def split_list(text: str) -> tuple[str, ...]:
+    """The items of a comma-separated option ("10.0.0.1, 10.0.0.2")."""
+    return tuple(item.strip() for item in (text or "").split(",") if item.strip())
 
 
 def _locators(addresses, indent: str) -> str:
@@ -250,6 +259,26 @@ def discovery_server_command(locator: str) -> list[str]:
     return [str(executable), DISCOVERY_SERVER_MODE, "-x", str(_written("server", server_profile_xml(address, port)))]
 
 
-if __name__ == "__main__":
-    for name, value in loopback_udp_environment().items():
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(description="print the environment of a graph transport setting")
+    parser.add_argument("--transport", default=LOCALHOST, choices=KINDS)
+    parser.add_argument("--address", default="", help="this host's IPv4 address on the graph's network")
+    parser.add_argument("--peers", default="", help="network: every host's address, comma-separated")
+    parser.add_argument("--discovery-servers", default="", help="discovery-server: ADDRESS:PORT, comma-separated")
+    options = parser.parse_args(argv)
+    setting = Transport(options.transport, options.address, split_list(options.peers),
+                        split_list(options.discovery_servers))
+    try:
+        setting.check("transport")
+    except ConfigError as error:
+        print(error, file=sys.stderr)
+        return 1
+    for name, value in transport_environment(setting).items():
         print(f"export {name}={value}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
