@@ -144,4 +144,9 @@ def test_site_link_down_for_slots_then_back(tmp_path, lab):
     # uncontrolled policy charges every plugged EV).
     assert timed_out[-1] < n_slots - 1
     assert np.any(eva_power[CUT_EVA, timed_out[-1]:] > 0.0)
-    assert evas[CUT_EVA]["power_kw"].shape[1] == n_slots
+    # The EVs applied the budgets of the missed slots once the link was back (0 kW, as the DSO
+    # counted them), all but the budget of the slot in progress when the link went down, which
+    # the DSO had sent: the one slot where the DSO and the EVA disagree (docs/deployment.md).
+    applied = evas[CUT_EVA]["power_kw"].sum(axis=0)
+    differ = np.flatnonzero(~np.isclose(applied, eva_power[CUT_EVA], rtol=0, atol=1e-9))
+    assert set(differ) <= {timed_out[0] - 1}, differ

@@ -43,7 +43,8 @@ then reached the graph seconds late). Such a process discovers the graph and tal
 The UDP socket buffers are 4 MB (SOCKET_BUFFER_BYTES): with the default ones the kernel dropped
 datagrams of every slot's bursts and the lost samples waited for their writers' heartbeats.
 `python -m v2g_ros.graph.transport [--transport KIND --address A --peers A,B --discovery-servers A:P]`
-writes the profile of a setting and prints the variables for running the nodes by hand.
+writes the profile of a setting and prints the variables for running the nodes by hand;
+`--serve ADDRESS:PORT` runs a discovery server.
 """
 
 from __future__ import annotations
@@ -156,56 +157,42 @@ def profile_xml(transport: Transport = Transport()) -> str:
     if transport.kind != LOCALHOST and unicast:
         default_unicast = (f"        <defaultUnicastLocatorList>\n{_locators(unicast, '          ')}\n"
                            "        </defaultUnicastLocatorList>\n")
-    return f"""<?xml version="1.0" encoding="UTF-8" ?>
-<!-- v2g_ros graph processes, transport {transport.kind}: UDPv4 only, no shared memory (v2g_ros/graph/transport.py) -->
-<dds>
-  <profiles xmlns="http://www.eprosima.com">
-    <transport_descriptors>
-      <transport_descriptor>
-        <transport_id>v2g_udp</transport_id>
-        <type>UDPv4</type>
-        <maxInitialPeersRange>{MAX_PARTICIPANTS_PER_DOMAIN}</maxInitialPeersRange>
-        <sendBufferSize>{SOCKET_BUFFER_BYTES}</sendBufferSize>
-        <receiveBufferSize>{SOCKET_BUFFER_BYTES}</receiveBufferSize>
-      </transport_descriptor>
-    </transport_descriptors>
-    <participant profile_name="v2g_graph_udp" is_default_profile="true">
-      <rtps>
-        <builtin>
-{builtin}        </builtin>
-{default_unicast}        <userTransports><transport_id>v2g_udp</transport_id></userTransports>
-        <useBuiltinTransports>false</useBuiltinTransports>
-      </rtps>
-    </participant>
-  </profiles>
-</dds>
-"""
+    return _profile_document(f"v2g_ros graph processes, transport {transport.kind}: UDPv4 only, no shared memory",
+                             "v2g_graph_udp", builtin, default_unicast,
+                             f"        <maxInitialPeersRange>{MAX_PARTICIPANTS_PER_DOMAIN}</maxInitialPeersRange>\n")
 
 
 def server_profile_xml(address: str, port: int) -> str:
     """A discovery server's profile: SERVER listening on address:port, UDPv4 only (no shared memory,
     which would reach processes of other network namespaces on this machine)."""
+    builtin = ("          <discovery_config><discoveryProtocol>SERVER</discoveryProtocol></discovery_config>\n"
+               "          <metatrafficUnicastLocatorList>\n"
+               f"            <locator><udpv4><address>{address}</address><port>{port}</port></udpv4></locator>\n"
+               "          </metatrafficUnicastLocatorList>\n")
+    return _profile_document(f"v2g_ros discovery server on {address}:{port}", "v2g_discovery_server", builtin)
+
+
+def _profile_document(comment: str, profile_name: str, builtin: str, after_builtin: str = "",
+                      transport_extra: str = "") -> str:
+    """A Fast DDS profiles file: one UDPv4 transport (4 MB socket buffers) and a default participant
+    profile using only it (useBuiltinTransports false: no shared memory)."""
     return f"""<?xml version="1.0" encoding="UTF-8" ?>
-<!-- v2g_ros discovery server on {address}:{port} (v2g_ros/graph/transport.py) -->
+<!-- {comment} (v2g_ros/graph/transport.py) -->
 <dds>
   <profiles xmlns="http://www.eprosima.com">
     <transport_descriptors>
       <transport_descriptor>
         <transport_id>v2g_udp</transport_id>
         <type>UDPv4</type>
-        <sendBufferSize>{SOCKET_BUFFER_BYTES}</sendBufferSize>
+{transport_extra}        <sendBufferSize>{SOCKET_BUFFER_BYTES}</sendBufferSize>
         <receiveBufferSize>{SOCKET_BUFFER_BYTES}</receiveBufferSize>
       </transport_descriptor>
     </transport_descriptors>
-    <participant profile_name="v2g_discovery_server" is_default_profile="true">
+    <participant profile_name="{profile_name}" is_default_profile="true">
       <rtps>
         <builtin>
-          <discovery_config><discoveryProtocol>SERVER</discoveryProtocol></discovery_config>
-          <metatrafficUnicastLocatorList>
-            <locator><udpv4><address>{address}</address><port>{port}</port></udpv4></locator>
-          </metatrafficUnicastLocatorList>
-        </builtin>
-        <userTransports><transport_id>v2g_udp</transport_id></userTransports>
+{builtin}        </builtin>
+{after_builtin}        <userTransports><transport_id>v2g_udp</transport_id></userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
@@ -267,7 +254,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--address", default="", help="this host's IPv4 address on the graph's network")
     parser.add_argument("--peers", default="", help="network: every host's address, comma-separated")
     parser.add_argument("--discovery-servers", default="", help="discovery-server: ADDRESS:PORT, comma-separated")
+    parser.add_argument("--serve", default="", metavar="ADDRESS:PORT",
+                        help="instead: run a discovery server listening there (until Ctrl-C)")
     options = parser.parse_args(argv)
+    if options.serve:
+        try:
+            command = discovery_server_command(options.serve)
+        except ConfigError as error:
+            print(error, file=sys.stderr)
+            return 1
+        os.execv(command[0], command)  # this interpreter's environment holds the wheel's library path
     setting = Transport(options.transport, options.address, split_list(options.peers),
                         split_list(options.discovery_servers))
     try:
