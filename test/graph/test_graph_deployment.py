@@ -183,3 +183,12 @@ def test_bringup_reports_a_bad_plan_in_one_line_without_starting_anything(tmp_pa
     assert error_lines == [f"v2g bringup: plan {path}: --host 'nowhere' is not a host of the plan "
                            "(control, site_0, site_1)"]
     assert not list((tmp_path / "logs").glob("*.log"))
+
+
+def test_the_lab_says_why_it_cannot_be_made(monkeypatch):
+    from v2g_ros.graph import netns
+
+    monkeypatch.setattr(netns.os, "geteuid", lambda: 1000)
+    assert netns.available() == "network namespaces need root"
+    monkeypatch.setattr(netns.shutil, "which", lambda name: None)
+    assert netns.available() == "no `ip` (iproute2) on PATH"
