@@ -192,3 +192,14 @@ def test_the_lab_says_why_it_cannot_be_made(monkeypatch):
     assert netns.available() == "network namespaces need root"
     monkeypatch.setattr(netns.shutil, "which", lambda name: None)
     assert netns.available() == "no `ip` (iproute2) on PATH"
+
+
+def test_bringup_refuses_a_plan_for_a_multi_day_session(tmp_path, capsys):
+    path = write(tmp_path, plan_dict())
+    parser = argparse.ArgumentParser()
+    bringup.add_arguments(parser)
+    args = parser.parse_args(["--plan", str(path), "--host", "control", "--days", "2", "--log-dir", str(tmp_path / "logs")])
+    assert bringup.run(args) == 1
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "v2g bringup: --plan and --transport run one day on this machine's share; --days, --record and --train "
+        "run on localhost only"]

@@ -5,9 +5,10 @@ EVA (hosting that EVA's per-EV nodes, or one batched node with --batched), each 
 file in --log-dir, on a fresh ROS_DOMAIN_ID (unless --domain-id), talking UDP within this machine
 (v2g_ros/graph/transport.py; --transport network or discovery-server for several machines, and
 --plan FILE --host NAME to start one host's share: docs/deployment.md): the launch plan of
-v2g_ros.graph.launch. A host without dso_grid waits for its own processes to see the day's end. Waits for the DSO to finish
-the day, prints the day's indices, then stops every process: SIGINT, then SIGTERM and SIGKILL after
---shutdown-timeout-s (also on Ctrl-C). Exits 1 if any node exited with an error or the day did not complete.
+v2g_ros.graph.launch. Waits for the DSO to finish the day (a host without dso_grid: for its own
+processes to see the day's end), prints the day's indices, then stops every process: SIGINT, then
+SIGTERM and SIGKILL after --shutdown-timeout-s (also on Ctrl-C). Exits 1 if any node exited with an
+error or the day did not complete.
 """
 
 from __future__ import annotations
@@ -69,6 +70,10 @@ def run(args: argparse.Namespace) -> int:
 
     config = load_config(args.config or None)
     if getattr(args, "days", 1) != 1 or getattr(args, "record", "") or getattr(args, "train", False):
+        if getattr(args, "plan", "") or getattr(args, "transport", "localhost") != "localhost":
+            print("v2g bringup: --plan and --transport run one day on this machine's share; "
+                  "--days, --record and --train run on localhost only", file=sys.stderr)
+            return 1
         from v2g_ros.commands.session import run_session
 
         return run_session(args, config)
