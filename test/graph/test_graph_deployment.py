@@ -158,10 +158,12 @@ def broken(change):
     (broken(lambda p: p.update(transport="localhost")), "control", "transport 'localhost' must be network or"),
     (broken(lambda p: p["hosts"]["site_0"].update(address="site0.local")), "control",
      "hosts.site_0.address: 'site0.local' is not an IPv4 address"),
+    (broken(lambda p: p["hosts"]["site_1"].update(address=ADDRESSES["site_0"])), "control",
+     "hosts.site_1.address 10.1.0.2 is hosts.site_0's too"),
     (broken(lambda p: p.update(transport=DISCOVERY_SERVER)), "control", "discovery-server needs either discovery_server"),
     (broken(lambda p: p.update(hosts_typo=1)), "control", "unknown key 'hosts_typo'"),
 ], ids=["unknown-host", "listed-twice", "never-listed", "not-in-graph", "no-domain", "localhost", "bad-address",
-        "no-server", "unknown-key"])
+        "shared-address", "no-server", "unknown-key"])
 def test_a_bad_plan_is_one_line_naming_the_file(tmp_path, plan, host, words):
     path = write(tmp_path, plan)
     with pytest.raises(ConfigError) as error:

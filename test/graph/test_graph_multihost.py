@@ -7,7 +7,8 @@ runs its share with `v2g bringup --plan FILE --host NAME`.
   (test_graph_parity.py);
 - a site's link down for a few slots: the DSO closes those slots without the EVA (docs/graph.md,
   "an allocator's ledger or EvaState": 0 kW, counted in timed_out_slots); once the link is back the
-  EVA takes part again and the day completes.
+  EVA takes part again and the day completes. (A graph talking through shared memory, which every
+  namespace of the machine shares, would not notice the cut.)
 
 Skipped where network namespaces cannot be made (not root, no `ip`). The fixture deletes the
 namespaces (and with them every link) when the test ends, also on failure.

@@ -73,7 +73,11 @@ def load_plan(path: Path) -> Plan:
     for host, entry in raw["hosts"].items():
         if not isinstance(entry, dict) or set(entry) != set(HOST_KEYS):
             _fail(path, f"hosts.{host} must have exactly {' and '.join(HOST_KEYS)}")
-        addresses[host] = transport.check_ipv4(str(entry["address"]), f"plan {path}: hosts.{host}.address")
+        address = transport.check_ipv4(str(entry["address"]), f"plan {path}: hosts.{host}.address")
+        twin = next((other for other, known in addresses.items() if known == address), None)
+        if twin is not None:
+            _fail(path, f"hosts.{host}.address {address} is hosts.{twin}'s too; each host needs its own address")
+        addresses[host] = address
         names = entry["processes"]
         if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
             _fail(path, f"hosts.{host}.processes must be a list of process names")
