@@ -6,9 +6,9 @@ benchmarks and the probe all launch through this module.
 The graph: dso_grid, and per EVA one ev_battery host (its per-EV nodes, or one batched node), one
 pos_allocator and one eva_agent, each an OS process with its own log file (`python -m
 v2g_ros.nodes NODE`, the installed executables' entry points). The day is built once (prepare) and
-handed to every node as a day file. The processes talk UDP within this machine
-(v2g_ros/graph/transport.py) on a ROS domain claimed with a lock file (claim_domain_id). stop sends
-SIGINT, then SIGTERM and SIGKILL, each after a timeout.
+handed to every node as a day file. The processes talk UDP within this machine by default
+(v2g_ros/graph/transport.py; graph/deployment.py spreads them over hosts) on a ROS domain claimed
+with a lock file (claim_domain_id). stop sends SIGINT, then SIGTERM and SIGKILL, each after a timeout.
 """
 
 from __future__ import annotations
@@ -196,12 +196,13 @@ def claim_domain_id() -> int:
     raise RuntimeError(f"every ROS domain id in 1..{MAX_DOMAIN_ID - 1} is held by another process; pass --domain-id")
 
 
-def graph_environment(domain_id: int | None) -> dict[str, str]:
-    """The environment of the graph's processes: this process's, on domain_id (None: a claimed one)."""
+def graph_environment(domain_id: int | None, setting: transport.Transport = transport.Transport()) -> dict[str, str]:
+    """The environment of the graph's processes: this process's, on domain_id (None: a claimed one),
+    with the transport setting (default: localhost)."""
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else claim_domain_id())
-    # UDP, discovery on 127.0.0.1, no shared memory: stale /dev/shm state stalled graphs (graph/transport.py).
-    transport.apply_graph_transport(env)
+    # UDP, no shared memory: stale /dev/shm state stalled graphs (graph/transport.py).
+    transport.apply_graph_transport(env, setting)
     env["PYTHONUNBUFFERED"] = "1"
     return env
 
