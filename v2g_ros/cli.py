@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 from v2g_ros import __version__
 
-SUBCOMMANDS = ("simulate", "evaluate", "train", "heldout", "bringup", "bag")  # v2g_ros/commands/<name>.py each
+SUBCOMMANDS = ("simulate", "evaluate", "train", "heldout", "bringup", "bag", "keys")  # v2g_ros/commands/<name>.py each
 
 DESCRIPTION = """\
 v2g_ros reproduces MHVCS, a hierarchical vehicle-to-grid coordination of EV aggregators (EVAs):

@@ -18,3 +18,4 @@ float64[] eva_charging_cost    # per-EVA share of F2, currency, indexed by eva_i
 float64[] eva_degradation_cost # per-EVA share of F3, currency, indexed by eva_id
 float64[] eva_energy_kwh       # per-EVA energy drawn from the grid over the day, kWh (net of discharge)
 uint32[] eva_violations        # per-EVA count of violating slots
+uint8[] signature              # Ed25519 signature of the sender (docs/security.md): every other field, the type and the day

@@ -10,3 +10,4 @@ uint32 consensus_round         # PoS consensus round that committed the allocati
 bool fallback                  # true when the safe fallback allocation is used
 uint32[] ev_id                 # EV index n of each entry
 float64[] power_kw             # grid-side power to apply during the slot, kW (+ = charging), per entry
+uint8[] signature              # Ed25519 signature of the sender (docs/security.md): every other field, the type and the day

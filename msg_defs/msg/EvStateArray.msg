@@ -22,3 +22,4 @@ bool[] plugged_in              # true while the EV is connected (arrival_slot <=
 bool[] available               # false when the EV does not take part this slot (fault, opt-out)
 int32[] departure_slot         # first slot the EV is no longer plugged in
 float64[] stake_kwh            # energy the EV has locked as PoS stake, kWh
+uint8[] signature              # Ed25519 signature of the sender (docs/security.md): every other field, the type and the day

@@ -18,3 +18,4 @@ uint32 n_plugged               # number of EVs plugged in during the slot
 uint32 n_unavailable           # number of plugged-in EVs that did not report or took no part
 uint32 consensus_rounds        # PoS consensus rounds needed to commit the allocation
 bool fallback                  # true when consensus failed and the safe fallback allocation was used
+uint8[] signature              # Ed25519 signature of the sender (docs/security.md): every other field, the type and the day

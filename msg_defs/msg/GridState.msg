@@ -26,3 +26,4 @@ float64[] eva_power_budget_kw  # per-EVA power budget for the slot, kW, indexed 
 string[] eva_setpoint_sender   # who sent it: the EVA's agent, its allocator (a hold), or "" (none came)
 float64[] eva_setpoint_kw      # the setpoint the DSO projected, kW (none came: the stand-in it used, the EVA's zero-power point)
 bool[] eva_violation           # the projection changed it (core safety.project_eva_power raw_violation, as the DSO counts it)
+uint8[] signature              # Ed25519 signature of the sender (docs/security.md): every other field, the type and the day

@@ -12,3 +12,4 @@ float64 approve_stake_kwh      # stake of the approving EVs, kWh
 float64 total_stake_kwh        # stake of every voting-eligible EV, kWh
 uint32[] ev_ids                # EVs of the final allocation
 float64[] power_kw             # final grid-side power per EV in ev_ids order, kW
+uint8[] signature              # Ed25519 signature of the sender (docs/security.md): every other field, the type and the day

@@ -10,3 +10,4 @@ float64 setpoint_kw            # EVA setpoint the allocation must deliver, kW
 uint32[] ev_ids                # EVs in the allocation
 float64[] power_kw             # proposed grid-side power per EV in ev_ids order, kW (+ = charging)
 uint64 digest                  # hash of (eva_id, timeslot, round, ev_ids, power_kw) that votes refer to
+uint8[] signature              # Ed25519 signature of the sender (docs/security.md): every other field, the type and the day

@@ -19,3 +19,4 @@ uint32 voter_ev_id             # EV casting the vote
 uint64 proposal_digest         # digest of the proposal voted on
 bool approve                   # true to approve
 uint8 reason                   # one of the REASON_* constants
+uint8[] signature              # Ed25519 signature of the sender (docs/security.md): every other field, the type and the day

@@ -187,9 +187,11 @@ def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path)
 
     from v2g_ros.core.config import load_config
     from v2g_ros.core.days import build_day
+    from v2g_ros.core.keys import KeySet
     from v2g_ros.graph import launch
     from v2g_ros.graph.ev_logic import EvBatteries
     from v2g_ros.graph.messages import ev_state_messages
+    from v2g_ros.graph.signing import Trust, make_key_set
 
     config_path = small_config(tmp_path)
     log_dir = tmp_path / "logs"
@@ -198,6 +200,16 @@ def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path)
                                                                                {"slot_period_s": 0.5})])
     # EVA 0's EVs are ids 0..5; their true slot-0 states, for well-formed copies to corrupt.
     day = build_day(load_config(config_path), SEED)
+    # The bad messages carry valid signatures (a participant with its own key sending bad values):
+    # the checks below the signature still reject them.
+    args.keys = str(make_key_set(tmp_path / "keys", day))
+    insider = Trust(KeySet.load(args.keys), [f"/eva_0/ev_{e:04d}" for e in range(6)] +
+                    ["/eva_0/pos_allocator", "/eva_0/eva_agent", "/eva_1/eva_agent", "/eva_2/eva_agent"])
+
+    def signed(msg):
+        insider.sign(msg, mac_peer="/eva_0/pos_allocator")
+        return msg
+
     true_states = ev_state_messages(EvBatteries(day, day.ev_index_of_eva(0)).report(),
                                     [f"/eva_0/ev_{e:04d}" for e in range(6)])
 
@@ -208,14 +220,14 @@ def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path)
             setattr(copy, name, getattr(msg, name))
         for name, value in changes.items():
             setattr(copy, name, value)
-        return copy
+        return signed(copy)
 
     def eva_setpoint(topic_eva, **fields):
         msg = msgs.EvaSetpoint(timeslot=0, sender=f"/eva_{topic_eva}/eva_agent", eva_id=topic_eva, action=0.0,
                                power_kw=1.0)
         for name, value in fields.items():
             setattr(msg, name, value)
-        return msg
+        return signed(msg)
 
     probe = GraphProbe(args.domain_id)
     try:
@@ -227,8 +239,8 @@ def test_injected_bad_messages_are_rejected_counted_and_change_nothing(tmp_path)
         probe.publish(msgs.EvState, "/eva_0/ev_0005/state", corrupted(5))  # a copy: one of the two is a duplicate
         # EV 0's entry beyond its charger, EV 1's infinite: both EVs reject their entry.
         probe.publish(msgs.EvSetpointArray, "/eva_0/ev_setpoints",
-                      msgs.EvSetpointArray(timeslot=0, sender="/eva_0/pos_allocator", eva_id=0, ev_id=[0, 1],
-                                           power_kw=[1e6, math.inf]))
+                      signed(msgs.EvSetpointArray(timeslot=0, sender="/eva_0/pos_allocator", eva_id=0, ev_id=[0, 1],
+                                                  power_kw=[1e6, math.inf])))
         probe.publish(msgs.EvaSetpoint, "/eva_0/setpoint", eva_setpoint(0, action=math.nan))
         probe.publish(msgs.EvaSetpoint, "/eva_1/setpoint", eva_setpoint(1, eva_id=0))
         probe.publish(msgs.EvaSetpoint, "/eva_2/setpoint", eva_setpoint(2, power_kw=1e6))

@@ -37,6 +37,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shutdown-timeout-s", type=float, default=10.0,
                         help="wait this long after SIGINT (then SIGTERM, then SIGKILL)")
     parser.add_argument("--json", action="store_true", help="print the indices as JSON")
+    parser.add_argument("--keys", default="", metavar="DIR",
+                        help="the run's key set (v2g keys init DIR; default: a fresh one in the log dir)")
+    parser.add_argument("--security", default="on", choices=["on", "off"],
+                        help="off: nodes neither sign nor check messages (replaying old bags; docs/security.md)")
     # Several days, recording and training over topics (v2g_ros.commands.session, docs/bags.md).
     parser.add_argument("--days", type=int, default=1, help="run this many days in sequence (day d: seed + d)")
     parser.add_argument("--record", default="", metavar="BAG_DIR",
@@ -61,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
 
         return run_session(args, config)
     log_dir = Path(args.log_dir) if args.log_dir else Path(tempfile.mkdtemp(prefix="v2g_bringup_"))
-    n_eva = launch.prepare(config, args.seed if args.seed >= 0 else config.seed, log_dir)
+    n_eva = launch.prepare(config, args.seed if args.seed >= 0 else config.seed, log_dir, args.keys)
     processes = launch.graph_processes(args, n_eva, log_dir)
     env = launch.graph_environment(args.domain_id)
     started = time.monotonic()

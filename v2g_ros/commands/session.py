@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import tempfile
 import time
@@ -29,8 +30,10 @@ from pathlib import Path
 import numpy as np
 
 from v2g_ros.commands.day_indices import format_indices
+from v2g_ros.core import keys
 from v2g_ros.core.env import draw_day_seeds
 from v2g_ros.graph import launch
+from v2g_ros.graph.signing import TRAINER_NAME
 
 RECORDER_READY = "recording into"  # the recorder's log line once its node runs (v2g_ros.bag.recorder)
 HELPER_START_TIMEOUT_S = 120.0
@@ -85,12 +88,22 @@ def run_session(args: argparse.Namespace, config) -> int:
             from v2g_ros.rl.config import load_train_config
 
             train_config = load_train_config(args.train_config or None)
+        # Every day gets a fresh key set (a message of one day fails the next day's checks); the
+        # trainer outlives the days, so its key is made once and trusted in each day's set.
+        trainer_keys, trusted = None, None
+        if args.train and args.security == "on" and not args.keys:
+            shutil.rmtree(log_dir / "trainer_keys", ignore_errors=True)
+            trainer_keys = keys.init_key_set(log_dir / "trainer_keys", [TRAINER_NAME], {}, {})
+            trusted = {TRAINER_NAME: keys.KeySet.load(trainer_keys).public_hex(TRAINER_NAME)}
+        elif args.train and args.security == "on":
+            trainer_keys = Path(args.keys).resolve()
         if args.train and not args.external_trainer and error is None:
             state_dim = GLOBAL_FIXED_DIM + GLOBAL_PER_AGENT * config.n_eva
             options = ["--graph-ids", args.graph_id, "--state-dim", str(state_dim), "--n-agents", str(config.n_eva),
                        "--n-slots", str(config.time.n_slots), "--episodes", str(args.days)]
             options += ["--train-config", str(Path(args.train_config).resolve())] if args.train_config else []
             options += ["--bag", str(Path(args.trainer_bag).resolve())] if args.trainer_bag else []
+            options += ["--keys", str(trainer_keys)] if trainer_keys is not None else []
             trainer = launch.helper_process("trainer", "v2g_ros.nodes.trainer", options, log_dir)
             helpers.append(trainer)
             launch.start([trainer], env)
@@ -100,7 +113,7 @@ def run_session(args: argparse.Namespace, config) -> int:
                     else first_seed + day)
             day_dir = log_dir / f"day_{day:03d}" if args.days > 1 else log_dir
             day_args = argparse.Namespace(**{**vars(args), "seed": seed})
-            n_eva = launch.prepare(config, seed, day_dir)
+            n_eva = launch.prepare(config, seed, day_dir, args.keys, trusted)
             parameters = {"dso_grid": {"day": day}}
             if args.train:
                 parameters["eva_agent"] = {

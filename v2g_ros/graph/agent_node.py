@@ -27,6 +27,7 @@ from v2g_ros.core.days import DayModel
 from v2g_ros.graph import slot_steps, topics
 from v2g_ros.graph.lockstep import Diagnostics
 from v2g_ros.graph.messages import ledger_arrays, now_ns
+from v2g_ros.graph.signing import Trust
 from v2g_ros.graph.validation import Rejection, validate_grid_state
 
 FALLBACK_ACTIONS = {"zero": 0.0, "uncontrolled": 1.0}
@@ -80,8 +81,10 @@ class GraphPolicy:
 
 class EvaAgentNode(Node):
     def __init__(self, day: DayModel, eva_id: int, policy: GraphPolicy,
-                 attach_training: Callable[[EvaAgentNode], Any] | None = None, **node_options):
+                 attach_training: Callable[[EvaAgentNode], Any] | None = None, trust: Trust | None = None,
+                 **node_options):
         super().__init__("eva_agent", namespace=topics.eva_namespace(eva_id), **node_options)
+        self.trust = trust or Trust(None)
         self.day, self.eva_id, self.policy = day, eva_id, policy
         self.name = self.get_fully_qualified_name()
         self.diagnostics = Diagnostics(["setpoints_sent"])
@@ -100,13 +103,15 @@ class EvaAgentNode(Node):
             self.get_logger().info(f"policy {policy.kind} (version {policy.version})")
 
     def on_grid(self, msg: GridState) -> None:
-        if msg.phase == GridState.PHASE_DAY_END:
+        # The day's end too is the DSO's alone: its name and its signature, before anything acts on it.
+        rejection = (Rejection.UNKNOWN_SENDER if msg.sender != topics.DSO_NAME
+                     else self.trust.check(msg, topics.DSO_NAME, self.diagnostics))
+        if rejection is None and msg.phase == GridState.PHASE_DAY_END:
             if self.training is None:
                 self.finished = True
-            elif msg.sender == topics.DSO_NAME:
+            else:
                 self.training.on_day_end(msg)
             return
-        rejection = None if msg.sender == topics.DSO_NAME else Rejection.UNKNOWN_SENDER
         rejection = rejection or validate_grid_state(msg)
         if rejection is not None:
             self.diagnostics.count(rejection)
@@ -120,6 +125,10 @@ class EvaAgentNode(Node):
     def on_ledger(self, msg: EvStateArray) -> None:
         if msg.eva_id != self.eva_id or msg.sender != topics.allocator_name(self.eva_id):
             self.diagnostics.count(Rejection.WRONG_EVA if msg.eva_id != self.eva_id else Rejection.UNKNOWN_SENDER)
+            return
+        rejection = self.trust.check(msg, msg.sender, self.diagnostics)
+        if rejection is not None:
+            self.diagnostics.count(rejection)
             return
         if self.ledger is not None and msg.timeslot <= self.ledger.timeslot:
             self.diagnostics.count(Rejection.STALE if msg.timeslot < self.ledger.timeslot else Rejection.DUPLICATE)
@@ -166,6 +175,7 @@ class EvaAgentNode(Node):
         else:
             msg.power_kw = slot_steps.action_to_power_kw(action, aggregate.power_min_kw, aggregate.power_max_kw)
         msg.policy_version = version
+        self.trust.sign(msg)
         self.setpoint_pub.publish(msg)
         self.diagnostics.count("setpoints_sent")
         if self.training is not None:

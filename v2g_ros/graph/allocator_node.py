@@ -32,6 +32,7 @@ from v2g_ros.core.days import DayModel
 from v2g_ros.graph import slot_steps, topics
 from v2g_ros.graph.pos_participant import slot_context
 from v2g_ros.graph.lockstep import Diagnostics, SetpointGate, SlotBudget, SlotCollector, timer_state
+from v2g_ros.graph.signing import Trust
 from v2g_ros.graph.messages import (LEDGER_FIELDS, diagnostics_message, ev_state_array, find_sorted_ids, ledger_arrays,
                                     ledger_of_rows, now_ns, typed_array)
 from v2g_ros.graph.validation import (EvLimits, Rejection, validate_ev_state, validate_ev_state_columns,
@@ -55,8 +56,10 @@ class SlotClose:
 class PosAllocatorNode(Node):
     def __init__(self, day: DayModel, eva_id: int, batched: bool, ev_timeout_s: float,
                  agent_timeout_s: float, result_path: str = "", consensus_mode: str = "topics",
-                 pos_round_timeout_s: float = 5.0, startup_timeout_s: float = 120.0, **node_options):
+                 pos_round_timeout_s: float = 5.0, startup_timeout_s: float = 120.0, trust: Trust | None = None,
+                 **node_options):
         super().__init__("pos_allocator", namespace=topics.eva_namespace(eva_id), **node_options)
+        self.trust = trust or Trust(None)
         self.day, self.eva_id, self.batched = day, eva_id, batched
         self.ev_timeout_s, self.agent_timeout_s, self.startup_timeout_s = ev_timeout_s, agent_timeout_s, startup_timeout_s
         self.result_path = result_path
@@ -150,6 +153,10 @@ class PosAllocatorNode(Node):
         if self._collected():
             self.finish_collection()
 
+    def signed(self, msg):
+        self.trust.sign(msg)
+        return msg
+
     @staticmethod
     def _set_period(timer, seconds: float) -> None:
         timer.timer_period_ns = int(seconds * 1e9)
@@ -169,6 +176,10 @@ class PosAllocatorNode(Node):
         if msg.eva_id != self.eva_id or msg.sender != topics.ev_fleet_name(self.eva_id):
             self.reject(Rejection.WRONG_EVA if msg.eva_id != self.eva_id else Rejection.UNKNOWN_SENDER, msg)
             return
+        rejection = self.trust.check(msg, msg.sender, self.diagnostics)
+        if rejection is not None:
+            self.reject(rejection, msg)
+            return
         columns = ledger_arrays(msg)
         ev_ids = columns["ev_id"]
         position, known = find_sorted_ids(self.sorted_ev_ids, ev_ids)
@@ -182,6 +193,7 @@ class PosAllocatorNode(Node):
         rejection = validate_ev_state(msg, self.eva_id, self.fleet_limits)
         if rejection is None and msg.sender not in topics.ev_sender_names(self.eva_id, msg.ev_id):
             rejection = Rejection.UNKNOWN_SENDER
+        rejection = rejection or self.trust.check(msg, msg.sender, self.diagnostics, verifier=self.name)
         self.collect(msg.ev_id, msg.timeslot, LEDGER_ROW(msg), rejection, msg)
 
     def collect(self, ev_id: int, timeslot: int, row: tuple, rejection: Rejection | None, msg) -> None:
@@ -235,7 +247,7 @@ class PosAllocatorNode(Node):
                                               self.ledger["applied_power_kw"], 0.0)))
             self.eva_power_log[k - 1] = delivered
             self.publish_eva_state(k - 1, delivered)
-        self.ledger_pub.publish(ev_state_array(k, self.name, self.eva_id, self.ledger))
+        self.ledger_pub.publish(self.signed(ev_state_array(k, self.name, self.eva_id, self.ledger)))
         self.publish_diagnostics(k)
         if k >= self.day.n_slots:
             # Done, but spinning on until the DSO's day end: it still has to receive these reports.
@@ -267,7 +279,7 @@ class PosAllocatorNode(Node):
         msg.tracking_error_kw = delivered_kw - msg.setpoint_kw
         msg.consensus_rounds = int(self.rounds_log[k])
         msg.fallback = bool(self.fallback_log[k])
-        self.eva_state_pub.publish(msg)
+        self.eva_state_pub.publish(self.signed(msg))
 
     # ---- agent setpoint and the DSO's budget --------------------------------------------------
     def on_agent_setpoint(self, msg: EvaSetpoint) -> None:
@@ -277,6 +289,7 @@ class PosAllocatorNode(Node):
             return  # our own hold setpoint coming back
         rejection = None if msg.sender == topics.agent_name(self.eva_id) else Rejection.UNKNOWN_SENDER
         rejection = rejection or validate_eva_setpoint(msg, self.eva_id, self.hardware_low_kw, self.hardware_high_kw)
+        rejection = rejection or self.trust.check(msg, msg.sender, self.diagnostics)
         rejection = rejection or self.gate.offer_setpoint(msg.timeslot)
         if rejection is not None:
             self.reject(rejection, msg)
@@ -285,8 +298,10 @@ class PosAllocatorNode(Node):
             self.agent_timer.cancel()
 
     def on_grid(self, msg: GridState) -> None:
-        if msg.sender != topics.DSO_NAME:
-            self.reject(Rejection.UNKNOWN_SENDER, msg)
+        rejection = (Rejection.UNKNOWN_SENDER if msg.sender != topics.DSO_NAME
+                     else self.trust.check(msg, topics.DSO_NAME, self.diagnostics))
+        if rejection is not None:  # the day's end and the budgets are the DSO's alone
+            self.reject(rejection, msg)
             return
         if msg.phase == GridState.PHASE_DAY_END:
             self.finished = True
@@ -348,7 +363,7 @@ class PosAllocatorNode(Node):
         msg.action = slot_steps.power_to_action(hold_kw, agg.power_min_kw, agg.power_max_kw)
         msg.policy_version = 0
         self.gate.hold()
-        self.setpoint_pub.publish(msg)
+        self.setpoint_pub.publish(self.signed(msg))
 
     def allocate(self) -> None:
         """Start the slot's split of the projected budget: PoS rounds over topics, or locally."""
@@ -370,7 +385,7 @@ class PosAllocatorNode(Node):
             return
         # The slot's public data, once for all its rounds: one broadcast the EV nodes of a host
         # process decode once (ev_nodes.SharedSlotData), instead of one copy per participant.
-        self.context_pub.publish(ev_state_array(k, self.name, self.eva_id, self.ledger))
+        self.context_pub.publish(self.signed(ev_state_array(k, self.name, self.eva_id, self.ledger)))
         self.open_round()
 
     # ---- PoS rounds over topics --------------------------------------------------------------
@@ -383,7 +398,7 @@ class PosAllocatorNode(Node):
         call = PosProposal()
         call.timeslot, call.stamp_ns, call.sender, call.eva_id = k, now_ns(), self.name, self.eva_id
         call.consensus_round, call.proposer_ev_id, call.setpoint_kw = plan.round, int(plan.proposer_ev_id), context.setpoint_kw
-        self.round_pub.publish(call)
+        self.round_pub.publish(self.signed(call))
         self.round_timer.reset()
 
     def on_proposal(self, raw: bytes) -> None:
@@ -397,6 +412,10 @@ class PosAllocatorNode(Node):
             return
         if msg.sender != topics.ev_sender_names(self.eva_id, msg.proposer_ev_id)[0]:
             self.reject(Rejection.UNKNOWN_SENDER, msg)  # a proposal comes from the EV it names
+            return
+        rejection = self.trust.check(msg, msg.sender, self.diagnostics)  # the proposer's own key
+        if rejection is not None:
+            self.reject(rejection, msg)
             return
         proposal = make_proposal(self.eva_id, msg.timeslot, msg.consensus_round, msg.proposer_ev_id, msg.setpoint_kw,
                                  np.asarray(msg.ev_ids, dtype=np.int64), np.asarray(msg.power_kw, dtype=float))
@@ -418,6 +437,12 @@ class PosAllocatorNode(Node):
             return
         if msg.reason not in VOTE_REASON_CODES:  # codes are core VoteReason values (0-8)
             self.reject(Rejection.OUT_OF_RANGE, msg)
+            return
+        # Only a vote with the voter's own MAC counts (the key enrolled for it in the key set).
+        rejection = (Rejection.UNKNOWN_SENDER if msg.sender != topics.ev_sender_names(self.eva_id, msg.voter_ev_id)[0]
+                     else self.trust.check(msg, msg.sender, self.diagnostics, verifier=self.name))
+        if rejection is not None:
+            self.reject(rejection, msg)
             return
         vote = Vote(msg.eva_id, msg.timeslot, msg.consensus_round, msg.voter_ev_id, int(msg.proposal_digest),
                     bool(msg.approve), VoteReason(msg.reason))
@@ -474,7 +499,7 @@ class PosAllocatorNode(Node):
             msg.approve_stake_kwh, msg.total_stake_kwh = commit.approve_stake_kwh, commit.committee_stake_kwh
             msg.ev_ids = [int(e) for e in commit.ev_ids]
             msg.power_kw = [float(p) for p in power]
-            self.commit_pub.publish(msg)
+            self.commit_pub.publish(self.signed(msg))
         self.power_log[:, k] = power
         self.diagnostics.count("slots_allocated")
         self.consensus = None
@@ -492,7 +517,7 @@ class PosAllocatorNode(Node):
         msg.consensus_round, msg.fallback = int(commit.round), bool(commit.fallback)
         msg.ev_id = typed_array("I", ev_ids[addressed])
         msg.power_kw = typed_array("d", np.where(active, power, 0.0)[addressed])
-        self.ev_setpoints_pub.publish(msg)
+        self.ev_setpoints_pub.publish(self.signed(msg))
         if self._collected():  # every EV lost: no state to wait for, the slot closes at once
             self.finish_collection()
 

@@ -32,14 +32,17 @@ from v2g_ros.core.time_axis import HISTORY_SLOTS
 from v2g_ros.graph import slot_steps, topics
 from v2g_ros.graph.lockstep import Diagnostics, SlotCollector, timer_state
 from v2g_ros.graph.messages import diagnostics_message, ledger_arrays, now_ns
+from v2g_ros.graph.signing import Trust
 from v2g_ros.graph.validation import Rejection, validate_eva_setpoint, validate_eva_state
 
 
 class DsoGridNode(Node):
     def __init__(self, day: DayModel, slot_timeout_s: float, startup_timeout_s: float,
-                 result_path: str = "", day_index: int = 0, slot_period_s: float = 0.0, **node_options):
+                 result_path: str = "", day_index: int = 0, slot_period_s: float = 0.0, trust: Trust | None = None,
+                 **node_options):
         super().__init__("dso_grid", **node_options)
         self.day, self.day_index = day, day_index
+        self.trust = trust or Trust(None)
         # Pacing only (0: as fast as the graph answers): a slot opens no sooner than this after the
         # previous opening, as a DSO on the clock would; what happens in a slot never depends on it.
         self.slot_period_s = slot_period_s
@@ -93,6 +96,7 @@ class DsoGridNode(Node):
     def on_ledger(self, msg: EvStateArray, eva_id: int) -> None:
         rejection = (Rejection.WRONG_EVA if msg.eva_id != eva_id else
                      Rejection.UNKNOWN_SENDER if msg.sender != topics.allocator_name(eva_id) else None)
+        rejection = rejection or self.trust.check(msg, msg.sender, self.diagnostics)
         rejection = rejection or self.ledgers.offer(msg.eva_id, msg.timeslot, msg)
         if rejection is not None:
             self.reject(rejection, msg)
@@ -104,6 +108,7 @@ class DsoGridNode(Node):
         rejection = (Rejection.WRONG_EVA if msg.eva_id != eva_id else
                      Rejection.UNKNOWN_SENDER if msg.sender != topics.allocator_name(eva_id) else None)
         rejection = rejection or validate_eva_state(msg, self.day.n_eva, self.hw_low, self.hw_high)
+        rejection = rejection or self.trust.check(msg, msg.sender, self.diagnostics)
         rejection = rejection or self.closings.offer(msg.eva_id, msg.timeslot, msg)
         if rejection is not None:
             self.reject(rejection, msg)
@@ -160,6 +165,7 @@ class DsoGridNode(Node):
         rejection = (Rejection.UNKNOWN_SENDER
                      if msg.sender not in (topics.agent_name(eva_id), topics.allocator_name(eva_id)) else None)
         rejection = rejection or validate_eva_setpoint(msg, eva_id, self.hw_low[eva_id], self.hw_high[eva_id])
+        rejection = rejection or self.trust.check(msg, msg.sender, self.diagnostics)
         rejection = rejection or self.proposals.offer(msg.eva_id, msg.timeslot, msg)
         if rejection is not None:
             self.reject(rejection, msg)
@@ -246,6 +252,7 @@ class DsoGridNode(Node):
         msg.transformer_headroom_kw = float(grid.transformer_limit_kw - profiles.net_exogenous_kw()[slot])
         msg.eva_power_budget_kw = budget
         msg.eva_setpoint_kw, msg.eva_setpoint_sender, msg.eva_violation = list(setpoint), list(sender), list(violation)
+        self.trust.sign(msg)
         self.grid_pub.publish(msg)
 
     def publish_diagnostics(self, timeslot: int) -> None:
@@ -287,6 +294,7 @@ class DsoGridNode(Node):
         msg.eva_degradation_cost = [float(v) for v in terms.F3_per_eva]
         msg.eva_energy_kwh = [float(v) for v in self.eva_power_kw.sum(axis=1) * day.dt_h]
         msg.eva_violations = [int(v) for v in self.violations.sum(axis=1)]
+        self.trust.sign(msg)
         self.indices_pub.publish(msg)
         self.publish_grid(day.n_slots, GridState.PHASE_DAY_END, [])
         self.indices = {

@@ -27,6 +27,7 @@ from v2g_ros.graph.lockstep import Diagnostics
 from v2g_ros.graph.messages import (diagnostics_message, ev_state_array, ev_state_messages, find_sorted_ids,
                                     ledger_arrays, now_ns)
 from v2g_ros.graph.pos_participant import Call, PosParticipant, SlotContextCache, VoteOut
+from v2g_ros.graph.signing import Trust
 from v2g_ros.core.days import DayModel
 from v2g_ros.graph.validation import EvLimits, Rejection, validate_ev_setpoint, validate_ev_setpoint_columns
 
@@ -62,6 +63,7 @@ class RoundMessage:
     ev_ids: np.ndarray
     power_kw: np.ndarray
     digest: int
+    rejection: Rejection | None = None  # its signature is not its owner's (the allocator's, the proposer's)
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,7 @@ class SetpointArray:
     eva_id: int
     sender: str
     power_by_ev: dict[int, float] | None
+    rejection: Rejection | None = None  # its signature is not the allocator's
 
 
 @dataclass(frozen=True)
@@ -97,10 +100,13 @@ class SharedSlotData:
     and publishes its own state, proposal and vote on its own publishers. Identical bytes are the
     identical message: what each node receives is what its own subscription would deliver."""
 
-    def __init__(self, day: DayModel, eva_id: int):
+    def __init__(self, day: DayModel, eva_id: int, trust: Trust | None = None, diagnostics: Diagnostics | None = None):
         self.eva_id = eva_id
         self.contexts = SlotContextCache(day, eva_id)
         self._last: dict[type, tuple[bytes, object]] = {}
+        # Each broadcast's signature is checked once, with its decoding, for all the process's EV nodes.
+        self.trust, self.diagnostics = trust or Trust(None), diagnostics
+        self.allocator = topics.allocator_name(eva_id)
 
     def subscribe(self, node: Node, ev_nodes: list) -> None:
         """Receive the EVA's broadcasts on `node` and hand each to every one of `ev_nodes`."""
@@ -126,31 +132,38 @@ class SharedSlotData:
             self._last[msg_type] = last
         return last[1]
 
-    def decode_context(self, raw: bytes) -> tuple[int, int, str, dict]:
-        """(timeslot, eva_id, sender, ledger arrays) of a serialized EvStateArray."""
+    def decode_context(self, raw: bytes) -> tuple[int, int, str, dict, Rejection | None]:
+        """(timeslot, eva_id, sender, ledger arrays, signature rejection) of a serialized EvStateArray."""
         return self._decode_once(raw, EvStateArray, lambda msg: (int(msg.timeslot), int(msg.eva_id), msg.sender,
-                                                                 ledger_arrays(msg)))
+                                                                 ledger_arrays(msg),
+                                                                 self.trust.check(msg, self.allocator, self.diagnostics)))
 
     def decode_setpoints(self, raw: bytes) -> SetpointArray:
         def convert(msg) -> SetpointArray:
             ev_ids, power = list(msg.ev_id), list(msg.power_kw)
             # The first entry of an EV counts (a repeated id is not a second setpoint).
             by_ev = dict(reversed(list(zip(ev_ids, power)))) if len(ev_ids) == len(power) else None
-            return SetpointArray(int(msg.timeslot), int(msg.eva_id), msg.sender, by_ev)
+            return SetpointArray(int(msg.timeslot), int(msg.eva_id), msg.sender, by_ev,
+                                 self.trust.check(msg, self.allocator, self.diagnostics))
         return self._decode_once(raw, EvSetpointArray, convert)
 
     def decode_round(self, raw: bytes) -> RoundMessage:
-        return self._decode_once(raw, PosProposal, lambda msg: RoundMessage(
-            int(msg.timeslot), int(msg.eva_id), msg.sender, int(msg.consensus_round), int(msg.proposer_ev_id),
-            float(msg.setpoint_kw), np.asarray(msg.ev_ids, dtype=np.int64), np.asarray(msg.power_kw, dtype=float),
-            int(msg.digest)))
+        def convert(msg) -> RoundMessage:
+            # A call is the allocator's, a block its proposer's (relayed unchanged by the allocator).
+            owner = (self.allocator if len(msg.ev_ids) == 0 else
+                     topics.ev_sender_names(self.eva_id, int(msg.proposer_ev_id))[0])
+            return RoundMessage(
+                int(msg.timeslot), int(msg.eva_id), msg.sender, int(msg.consensus_round), int(msg.proposer_ev_id),
+                float(msg.setpoint_kw), np.asarray(msg.ev_ids, dtype=np.int64), np.asarray(msg.power_kw, dtype=float),
+                int(msg.digest), self.trust.check(msg, owner, self.diagnostics))
+        return self._decode_once(raw, PosProposal, convert)
 
 
 class EvBatteryNode(Node):
     """One EV: its own name, namespace and topics; holds that EV's SOC/SOP/SOH."""
 
     def __init__(self, day: DayModel, fleet_index: int, diagnostics: Diagnostics, byzantine: bool = False,
-                 shared: SharedSlotData | None = None, **node_options):
+                 shared: SharedSlotData | None = None, trust: Trust | None = None, **node_options):
         fleet = day.scenario.fleet
         self.ev_id = int(fleet.ev_id[fleet_index])
         self.eva_id = int(fleet.eva_index[fleet_index])
@@ -164,9 +177,12 @@ class EvBatteryNode(Node):
         # public data, the round calls and blocks), received by the process for all its EV nodes
         # (`shared`, SharedSlotData.subscribe) or, alone, by this node itself.
         own_broadcasts = shared is None
-        self.shared = SharedSlotData(day, self.eva_id) if own_broadcasts else shared
+        self.trust = trust or Trust(None)
+        self.shared = SharedSlotData(day, self.eva_id, self.trust, diagnostics) if own_broadcasts else shared
         self.participant = PosParticipant(day, self.eva_id, self.ev_id, byzantine, self.shared.contexts)
         self.name = self.get_fully_qualified_name()
+        self.trust.host(self.name)
+        self.allocator = topics.allocator_name(self.eva_id)  # shares the MAC key of this EV's states and votes
         self.proposal_pub = self.create_publisher(PosProposal, topics.pos_proposal(self.eva_id), topics.ROUND_QOS)
         self.vote_pub = self.create_publisher(PosVote, topics.pos_vote(self.eva_id), topics.ROUND_QOS)
         if own_broadcasts:
@@ -174,9 +190,9 @@ class EvBatteryNode(Node):
         self.publish_state()
 
     def on_context(self, raw: bytes) -> None:
-        timeslot, eva_id, sender, ledger = self.shared.decode_context(raw)
+        timeslot, eva_id, sender, ledger, signature_rejection = self.shared.decode_context(raw)
         rejection = (Rejection.WRONG_EVA if eva_id != self.eva_id else
-                     Rejection.UNKNOWN_SENDER if sender != topics.allocator_name(self.eva_id) else None)
+                     Rejection.UNKNOWN_SENDER if sender != topics.allocator_name(self.eva_id) else signature_rejection)
         if rejection is not None:
             self.diagnostics.count(rejection)
             return
@@ -184,8 +200,8 @@ class EvBatteryNode(Node):
 
     def on_round_message(self, raw: bytes) -> None:
         msg = self.shared.decode_round(raw)
-        if msg.eva_id != self.eva_id:
-            self.diagnostics.count(Rejection.WRONG_EVA)
+        if msg.eva_id != self.eva_id or msg.rejection is not None:
+            self.diagnostics.count(Rejection.WRONG_EVA if msg.eva_id != self.eva_id else msg.rejection)
             return
         if msg.ev_ids.size == 0:  # the allocator's call for the round
             if msg.sender != topics.allocator_name(self.eva_id):
@@ -205,6 +221,7 @@ class EvBatteryNode(Node):
                 msg.timeslot, msg.stamp_ns, msg.sender, msg.eva_id = self.participant.timeslot, now_ns(), self.name, self.eva_id
                 msg.consensus_round, msg.voter_ev_id, msg.proposal_digest = out.round, self.ev_id, out.digest
                 msg.approve, msg.reason = out.approve, out.reason
+                self.trust.sign(msg, mac_peer=self.allocator)
                 self.vote_pub.publish(msg)
             else:
                 msg = PosProposal()
@@ -213,6 +230,7 @@ class EvBatteryNode(Node):
                 msg.ev_ids = [int(e) for e in out.ev_ids]
                 msg.power_kw = [float(p) for p in out.power_kw]
                 msg.digest = int(out.digest)
+                self.trust.sign(msg)  # Ed25519: every EV verifies the relayed block against this EV's key
                 self.proposal_pub.publish(msg)  # to the allocator, which relays it as the round's block
 
     @property
@@ -220,7 +238,9 @@ class EvBatteryNode(Node):
         return self.battery.day_over
 
     def publish_state(self) -> None:
-        self.state_pub.publish(ev_state_messages(self.battery.report(), self.get_fully_qualified_name())[0])
+        msg = ev_state_messages(self.battery.report(), self.name)[0]
+        self.trust.sign(msg, mac_peer=self.allocator)
+        self.state_pub.publish(msg)
 
     def on_setpoints(self, raw: bytes) -> None:
         """The EVA's setpoint array: this EV takes its own entry (none: not addressed to it)."""
@@ -234,6 +254,7 @@ class EvBatteryNode(Node):
         rejection = (validate_ev_setpoint(SetpointEntry(msg.eva_id, self.ev_id, power_kw), self.ev_id, self.eva_id,
                                           self.limits)
                      or _sender_rejection(msg.sender, self.eva_id)
+                     or msg.rejection
                      or _timeslot_rejection(msg.timeslot, self.battery.timeslot))
         if rejection is not None:
             self.diagnostics.count(rejection)
@@ -246,9 +267,12 @@ class EvBatteryNode(Node):
 class EvFleetNode(Node):
     """Batched mode: all EVs of one EVA in one node and one message per slot each way."""
 
-    def __init__(self, day: DayModel, eva_id: int, diagnostics: Diagnostics, **node_options):
+    def __init__(self, day: DayModel, eva_id: int, diagnostics: Diagnostics, trust: Trust | None = None,
+                 **node_options):
         super().__init__(topics.EV_FLEET_NODE, namespace=topics.eva_namespace(eva_id), **node_options)
         self.eva_id = eva_id
+        self.trust = trust or Trust(None)
+        self.trust.host(self.get_fully_qualified_name())
         self.battery = EvBatteries(day, day.ev_index_of_eva(eva_id))
         # Entries of a setpoint array are found by EV id: the fleet's ids sorted, with their rows.
         self.sorted_rows = np.argsort(self.battery.ev_ids)
@@ -265,12 +289,14 @@ class EvFleetNode(Node):
 
     def publish_state(self) -> None:
         report = self.battery.report()
-        name = self.get_fully_qualified_name()
-        self.state_pub.publish(ev_state_array(report.timeslot, name, self.eva_id, report))
+        msg = ev_state_array(report.timeslot, self.get_fully_qualified_name(), self.eva_id, report)
+        self.trust.sign(msg)
+        self.state_pub.publish(msg)
 
     def on_setpoints(self, msg: EvSetpointArray) -> None:
         rejection = None if msg.eva_id == self.eva_id else Rejection.WRONG_EVA
         rejection = rejection or _sender_rejection(msg.sender, self.eva_id)
+        rejection = rejection or self.trust.check(msg, msg.sender, self.diagnostics)
         rejection = rejection or _timeslot_rejection(msg.timeslot, self.battery.timeslot)
         if rejection is None and len(msg.ev_id) != len(msg.power_kw):
             rejection = Rejection.OUT_OF_RANGE  # entries without a power (or power without an EV)
@@ -299,9 +325,11 @@ class EvFleetNode(Node):
 class EvHostNode(Node):
     """The process's own node: watches the grid state for the day's end and reports diagnostics."""
 
-    def __init__(self, eva_id: int, diagnostics: Diagnostics, result_path: str = "", **node_options):
+    def __init__(self, eva_id: int, diagnostics: Diagnostics, result_path: str = "", trust: Trust | None = None,
+                 **node_options):
         super().__init__(f"ev_host_{eva_id}", **node_options)
         self.diagnostics = diagnostics
+        self.trust = trust or Trust(None)
         self.result_path = result_path
         self.day_ended = False
         self.ev_nodes: list = []  # the EV nodes of this process (EvBatteryNode or EvFleetNode), for describe()
@@ -318,6 +346,11 @@ class EvHostNode(Node):
         return f"EVs per slot {dict(sorted(slots.items()))}; day ended {self.day_ended}"
 
     def on_grid(self, msg: GridState) -> None:
+        rejection = (Rejection.UNKNOWN_SENDER if msg.sender != topics.DSO_NAME
+                     else self.trust.check(msg, topics.DSO_NAME, self.diagnostics))
+        if rejection is not None:  # only the DSO ends the day
+            self.diagnostics.count(rejection)
+            return
         if msg.phase == GridState.PHASE_DAY_END and not self.day_ended:
             self.day_ended = True
             self.write_result()

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from v2g_ros.graph import transport
+from v2g_ros.graph import signing, transport
 
 DAY_FILE = "day.npz"  # the day built once by prepare, read by every node (no config or field-library imports there)
 NODES_MODULE = "v2g_ros.nodes"  # `python -m v2g_ros.nodes NODE` runs one graph executable
@@ -92,6 +92,10 @@ def graph_processes(args: argparse.Namespace, n_eva: int, log_dir: Path,
     parameters = parameters or {}
     python = [sys.executable, "-m", NODES_MODULE]
     common = ["-p", f"seed:={args.seed}", "-p", f"day_file:={log_dir / DAY_FILE}"]
+    security = getattr(args, "security", "on")
+    common += ["-p", f"security:={ros_parameter_text(security == 'on')}"]
+    if security == "on":
+        common += ["-p", f"keys:={run_keys(args, log_dir)}"]
     if args.config:  # an empty value is not a valid -p override; the node's default is the default config
         common += ["-p", f"config:={Path(args.config).resolve()}"]
     for params_file in args.params_file:
@@ -167,14 +171,27 @@ def helper_process(name: str, module: str, options: list[str], log_dir: Path) ->
     return NodeProcess(name, [sys.executable, "-m", module, *options], log_dir / f"{name}.log")
 
 
-def prepare(config, seed: int, log_dir: Path) -> int:
+def run_keys(args: argparse.Namespace, log_dir: Path) -> Path:
+    """The run's key set: --keys, else the fresh one prepare made in log_dir."""
+    given = getattr(args, "keys", "")
+    return Path(given).resolve() if given else (log_dir / signing.KEYS_DIR).resolve()
+
+
+def prepare(config, seed: int, log_dir: Path, keys: str | Path = "", also_trusted=None) -> int:
     """Build the day of (config, seed) once and write it for the nodes into log_dir; the number of EVAs.
-    config: a loaded V2GConfig (core.config.load_config)."""
+    config: a loaded V2GConfig (core.config.load_config). Unless `keys` names the run's key set, a
+    fresh one goes to log_dir/keys (replacing an earlier run's), trusting also the public keys of
+    also_trusted (name -> hex: a session's trainer)."""
+    import shutil
+
     from v2g_ros.core.days import build_day, save_day
 
     log_dir.mkdir(parents=True, exist_ok=True)
     day = build_day(config, seed)
     save_day(day, log_dir / DAY_FILE)
+    if not keys:
+        shutil.rmtree(log_dir / signing.KEYS_DIR, ignore_errors=True)
+        signing.make_key_set(log_dir / signing.KEYS_DIR, day, also_trusted)
     return day.n_eva
 
 

@@ -25,6 +25,10 @@ COMMON_PARAMETERS = (
     NodeParameter("seed", -1, "day seed for sample_scenario (-1: the config's seed)", minimum=-1),
     NodeParameter("day_file", "", "the day as .npz (core days.save_day, written by v2g bringup); empty: build it "
                                   "from config and seed"),
+    NodeParameter("keys", "", "the run's key set directory (v2g keys init; docs/security.md): peers' public keys "
+                              "and this process's private ones"),
+    NodeParameter("security", True, "on (true): sign and check messages with the key set; off (false): neither "
+                                  "(replaying old bags), said in the log"),
 )
 # The waits that must nest (lockstep.check_timeout_nesting): the DSO and every allocator declare all
 # of them and check them at start-up, each with the values it is given (one `/**` params file gives

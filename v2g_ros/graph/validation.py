@@ -41,6 +41,8 @@ class Rejection(str, enum.Enum):
     DUPLICATE = "rejected_duplicate_timeslot"
     FUTURE = "rejected_future_timeslot"
     BAD_DIGEST = "rejected_bad_digest"
+    UNSIGNED = "rejected_unsigned"  # no signature (graph/signing.py)
+    BAD_SIGNATURE = "rejected_bad_signature"  # a signature that is not the owner's
 
 
 @dataclass(frozen=True)

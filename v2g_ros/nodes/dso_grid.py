@@ -9,7 +9,9 @@ from v2g_ros.graph.run import TIMEOUT_PARAMETERS, check_timeouts, run_node
 
 
 def main(argv=None) -> int:
+    from v2g_ros.graph import topics
     from v2g_ros.graph.dso_node import DsoGridNode
+    from v2g_ros.graph.signing import process_trust
 
     parameters = TIMEOUT_PARAMETERS + (
         NodeParameter("startup_timeout_s", 120.0, "longest wait for the first reports (process start), s",
@@ -22,8 +24,9 @@ def main(argv=None) -> int:
 
     def make(day, v, options):
         check_timeouts(day, v)
+        trust = process_trust(v, [topics.DSO_NAME])
         return [DsoGridNode(day, float(v["slot_timeout_s"]), float(v["startup_timeout_s"]), v["result_path"],
-                            int(v["day"]), float(v["slot_period_s"]), **options)]
+                            int(v["day"]), float(v["slot_period_s"]), trust=trust, **options)]
 
     return run_node(argv, "DSO grid node: owns simulated time, closes each slot, publishes the day's indices.",
                     "dso_grid", parameters, make)

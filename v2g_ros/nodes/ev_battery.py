@@ -12,6 +12,7 @@ def main(argv=None) -> int:
 
     from v2g_ros.graph.ev_nodes import EvBatteryNode, EvFleetNode, EvHostNode, SharedSlotData
     from v2g_ros.graph.lockstep import Diagnostics
+    from v2g_ros.graph.signing import process_trust
 
     parameters = (
         NodeParameter("eva_id", 0, "EVA whose EVs this process hosts", minimum=0),
@@ -32,14 +33,15 @@ def main(argv=None) -> int:
             if unknown:
                 raise ValueError(f"ev_battery parameter ev_ids: EVs {unknown} do not belong to EVA {eva_id}")
             index = np.array([position[e] for e in wanted])
-        host = EvHostNode(eva_id, diagnostics, v["result_path"], **options)
+        trust = process_trust(v, [])  # each EV node loads its own identity
+        host = EvHostNode(eva_id, diagnostics, v["result_path"], trust=trust, **options)
         if v["batched"]:
-            evs = [EvFleetNode(day, eva_id, diagnostics, **options)]
+            evs = [EvFleetNode(day, eva_id, diagnostics, trust=trust, **options)]
         else:
             byzantine = {int(e) for e in v["byzantine_ev_ids"]} - {-1}
-            shared = SharedSlotData(day, eva_id)
+            shared = SharedSlotData(day, eva_id, trust, diagnostics)
             evs = [EvBatteryNode(day, int(n), diagnostics, int(day.scenario.fleet.ev_id[n]) in byzantine, shared,
-                                 **options) for n in index]
+                                 trust=trust, **options) for n in index]
             shared.subscribe(host, evs)  # the PoS broadcasts: one subscription per process, not per EV
         host.ev_nodes = evs
         return [host, *evs]

@@ -11,7 +11,9 @@ from v2g_ros.training.session import TRAINING_PARAMETERS, attach_training
 
 
 def main(argv=None) -> int:
+    from v2g_ros.graph import topics
     from v2g_ros.graph.agent_node import EvaAgentNode, GraphPolicy
+    from v2g_ros.graph.signing import process_trust
 
     parameters = (
         NodeParameter("eva_id", 0, "index of the EVA this agent controls", minimum=0),
@@ -21,8 +23,9 @@ def main(argv=None) -> int:
 
     def make(day, v, options):
         eva_id = int(v["eva_id"])
+        trust = process_trust(v, [topics.agent_name(eva_id)])
         return [EvaAgentNode(day, eva_id, GraphPolicy(day, eva_id, v["policy"], v["checkpoint"]), attach_training,
-                             **options)]
+                             trust=trust, **options)]
 
     return run_node(argv, "EVA agent node: MACPO policy turning grid and EVA state into an EVA setpoint.",
                     "eva_agent", parameters, make)

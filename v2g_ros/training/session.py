@@ -26,6 +26,7 @@ from v2g_ros.graph import topics
 from v2g_ros.graph.agent_node import EvaAgentNode
 from v2g_ros.graph.entry import NodeParameter
 from v2g_ros.graph.messages import ledger_arrays, now_ns
+from v2g_ros.graph.signing import TRAINER_NAME
 
 # Trainer topics and QoS (v2g_ros.training.trainer_node, docs/bags.md): transitions are a reliable stream
 # the trainer must not lose; the policy is latched so an agent that starts late gets the current one.
@@ -117,6 +118,13 @@ class TrainingSession:
         held = self.pending or self.explorer
         if held is not None and msg.version <= held.version:
             return
+        # Only the trainer's key makes an update: checked before a byte of the weights is read.
+        rejection = self.agent.trust.check(msg, TRAINER_NAME, self.agent.diagnostics)
+        if rejection is not None:
+            self.agent.diagnostics.count("rejected_policy_updates")
+            self.agent.get_logger().warning(f"PolicyUpdate version {msg.version} from {msg.sender!r} rejected: "
+                                            f"{rejection.value}")
+            return
         try:
             if msg.format != WEIGHTS_FORMAT:
                 raise ValueError(f"format {msg.format!r}, expected {WEIGHTS_FORMAT!r}")
@@ -154,12 +162,14 @@ class TrainingSession:
 
     # ---- what the rollout is derived from -------------------------------------------------------
     def on_ledger(self, msg: EvStateArray, eva_id: int) -> None:
-        if msg.eva_id == eva_id and msg.sender == topics.allocator_name(eva_id):
+        if (msg.eva_id == eva_id and msg.sender == topics.allocator_name(eva_id)
+                and self.agent.trust.check(msg, msg.sender, self.agent.diagnostics) is None):
             self.rollout.add_ledger(eva_id, msg.timeslot, ledger_arrays(msg))
             self.flush()
 
     def on_setpoint(self, msg: EvaSetpoint, eva_id: int) -> None:
-        if msg.eva_id == eva_id and msg.sender in (topics.agent_name(eva_id), topics.allocator_name(eva_id)):
+        if (msg.eva_id == eva_id and msg.sender in (topics.agent_name(eva_id), topics.allocator_name(eva_id))
+                and self.agent.trust.check(msg, msg.sender, self.agent.diagnostics) is None):
             self.on_proposal(eva_id, msg.timeslot, msg.power_kw)
 
     def on_proposal(self, eva_id: int, k: int, power_kw: float) -> None:
@@ -171,7 +181,7 @@ class TrainingSession:
         self.flush()
 
     def on_indices(self, msg: DsoIndices) -> None:
-        if msg.sender == topics.DSO_NAME:
+        if msg.sender == topics.DSO_NAME and self.agent.trust.check(msg, msg.sender, self.agent.diagnostics) is None:
             self.rollout.add_day_indices(msg.f3_degradation_cost)
             self.flush()
 

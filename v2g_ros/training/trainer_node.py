@@ -21,6 +21,7 @@ from v2g_ros.bag.writer import BagWriter, TopicSpec
 from v2g_ros.graph.topics import TRAINER_METRICS as METRICS_TOPIC
 from v2g_ros.graph.topics import TRAINER_POLICY as POLICY_TOPIC
 from v2g_ros.graph.topics import TRAINER_TRANSITIONS as TRANSITIONS_TOPIC
+from v2g_ros.graph.signing import TRAINER_NAME, Trust
 
 
 @dataclass
@@ -35,15 +36,17 @@ class TrainerNodeSettings:
     transitions_topic: str = TRANSITIONS_TOPIC
     policy_topic: str = POLICY_TOPIC
     metrics_topic: str = METRICS_TOPIC
+    keys_dir: Path | None = None  # the key set holding the trainer's private key (None: security off)
 
 
 class TrainerNode:
-    def __init__(self, node, trainer: TopicTrainer, settings: TrainerNodeSettings):
+    def __init__(self, node, trainer: TopicTrainer, settings: TrainerNodeSettings, trust=None):
         import v2g_interfaces.msg as msgs
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.serialization import deserialize_message, serialize_message
 
         self.node, self.trainer, self.settings, self.msgs = node, trainer, settings, msgs
+        self.trust = trust or Trust(None)
         self._deserialize, self._serialize = deserialize_message, serialize_message
         latched = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                              history=HistoryPolicy.KEEP_LAST, depth=1)
@@ -70,6 +73,7 @@ class TrainerNode:
         message = self.msgs.PolicyUpdate(timeslot=-1, stamp_ns=time.time_ns(), sender=self.node.get_name(),
                                          version=release.version, format=WEIGHTS_FORMAT, sha256=release.sha256)
         message.weights = release.weights
+        self.trust.sign(message, identity=TRAINER_NAME)
         self.policy_publisher.publish(message)
         self._record(self.settings.policy_topic, self._serialize(message))
 
@@ -113,7 +117,7 @@ def run_trainer(settings: TrainerNodeSettings, train_config, ros_args: list[str]
         try:
             trainer = TopicTrainer(train_config, settings.n_agents, settings.obs_dim, settings.state_dim,
                                    settings.n_slots, settings.graph_ids)
-            trainer_node = TrainerNode(node, trainer, settings)
+            trainer_node = TrainerNode(node, trainer, settings, trainer_trust(settings))
             while not stop.requested and not trainer_node.done:
                 executor.spin_once(timeout_sec=0.1)
             if trainer_node.done:  # let late subscribers fetch the final version before leaving
@@ -122,6 +126,17 @@ def run_trainer(settings: TrainerNodeSettings, train_config, ros_args: list[str]
             if trainer_node is not None:
                 trainer_node.close()
     return 0
+
+
+def trainer_trust(settings: TrainerNodeSettings):
+    """The trainer's signing key from its key set; without one its updates go unsigned, said once."""
+    from v2g_ros.core.keys import KeySet
+
+    if settings.keys_dir is None:
+        print("SECURITY OFF: policy updates go unsigned; agents with security on refuse them (docs/security.md)",
+              flush=True)
+        return Trust(None)
+    return Trust(KeySet.load(settings.keys_dir), [TRAINER_NAME])
 
 
 def add_trainer_options(parser) -> None:
@@ -138,6 +153,8 @@ def add_trainer_options(parser) -> None:
     parser.add_argument("--seed", type=int, default=None, help="override the config's seed")
     parser.add_argument("--bag", type=Path, default=None,
                         help="record transitions, policy updates and metrics to this new bag directory")
+    parser.add_argument("--keys", type=Path, default=None, metavar="DIR",
+                        help="key set with the trainer's private key (v2g keys init; none: unsigned updates)")
     parser.add_argument("--transitions-topic", default=TRANSITIONS_TOPIC)
     parser.add_argument("--policy-topic", default=POLICY_TOPIC)
     parser.add_argument("--metrics-topic", default=METRICS_TOPIC)
@@ -150,7 +167,7 @@ def run_from_options(options, ros_args: list[str] | None = None) -> int:
         graph_ids=tuple(options.graph_ids), n_agents=options.n_agents, obs_dim=options.obs_dim,
         state_dim=options.state_dim, n_slots=options.n_slots, episodes=options.episodes, bag_dir=options.bag,
         transitions_topic=options.transitions_topic, policy_topic=options.policy_topic,
-        metrics_topic=options.metrics_topic,
+        metrics_topic=options.metrics_topic, keys_dir=options.keys,
     )
     return run_trainer(settings, load_train_config(options.train_config, seed=options.seed), ros_args=ros_args)
 
