@@ -38,9 +38,15 @@ LOCKSTEP_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=LOCKSTEP_DEPTH,
 )
-# Readers keep as many: a burst (e.g. a stray or injected message next to the real one) must not
-# push out the one the lockstep waits for; every sample is checked on its timeslot anyway.
-LOCKSTEP_READER_QOS = LOCKSTEP_QOS
+# Readers keep every sample until it is taken (KEEP_ALL): a burst (a stray message, a flood of
+# forged ones, docs/security.md) delays the one the lockstep waits for but cannot push it out; a
+# full reader refuses samples and the reliable writer resends them. Every sample is checked on its
+# signature and timeslot anyway.
+LOCKSTEP_READER_QOS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_ALL,
+)
 ROUND_DEPTH = 8
 ROUND_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
