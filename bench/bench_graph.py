@@ -42,6 +42,8 @@ from v2g_ros.graph.run import cpu_seconds  # noqa: E402
 CASES = {  # name: (EVs per EVA, batched, extra node parameters)
     "509": ((128, 127, 127, 127), False, {}),
     "509local": ((128, 127, 127, 127), False, {"consensus": "local"}),  # per-EV nodes, no PoS rounds
+    # The 509 case with security off: no message signed or checked, what the signatures cost (docs/security.md).
+    "509unsigned": ((128, 127, 127, 127), False, {}),
     # 500 EV nodes per host process take ~1-2 min to create on a loaded machine: slot 0 waits longer.
     "2000": ((500, 500, 500, 500), False, {"startup_timeout_s": 600.0}),
     "10000b": ((2500, 2500, 2500, 2500), True, {}),
@@ -110,6 +112,7 @@ def run_case(name: str, phases: bool = False) -> dict:
     bringup.add_arguments(parser)
     argv = ["--config", str(_config(work, eva_sizes)), "--policy", policy, "--log-dir", str(work / "logs"),
             "--domain-id", str(domain_id), "--day-timeout-s", "1800", "--params-file", str(params_file)]
+    argv += ["--security", "off"] if name.endswith("unsigned") else []
     args = parser.parse_args(argv + (["--batched"] if batched else []))
     config = load_config(args.config)
     n_eva = launch.prepare(config, args.seed if args.seed >= 0 else config.seed, Path(args.log_dir))
@@ -166,6 +169,7 @@ def run_case(name: str, phases: bool = False) -> dict:
 
 def rows_for(result: dict) -> list[dict]:
     mode = "batched" if result["batched"] else "per-EV" + (" local split" if result["case"].endswith("local") else " PoS rounds")
+    mode += ", security off" if result["case"].endswith("unsigned") else ""
     # Two cores shared with other users: the load says how far the figures are from an idle machine.
     label = f"graph {result['n_ev']} EVs {mode} (load average {result['load_average']:.0f} on {os.cpu_count()} cores)"
     command = COMMAND.format(case=result["case"])
@@ -183,7 +187,7 @@ def rows_for(result: dict) -> list[dict]:
     ]
 
 
-def run(cases: tuple[str, ...] = ("509", "509local", "2000", "10000b"), phases: bool = False) -> list[dict]:
+def run(cases: tuple[str, ...] = ("509", "509unsigned", "509local", "2000", "10000b"), phases: bool = False) -> list[dict]:
     rows = []
     for name in cases:
         result = run_case(name, phases)
@@ -203,7 +207,7 @@ def run(cases: tuple[str, ...] = ("509", "509local", "2000", "10000b"), phases: 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cases", default="509,509local,2000,10000b", help=f"comma-separated, of {sorted(CASES)}")
+    parser.add_argument("--cases", default="509,509unsigned,509local,2000,10000b", help=f"comma-separated, of {sorted(CASES)}")
     parser.add_argument("--phases", action="store_true", help="also print when each phase of a slot ends")
     options = parser.parse_args()
     for row in run(tuple(options.cases.split(",")), options.phases):
