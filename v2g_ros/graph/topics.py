@@ -1,7 +1,7 @@
 """Topic names and QoS profiles of the graph, one place for every node and docs/graph.md.
 
 QoS choices (all topics RELIABLE: a lost lockstep message would stall a slot until its timeout):
-- TRANSIENT_LOCAL, keep-last LOCKSTEP_DEPTH (writers and readers) on every lockstep topic (grid
+- TRANSIENT_LOCAL, keep-last LOCKSTEP_DEPTH writers and keep-all readers on every lockstep topic (grid
   state, EVA state and setpoint, ledger, EV state and setpoint, PoS context, batched arrays): a late
   joiner (a restarted agent, an EV host whose subscription matched after the first publication)
   gets the recent messages at once instead of waiting a slot, and a reader slower than the writer
