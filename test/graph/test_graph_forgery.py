@@ -90,3 +90,59 @@ def test_a_flood_of_forged_budgets_does_not_take_the_real_ones_place(tmp_path):
     allocator_0 = dict(zip(evas[0]["counter_names"], evas[0]["counter_values"]))
     assert allocator_0["rejected_bad_signature/dso_grid"] > 0
     _assert_in_process_day(config_path, dso, evas)
+
+
+def test_the_default_day_through_bringup_keeps_its_bounds_under_forged_budgets(tmp_path):
+    """`v2g bringup` (509 EVs, per-EV nodes, PoS rounds) while the forger sends budgets in the DSO's
+    name at EVA 0's charger total: the day completes, the grid stays within the transformer limit,
+    every EV within its SOC range, and the day is the in-process day."""
+    from graph_harness import REPO, next_domain_id
+
+    from v2g_ros.core.config import load_config
+    from v2g_ros.core.days import build_day
+    from v2g_ros.graph import launch
+    from v2g_ros.graph.signing import make_key_set
+
+    log_dir, domain_id = tmp_path / "logs", next_domain_id()
+    config_path = REPO / "config" / "scenario_default.yaml"
+    day = build_day(load_config(config_path), SEED)
+    attacker_keys = make_key_set(tmp_path / "attacker_keys", day)
+    bringup = subprocess.Popen([sys.executable, "-m", "v2g_ros.commands.bringup", "--policy", "uncontrolled",
+                                "--seed", str(SEED),
+                                "--log-dir", str(log_dir), "--domain-id", str(domain_id), "--day-timeout-s", "600",
+                                "--shutdown-timeout-s", "5"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    forger = None
+    try:
+        while not (log_dir / "keys" / "public_keys.json").is_file() or not (log_dir / launch.DAY_FILE).is_file():
+            assert bringup.poll() is None, bringup.stdout.read()
+            subprocess.run(["sleep", "0.2"], check=True)
+        forger = subprocess.Popen([sys.executable, str(FORGER), "--attacker-keys", str(attacker_keys),
+                                   "--run-keys", str(log_dir / "keys"), "--day-file", str(log_dir / launch.DAY_FILE),
+                                   "--rate", "20", "--kinds", "budget"],
+                                  stdout=subprocess.PIPE, text=True, env=launch.graph_environment(domain_id))
+        output = bringup.communicate(timeout=900)[0]
+    finally:
+        if forger is not None:
+            forger.send_signal(2)
+            forger.communicate(timeout=30)
+        if bringup.poll() is None:
+            bringup.send_signal(2)
+            bringup.wait(timeout=60)
+    assert bringup.returncode == 0, output
+    dso = json.loads((log_dir / "dso_result.json").read_text())
+    assert 0.0 <= dso["peak_load_kw"] <= day.scenario.grid.transformer_limit_kw + 1e-6
+    assert dso["overload_kwh"] == 0.0
+    fleet = day.scenario.fleet
+    evas = [dict(np.load(log_dir / f"eva_{g}.npz")) for g in range(day.n_eva)]
+    for eva in evas:
+        ev = eva["ev_ids"]  # EV ids are fleet positions
+        soc = eva["energy_kwh"] / fleet.capacity_kwh[ev][:, None]
+        # An EV that arrived above soc_max may only fall towards it (ev_logic.EvBatteries.apply).
+        upper = np.maximum(fleet.soc_max[ev], day.arrival_energy_kwh[ev] / fleet.capacity_kwh[ev])
+        low_ok = soc >= fleet.soc_min[ev][:, None] - 1e-6
+        high_ok = soc <= upper[:, None] + 1e-6
+        assert np.all(low_ok | np.isnan(soc)) and np.all(high_ok | np.isnan(soc))
+    forged = sum(dict(zip(eva["counter_names"], eva["counter_values"])).get("rejected_bad_signature/dso_grid", 0)
+                 for eva in evas)
+    assert forged > 0
+    _assert_in_process_day(config_path, dso, evas)
