@@ -22,7 +22,7 @@ FORGER = Path(__file__).with_name("forger.py")
 ALL_KINDS = "budget,day_end,setpoints,eva_setpoint,proposal,votes,replay"
 
 
-def _forged_day(tmp_path, kinds: str, rate: float):
+def _forged_day(tmp_path, kinds: str, rate: float, parameters: dict | None = None):
     """Run a paced small day with the forger; (dso result, per-EVA results, host 0 counters, forger's line)."""
     from graph_harness import bringup_args, day_results, running_graph, small_config, write_params
 
@@ -34,7 +34,7 @@ def _forged_day(tmp_path, kinds: str, rate: float):
     config_path = small_config(tmp_path)
     log_dir = tmp_path / "logs"
     args = bringup_args(config_path, log_dir, SEED,
-                        params_files=[write_params(tmp_path, "paced.yaml", {"slot_period_s": 0.5})])
+                        params_files=[write_params(tmp_path, "paced.yaml", {"slot_period_s": 0.5, **(parameters or {})})])
     attacker_keys = make_key_set(tmp_path / "attacker_keys", build_day(load_config(config_path), SEED))
     with running_graph(args) as processes:
         forger = subprocess.Popen([sys.executable, str(FORGER), "--attacker-keys", str(attacker_keys),
@@ -81,9 +81,12 @@ def test_every_forgery_and_replay_is_refused_counted_and_changes_nothing(tmp_pat
 
 
 def test_a_flood_of_forged_budgets_does_not_take_the_real_ones_place(tmp_path):
-    """~7,000 forged budgets a second (random signature bytes: nothing to cache) on the topic every
-    agent, allocator and EV host reads; the measured rate is printed (pytest -s)."""
-    config_path, dso, evas, host_0, report = _forged_day(tmp_path, "flood", rate=7000.0)
+    """~7,000 forged budgets a second asked for (random signature bytes: nothing to cache) on the
+    topic every agent, allocator and EV host reads; the rate reached is printed (pytest -s). The
+    flood slows every reader down, so the waits are longer than the defaults: a real message that
+    comes late but comes keeps the day the in-process day, one pushed out would time a wait out."""
+    slow_readers = {"ev_timeout_s": 20.0, "agent_timeout_s": 20.0, "slot_timeout_s": 60.0}
+    config_path, dso, evas, host_0, report = _forged_day(tmp_path, "flood", rate=7000.0, parameters=slow_readers)
     _, sent, seconds = report.split()
     print(f"flood: {int(sent)} forged budgets in {float(seconds):.1f} s = {int(sent) / float(seconds):.0f} msg/s; "
           f"DSO timed-out slots {dso['timed_out_slots']}")
