@@ -85,8 +85,10 @@ def test_bag_bringup_record_info_export_and_lockstep_replay_into_eva_agent(procs
     assert [float(r["power_kw"]) for r in rows] == [m.power_kw for m in setpoints]
 
     # A fresh real eva_agent for EVA 0 on the recorded day; the player stands in for the rest of the graph.
+    # With the recorded run's key set the replayed messages verify (docs/security.md).
     agent = procs.start("-m", "v2g_ros.nodes", "eva_agent", "--ros-args", "-p", "eva_id:=0",
-                        "-p", f"day_file:={logs / launch.DAY_FILE}", "-p", f"config:={scenario}")
+                        "-p", f"day_file:={logs / launch.DAY_FILE}", "-p", f"config:={scenario}",
+                        "-p", f"keys:={logs / 'keys'}")
     procs.wait_for_lines(agent, ["policy checkpoint"])
     report = tmp_path / "replay.csv"
     code, output = procs.finish(procs.bag("replay", str(bag_dir), "--lockstep", "--wait-for", "/eva_0/setpoint",

@@ -131,3 +131,26 @@ def test_security_off_signs_nothing_and_accepts_everything():
     msg = budget()
     off.sign(msg)
     assert len(msg.signature) == 0 and off.check(msg, DSO) is None
+
+
+def test_a_node_without_keys_refuses_to_start_and_security_off_says_so(tmp_path):
+    import subprocess
+    import sys
+
+    from graph_harness import small_config
+
+    argv = [sys.executable, "-m", "v2g_ros.nodes.dso_grid", "--ros-args", "-p", f"config:={small_config(tmp_path)}"]
+    refused = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert refused.returncode == 1
+    assert "dso_grid: ValueError: parameter keys is empty" in refused.stderr
+    insecure = subprocess.Popen([*argv, "-p", "security:=false", "-p", "startup_timeout_s:=1000.0"],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        while not lines or "spinning" not in lines[-1]:
+            lines.append(insecure.stdout.readline())
+            assert lines[-1], lines
+    finally:
+        insecure.terminate()
+        insecure.wait(timeout=30)
+    assert sum(line.startswith("SECURITY OFF:") for line in lines) == 1

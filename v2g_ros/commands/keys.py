@@ -1,6 +1,7 @@
 """Make the graph's key set: Ed25519 keys of every node, per-EV MAC keys (docs/security.md).
 
   v2g keys init DIR [--config C] [--seed S]    a fresh key set for the day's graph into DIR
+  v2g keys sros2 DIR [--config C] [--domain-id D]   SROS2 governance and per-process permissions XML
 
 DIR gets public_keys.json (every node's public key, each EVA's enrolled EVs) and private/ (one
 file per node, mode 0600). Give the nodes the directory (`-p keys:=DIR`, or `v2g bringup --keys
@@ -18,15 +19,31 @@ from v2g_ros.core.errors import ConfigError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="keys_command", required=True, metavar="{init}")
+    sub = parser.add_subparsers(dest="keys_command", required=True, metavar="{init,sros2}")
     init = sub.add_parser("init", help="write a fresh key set for the graph of a config's day")
     init.add_argument("directory", type=Path, help="directory for the key set (must not hold one)")
     init.add_argument("--config", default="", help="scenario YAML (default: config/scenario_default.yaml)")
     init.add_argument("--seed", type=int, default=-1, help="day seed (default: the config's seed)")
+    sros2 = sub.add_parser("sros2", help="write SROS2 governance and per-process permissions (DDS-Security, full ROS)")
+    sros2.add_argument("directory", type=Path, help="directory for governance.xml and <process>/permissions.xml")
+    sros2.add_argument("--config", default="", help="scenario YAML (default: config/scenario_default.yaml)")
+    sros2.add_argument("--domain-id", type=int, default=None, help="the ROS domain (default: any)")
 
 
 def run(args: argparse.Namespace) -> int:
     from v2g_ros.core.config import load_config
+
+    if args.keys_command == "sros2":
+        from v2g_ros.graph.sros2 import write_policy
+
+        try:
+            written = write_policy(args.directory, load_config(args.config or None).n_eva, args.domain_id)
+        except ConfigError as error:
+            print(f"v2g keys: {error}", file=sys.stderr)
+            return 2
+        print(f"v2g keys: {len(written)} SROS2 policy files in {args.directory} (sign them with the keystore's "
+              "permissions CA: docs/security.md)")
+        return 0
     from v2g_ros.core.days import build_day
     from v2g_ros.graph.signing import make_key_set
 
