@@ -6,8 +6,8 @@
     config: ""              # scenario YAML; empty = the package's config/scenario_default.yaml
     seed: -1                # day seed; -1 = the config's seed
     day_file: ""            # the day as .npz (v2g bringup writes one); empty = build it from config and seed
-    keys: ""                # the run's key set (v2g keys init DIR; v2g bringup passes its own), docs/security.md
-    security: true          # false (off): neither sign nor check messages, for bags without their key set; said in the log
+    # keys (the run's key set) and security (false: neither sign nor check) come from v2g bringup,
+    # after this file; started by hand: -p keys:=DIR (v2g keys init DIR), docs/security.md
     # dso_grid
     # Longest wait per slot phase. The DSO and each allocator refuse to start unless it exceeds
     # ev_timeout_s + pos.max_rounds * pos_round_timeout_s (PoS rounds over topics; ev_timeout_s alone

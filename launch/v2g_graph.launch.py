@@ -13,7 +13,8 @@ N_EVA = 4  # the EVAs of config/scenario_default.yaml
 
 def generate_launch_description():
     common = {"config": ParameterValue(LaunchConfiguration("config"), value_type=str),
-              "seed": ParameterValue(LaunchConfiguration("seed"), value_type=int)}
+              "seed": ParameterValue(LaunchConfiguration("seed"), value_type=int),
+              "keys": ParameterValue(LaunchConfiguration("keys"), value_type=str)}
     nodes = [
         Node(package="v2g_ros", executable="dso_grid",
              parameters=[common]),
@@ -30,5 +31,6 @@ def generate_launch_description():
     return LaunchDescription([
         DeclareLaunchArgument("config", default_value="", description="scenario YAML (empty: the default)"),
         DeclareLaunchArgument("seed", default_value="-1", description="day seed (-1: the config seed)"),
+        DeclareLaunchArgument("keys", description="the run's key set: v2g keys init DIR (docs/security.md)"),
         *nodes,
     ])

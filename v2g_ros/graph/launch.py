@@ -92,14 +92,15 @@ def graph_processes(args: argparse.Namespace, n_eva: int, log_dir: Path,
     parameters = parameters or {}
     python = [sys.executable, "-m", NODES_MODULE]
     common = ["-p", f"seed:={args.seed}", "-p", f"day_file:={log_dir / DAY_FILE}"]
-    security = getattr(args, "security", "on")
-    common += ["-p", f"security:={ros_parameter_text(security == 'on')}"]
-    if security == "on":
-        common += ["-p", f"keys:={run_keys(args, log_dir)}"]
     if args.config:  # an empty value is not a valid -p override; the node's default is the default config
         common += ["-p", f"config:={Path(args.config).resolve()}"]
     for params_file in args.params_file:
         common += ["--params-file", str(params_file)]
+    # After the params files (a later source wins in rcl): a file's keys or security cannot undo the run's.
+    security = getattr(args, "security", "on")
+    common += ["-p", f"security:={ros_parameter_text(security == 'on')}"]
+    if security == "on":
+        common += ["-p", f"keys:={run_keys(args, log_dir)}"]
     checkpoint = str(Path(args.checkpoint).resolve()) if args.checkpoint else ""
     processes = []
     for planned in graph_nodes(n_eva, bool(args.batched), args.policy, checkpoint):
@@ -116,8 +117,8 @@ def graph_processes(args: argparse.Namespace, n_eva: int, log_dir: Path,
 def ros_launch_file(n_eva: int) -> str:
     """launch/v2g_graph.launch.py for a full ROS install (ros2 launch): the graph_nodes of n_eva EVAs,
     each building the day from the launch arguments config and seed (typed: a node's config is a
-    string, its seed an integer). No launch package on this machine runs it; a test checks that the
-    file is this text."""
+    string, its seed an integer), with the key set of launch argument keys. No launch package on
+    this machine runs it; a test checks that the file is this text."""
     first, *per_eva = graph_nodes(1)  # dso_grid, then EVA 0's nodes: the loop body for every EVA
 
     def node_lines(planned: PlannedNode, indent: str) -> list[str]:
@@ -145,7 +146,8 @@ def ros_launch_file(n_eva: int) -> str:
         "",
         "def generate_launch_description():",
         '    common = {"config": ParameterValue(LaunchConfiguration("config"), value_type=str),',
-        '              "seed": ParameterValue(LaunchConfiguration("seed"), value_type=int)}',
+        '              "seed": ParameterValue(LaunchConfiguration("seed"), value_type=int),',
+        '              "keys": ParameterValue(LaunchConfiguration("keys"), value_type=str)}',
         "    nodes = [",
         *node_lines(first, "        "),
         "    ]",
@@ -159,6 +161,7 @@ def ros_launch_file(n_eva: int) -> str:
         "    return LaunchDescription([",
         '        DeclareLaunchArgument("config", default_value="", description="scenario YAML (empty: the default)"),',
         '        DeclareLaunchArgument("seed", default_value="-1", description="day seed (-1: the config seed)"),',
+        '        DeclareLaunchArgument("keys", description="the run\'s key set: v2g keys init DIR (docs/security.md)"),',
         "        *nodes,",
         "    ])",
         "",
