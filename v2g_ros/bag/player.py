@@ -9,7 +9,7 @@ recorded output of slot k it stops and waits until the live consumer has publish
 output for slot k (same ``timeslot`` and ``day``), then continues. So every input the consumer
 had seen before deciding slot k in the recording it sees again, and nothing later, and its
 outputs can be compared field by field with the recorded ones (``stamp_ns`` ignored: it is the
-wall clock of publication).
+wall clock of publication; so is ``signature``, which covers it, docs/security.md).
 
 Lockstep orders the messages by the sender's ``stamp_ns`` (every v2g_interfaces message carries
 it), not by the recorder's receive time: a reply can reach the recorder before the message that
@@ -29,7 +29,7 @@ from v2g_ros.bag.qos import qos_from_dict
 from v2g_ros.bag.reader import Bag, BagError, decode_cdr, message_fields
 from v2g_ros.bag.recorder import message_class
 
-DEFAULT_IGNORED_FIELDS = ("stamp_ns",)
+DEFAULT_IGNORED_FIELDS = ("stamp_ns", "signature")
 
 
 @dataclass(frozen=True)
