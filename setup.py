@@ -55,6 +55,7 @@ setup(
         "mcap",
         "mcap-ros2-support",
         "rainflow",
+        "cryptography",
     ],
     extras_require={"test": ["pytest", "hypothesis"]},
     maintainer="v2g_ros developers",

@@ -74,7 +74,7 @@ def test_node_rejects_unknown_ros_argument(installed_prefix: Path, name: str, tm
 
 def test_v2g_names_every_subcommand(installed_prefix: Path, tmp_path: Path) -> None:
     result = run_executable(resolve_like_ros2run(installed_prefix, "v2g"), ["--help"], cwd=tmp_path)
-    for subcommand in ("simulate", "evaluate", "train", "heldout", "bringup", "bag"):
+    for subcommand in ("simulate", "evaluate", "train", "heldout", "bringup", "bag", "keys"):
         assert f"    {subcommand}" in result.stdout, result.stdout
 
 

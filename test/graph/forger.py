@@ -14,7 +14,7 @@ Kinds (each forged for the slot the DSO opened last, round-robin at --rate):
   replay      the genuine budget and setpoint array of an earlier slot, as recorded (stale), and a
               copy relabelled as the current slot (its signature no longer matches)
   flood       GridState budgets from /dso_grid with random signature bytes (nothing to cache)
-On SIGINT it prints `sent <count> <seconds>` and exits.
+After --duration-s or at SIGINT it prints `sent <count> <seconds>` (and then exits at SIGINT).
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ def main() -> int:
     parser.add_argument("--day-file", required=True)
     parser.add_argument("--rate", type=float, required=True)
     parser.add_argument("--kinds", required=True)
+    parser.add_argument("--duration-s", type=float, default=0.0, help="stop sending after this long (0: at SIGINT)")
     options = parser.parse_args()
     kinds = options.kinds.split(",")
     day = load_day(options.day_file)
@@ -168,6 +169,8 @@ def main() -> int:
     while not state["stop"]:
         executor.spin_once(timeout_sec=0.0)
         now = time.monotonic()
+        if options.duration_s and now - started > options.duration_s:
+            break
         if now < next_at:
             time.sleep(min(next_at - now, 0.01))
             continue
@@ -181,6 +184,8 @@ def main() -> int:
             next_at = now
     elapsed_s = time.monotonic() - started
     print(f"sent {sent} {elapsed_s:.3f}", flush=True)
+    while not state["stop"]:
+        time.sleep(0.1)
     executor.shutdown()
     node.destroy_node()
     context.try_shutdown()

@@ -22,7 +22,7 @@ FORGER = Path(__file__).with_name("forger.py")
 ALL_KINDS = "budget,day_end,setpoints,eva_setpoint,proposal,votes,replay"
 
 
-def _forged_day(tmp_path, kinds: str, rate: float, parameters: dict | None = None):
+def _forged_day(tmp_path, kinds: str, rate: float, parameters: dict | None = None, duration_s: float = 0.0):
     """Run a paced small day with the forger; (dso result, per-EVA results, host 0 counters, forger's line)."""
     from graph_harness import bringup_args, day_results, running_graph, small_config, write_params
 
@@ -35,11 +35,12 @@ def _forged_day(tmp_path, kinds: str, rate: float, parameters: dict | None = Non
     log_dir = tmp_path / "logs"
     args = bringup_args(config_path, log_dir, SEED,
                         params_files=[write_params(tmp_path, "paced.yaml", {"slot_period_s": 0.5, **(parameters or {})})])
+    args.day_timeout_s = 900.0  # a flooded day is slow: every reader checks every forged message
     attacker_keys = make_key_set(tmp_path / "attacker_keys", build_day(load_config(config_path), SEED))
     with running_graph(args) as processes:
         forger = subprocess.Popen([sys.executable, str(FORGER), "--attacker-keys", str(attacker_keys),
                                    "--run-keys", str(log_dir / "keys"), "--day-file", str(log_dir / launch.DAY_FILE),
-                                   "--rate", str(rate), "--kinds", kinds],
+                                   "--rate", str(rate), "--kinds", kinds, "--duration-s", str(duration_s)],
                                   stdout=subprocess.PIPE, text=True, env=launch.graph_environment(args.domain_id))
         try:
             assert forger.stdout.readline().strip() == "ready"
@@ -81,12 +82,15 @@ def test_every_forgery_and_replay_is_refused_counted_and_changes_nothing(tmp_pat
 
 
 def test_a_flood_of_forged_budgets_does_not_take_the_real_ones_place(tmp_path):
-    """~7,000 forged budgets a second asked for (random signature bytes: nothing to cache) on the
-    topic every agent, allocator and EV host reads; the rate reached is printed (pytest -s). The
-    flood slows every reader down, so the waits are longer than the defaults: a real message that
-    comes late but comes keeps the day the in-process day, one pushed out would time a wait out."""
-    slow_readers = {"ev_timeout_s": 20.0, "agent_timeout_s": 20.0, "slot_timeout_s": 60.0}
-    config_path, dso, evas, host_0, report = _forged_day(tmp_path, "flood", rate=7000.0, parameters=slow_readers)
+    """~7,000 forged budgets a second asked for over 20 s (random signature bytes: nothing to cache)
+    on the topic every agent, allocator and EV host reads; the rate reached is printed (pytest -s).
+    The flood slows every reader down (each checks every forged budget), so the waits are far longer
+    than the defaults: a real message that comes late but comes keeps the day the in-process day,
+    one pushed out would time a wait out."""
+    slow_readers = {"ev_timeout_s": 60.0, "agent_timeout_s": 60.0, "pos_round_timeout_s": 30.0,
+                    "slot_timeout_s": 240.0}
+    config_path, dso, evas, host_0, report = _forged_day(tmp_path, "flood", rate=7000.0, parameters=slow_readers,
+                                                         duration_s=20.0)
     _, sent, seconds = report.split()
     print(f"flood: {int(sent)} forged budgets in {float(seconds):.1f} s = {int(sent) / float(seconds):.0f} msg/s; "
           f"DSO timed-out slots {dso['timed_out_slots']}")
@@ -95,10 +99,11 @@ def test_a_flood_of_forged_budgets_does_not_take_the_real_ones_place(tmp_path):
     _assert_in_process_day(config_path, dso, evas)
 
 
-def test_the_default_day_through_bringup_keeps_its_bounds_under_forged_budgets(tmp_path):
-    """`v2g bringup` (509 EVs, per-EV nodes, PoS rounds) while the forger sends budgets in the DSO's
-    name at EVA 0's charger total: the day completes, the grid stays within the transformer limit,
-    every EV within its SOC range, and the day is the in-process day."""
+def test_the_default_day_through_bringup_keeps_its_bounds_under_every_forgery(tmp_path):
+    """`v2g bringup` (509 EVs, per-EV nodes, PoS rounds) while the forger sends every kind of forgery
+    and replay against EVA 0 (its 128 EVs' votes in their names included): the day completes, the
+    grid stays within the transformer limit, every EV within its SOC range, and the day is the
+    in-process day."""
     from graph_harness import REPO, next_domain_id
 
     from v2g_ros.core.config import load_config
@@ -121,7 +126,7 @@ def test_the_default_day_through_bringup_keeps_its_bounds_under_forged_budgets(t
             subprocess.run(["sleep", "0.2"], check=True)
         forger = subprocess.Popen([sys.executable, str(FORGER), "--attacker-keys", str(attacker_keys),
                                    "--run-keys", str(log_dir / "keys"), "--day-file", str(log_dir / launch.DAY_FILE),
-                                   "--rate", "20", "--kinds", "budget"],
+                                   "--rate", "20", "--kinds", ALL_KINDS],
                                   stdout=subprocess.PIPE, text=True, env=launch.graph_environment(domain_id))
         output = bringup.communicate(timeout=900)[0]
     finally:
@@ -145,7 +150,9 @@ def test_the_default_day_through_bringup_keeps_its_bounds_under_forged_budgets(t
         low_ok = soc >= fleet.soc_min[ev][:, None] - 1e-6
         high_ok = soc <= upper[:, None] + 1e-6
         assert np.all(low_ok | np.isnan(soc)) and np.all(high_ok | np.isnan(soc))
-    forged = sum(dict(zip(eva["counter_names"], eva["counter_values"])).get("rejected_bad_signature/dso_grid", 0)
-                 for eva in evas)
-    assert forged > 0
+    allocator_0 = dict(zip(evas[0]["counter_names"], evas[0]["counter_values"]))
+    assert allocator_0["rejected_bad_signature/dso_grid"] > 0
+    assert allocator_0["rejected_bad_signature/eva_0/eva_agent"] > 0
+    host_0 = json.loads((log_dir / "ev_host_0.json").read_text())
+    assert host_0["rejected_bad_signature/eva_0/pos_allocator"] > 0 and host_0["rejected_bad_signature/dso_grid"] > 0
     _assert_in_process_day(config_path, dso, evas)
