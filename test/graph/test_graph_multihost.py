@@ -64,7 +64,13 @@ def write_plan(lab, directory, kind: str) -> tuple:
 def run_hosts(lab, plan_path, config, log_root, params_files=(), during=None) -> None:
     """Start every host's bringup, run during() (if given) while the day runs, wait for every host;
     always stop what still runs."""
-    options = ["--config", str(config), "--seed", str(SEED), "--policy", "uncontrolled",
+    from v2g_ros.core.config import load_config
+    from v2g_ros.core.days import build_day
+    from v2g_ros.graph.signing import make_key_set
+
+    # one key set for every host, as a deployment copies it (docs/deployment.md)
+    keys = make_key_set(log_root / "keys", build_day(load_config(config), SEED))
+    options = ["--config", str(config), "--seed", str(SEED), "--policy", "uncontrolled", "--keys", str(keys),
                "--day-timeout-s", str(DAY_TIMEOUT_S), "--shutdown-timeout-s", "5"]
     for path in params_files:
         options += ["--params-file", str(path)]

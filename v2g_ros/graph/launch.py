@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from v2g_ros.graph import transport
+from v2g_ros.graph import signing, transport
 
 DAY_FILE = "day.npz"  # the day built once by prepare, read by every node (no config or field-library imports there)
 NODES_MODULE = "v2g_ros.nodes"  # `python -m v2g_ros.nodes NODE` runs one graph executable
@@ -96,6 +96,11 @@ def graph_processes(args: argparse.Namespace, n_eva: int, log_dir: Path,
         common += ["-p", f"config:={Path(args.config).resolve()}"]
     for params_file in args.params_file:
         common += ["--params-file", str(params_file)]
+    # After the params files (a later source wins in rcl): a file's keys or security cannot undo the run's.
+    security = getattr(args, "security", "on")
+    common += ["-p", f"security:={ros_parameter_text(security == 'on')}"]
+    if security == "on":
+        common += ["-p", f"keys:={run_keys(args, log_dir)}"]
     checkpoint = str(Path(args.checkpoint).resolve()) if args.checkpoint else ""
     processes = []
     for planned in graph_nodes(n_eva, bool(args.batched), args.policy, checkpoint):
@@ -112,8 +117,8 @@ def graph_processes(args: argparse.Namespace, n_eva: int, log_dir: Path,
 def ros_launch_file(n_eva: int) -> str:
     """launch/v2g_graph.launch.py for a full ROS install (ros2 launch): the graph_nodes of n_eva EVAs,
     each building the day from the launch arguments config and seed (typed: a node's config is a
-    string, its seed an integer). No launch package on this machine runs it; a test checks that the
-    file is this text."""
+    string, its seed an integer), with the key set of launch argument keys. No launch package on
+    this machine runs it; a test checks that the file is this text."""
     first, *per_eva = graph_nodes(1)  # dso_grid, then EVA 0's nodes: the loop body for every EVA
 
     def node_lines(planned: PlannedNode, indent: str) -> list[str]:
@@ -141,7 +146,8 @@ def ros_launch_file(n_eva: int) -> str:
         "",
         "def generate_launch_description():",
         '    common = {"config": ParameterValue(LaunchConfiguration("config"), value_type=str),',
-        '              "seed": ParameterValue(LaunchConfiguration("seed"), value_type=int)}',
+        '              "seed": ParameterValue(LaunchConfiguration("seed"), value_type=int),',
+        '              "keys": ParameterValue(LaunchConfiguration("keys"), value_type=str)}',
         "    nodes = [",
         *node_lines(first, "        "),
         "    ]",
@@ -155,6 +161,7 @@ def ros_launch_file(n_eva: int) -> str:
         "    return LaunchDescription([",
         '        DeclareLaunchArgument("config", default_value="", description="scenario YAML (empty: the default)"),',
         '        DeclareLaunchArgument("seed", default_value="-1", description="day seed (-1: the config seed)"),',
+        '        DeclareLaunchArgument("keys", description="the run\'s key set: v2g keys init DIR (docs/security.md)"),',
         "        *nodes,",
         "    ])",
         "",
@@ -167,14 +174,27 @@ def helper_process(name: str, module: str, options: list[str], log_dir: Path) ->
     return NodeProcess(name, [sys.executable, "-m", module, *options], log_dir / f"{name}.log")
 
 
-def prepare(config, seed: int, log_dir: Path) -> int:
+def run_keys(args: argparse.Namespace, log_dir: Path) -> Path:
+    """The run's key set: --keys, else the fresh one prepare made in log_dir."""
+    given = getattr(args, "keys", "")
+    return Path(given).resolve() if given else (log_dir / signing.KEYS_DIR).resolve()
+
+
+def prepare(config, seed: int, log_dir: Path, keys: str | Path = "", also_trusted=None) -> int:
     """Build the day of (config, seed) once and write it for the nodes into log_dir; the number of EVAs.
-    config: a loaded V2GConfig (core.config.load_config)."""
+    config: a loaded V2GConfig (core.config.load_config). Unless `keys` names the run's key set, a
+    fresh one goes to log_dir/keys (replacing an earlier run's), trusting also the public keys of
+    also_trusted (name -> hex: a session's trainer)."""
+    import shutil
+
     from v2g_ros.core.days import build_day, save_day
 
     log_dir.mkdir(parents=True, exist_ok=True)
     day = build_day(config, seed)
     save_day(day, log_dir / DAY_FILE)
+    if not keys:
+        shutil.rmtree(log_dir / signing.KEYS_DIR, ignore_errors=True)
+        signing.make_key_set(log_dir / signing.KEYS_DIR, day, also_trusted)
     return day.n_eva
 
 

@@ -1,7 +1,7 @@
 """Topic names and QoS profiles of the graph, one place for every node and docs/graph.md.
 
 QoS choices (all topics RELIABLE: a lost lockstep message would stall a slot until its timeout):
-- TRANSIENT_LOCAL, keep-last LOCKSTEP_DEPTH (writers and readers) on every lockstep topic (grid
+- TRANSIENT_LOCAL, keep-last LOCKSTEP_DEPTH writers and keep-all readers on every lockstep topic (grid
   state, EVA state and setpoint, ledger, EV state and setpoint, PoS context, batched arrays): a late
   joiner (a restarted agent, an EV host whose subscription matched after the first publication)
   gets the recent messages at once instead of waiting a slot, and a reader slower than the writer
@@ -38,9 +38,15 @@ LOCKSTEP_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=LOCKSTEP_DEPTH,
 )
-# Readers keep as many: a burst (e.g. a stray or injected message next to the real one) must not
-# push out the one the lockstep waits for; every sample is checked on its timeslot anyway.
-LOCKSTEP_READER_QOS = LOCKSTEP_QOS
+# Readers keep every sample until it is taken (KEEP_ALL): a burst (a stray message, a flood of
+# forged ones, docs/security.md) delays the one the lockstep waits for but cannot push it out; a
+# full reader refuses samples and the reliable writer resends them. Every sample is checked on its
+# signature and timeslot anyway.
+LOCKSTEP_READER_QOS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_ALL,
+)
 ROUND_DEPTH = 8
 ROUND_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
