@@ -4,21 +4,28 @@ Starts dso_grid, one eva_agent and one pos_allocator per EVA and one ev_battery 
 EVA (hosting that EVA's per-EV nodes, or one batched node with --batched), each with its own log
 file in --log-dir, on a fresh ROS_DOMAIN_ID (unless --domain-id), talking UDP within this machine
 (v2g_ros/graph/transport.py): the launch plan of v2g_ros.graph.launch. Waits for the DSO to finish
-the day, prints the day's indices, then stops every process: SIGINT, then SIGTERM and SIGKILL after
---shutdown-timeout-s (also on Ctrl-C). Exits 1 if any node exited with an error or the day did not complete.
+the day (v2g_ros.graph.supervision), prints the day's indices, then stops every process: SIGINT,
+then SIGTERM and SIGKILL after --shutdown-timeout-s (also on Ctrl-C, and for a DSO that wrote its
+result but hangs in its shutdown). A process lost during the day (an EV host, agent or allocator
+killed or crashed) is a fault the graph tolerates: reported when it happens, the day goes on (with
+--restart-agents a lost agent is started again), and the indices carry `degraded`, the number of
+faults and of processes that had to be killed at shutdown, and `faults`, one entry each. Exits 0
+when the day completed, degraded or not; 1 when it did not (the DSO failed or timed out, or a node
+refused its input at start-up).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 from v2g_ros.commands.day_indices import format_indices
-from v2g_ros.graph import launch
+from v2g_ros.graph import launch, supervision
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shutdown-timeout-s", type=float, default=10.0,
                         help="wait this long after SIGINT (then SIGTERM, then SIGKILL)")
     parser.add_argument("--json", action="store_true", help="print the indices as JSON")
+    parser.add_argument("--restart-agents", action="store_true",
+                        help="start a lost eva_agent again (it rejoins the day from the next slot)")
     # Several days, recording and training over topics (v2g_ros.commands.session, docs/bags.md).
     parser.add_argument("--days", type=int, default=1, help="run this many days in sequence (day d: seed + d)")
     parser.add_argument("--record", default="", metavar="BAG_DIR",
@@ -67,28 +76,49 @@ def run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     print(f"v2g bringup: {len(processes)} processes, ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, logs in {log_dir}",
           flush=True)
-    error = None
+    result_path = log_dir / "dso_result.json"
+    outcome = supervision.DayOutcome("interrupted (Ctrl-C)", [])
     try:
         launch.start(processes, env)
-        error = launch.wait_for_day(processes, args.day_timeout_s)
+        outcome = supervision.supervise_day(
+            processes, env, args.day_timeout_s, result_path, restart_agents=getattr(args, "restart_agents", False),
+            on_fault=lambda fault: print(f"v2g bringup: fault: {fault.describe()}; the day goes on", flush=True))
     except KeyboardInterrupt:
-        error = "interrupted (Ctrl-C)"
+        pass
     finally:
         launch.stop(processes, args.shutdown_timeout_s)
-    failed = launch.failed_processes(processes)
-    result_path = log_dir / "dso_result.json"
-    if error is None and result_path.is_file():
-        indices = json.loads(result_path.read_text())
-        print(json.dumps(indices, indent=1) if args.json else format_indices(indices))
-        print(f"day completed in {time.monotonic() - started:.1f} s")
-    elif error is None:
+    return report_day(outcome, processes, result_path, args.json, started)
+
+
+def report_day(outcome: supervision.DayOutcome, processes: list[launch.NodeProcess], result_path: Path,
+               as_json: bool, started: float) -> int:
+    """Print the day's indices with its faults (or why it did not complete); the exit code."""
+    faulted = {f.name for f in outcome.faults if not f.restarted}
+    killed = [p for p in processes if p.process is not None and p.process.returncode == -signal.SIGKILL
+              and p.name not in faulted]
+    for p in killed:
+        print(f"v2g bringup: {p.name} did not stop within the shutdown timeouts: killed (log: {p.log_path})",
+              file=sys.stderr)
+    error = outcome.error
+    if error is None and not result_path.is_file():
         error = "dso_grid finished without writing its result"
+    failed = [p for p in launch.failed_processes(processes) if p.name not in faulted and p not in killed]
+    if error is None:
+        indices = json.loads(result_path.read_text())
+        indices["degraded"] = len(outcome.faults) + len(killed)
+        indices["faults"] = [f.as_dict() for f in outcome.faults] + [
+            {"process": p.name, "exit_code": p.process.returncode, "at_s": None, "log": str(p.log_path),
+             "restarted": False, "killed_at_shutdown": True} for p in killed]
+        print(json.dumps(indices, indent=1) if as_json else format_indices(indices))
+        if not as_json:
+            print(f"degraded: {indices['degraded']}" + "".join(f"\n  {f.describe()}" for f in outcome.faults)
+                  + "".join(f"\n  {p.name} killed at shutdown" for p in killed))
+        print(f"day completed in {time.monotonic() - started:.1f} s")
     for p in failed:
         print(f"node {p.name} failed with exit code {p.process.returncode}; log: {p.log_path}", file=sys.stderr)
     if error:
         print(f"v2g bringup: {error}", file=sys.stderr)
-    return 1 if (error or failed) else 0
-
+    return 1 if error else 0
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

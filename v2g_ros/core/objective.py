@@ -89,11 +89,14 @@ def objective_terms(
     eva_index: np.ndarray,
     costs: CostParams,
     dt_h: float,
+    unmetered_kw: np.ndarray | float = 0.0,
 ) -> ObjectiveTerms:
-    """F1, F2, F3 of a day from the EVA powers (..., G, K) and the EVs' SOH before/after (..., N)."""
+    """F1, F2, F3 of a day from the EVA powers (..., G, K) and the EVs' SOH before/after (..., N).
+    unmetered_kw (..., K): feeder power no EVA reported (the graph's lost EVs at their worst case,
+    docs/graph.md "Faults"); it enters the grid-load terms (F1, sigma^2, f1), not the EVAs' F2."""
     eva_power_kw = np.asarray(eva_power_kw, dtype=float)
     n_eva = eva_power_kw.shape[-2]
-    total_power = eva_power_kw.sum(axis=-2)
+    total_power = eva_power_kw.sum(axis=-2) + unmetered_kw
     load = grid_load_kw(profiles, total_power)
     sigma2 = load_variance_kw2(load)
     f1 = mean_net_load_kw(profiles, total_power)

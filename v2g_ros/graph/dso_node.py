@@ -14,6 +14,11 @@ B. publish GridState(k, PHASE_OPEN) with the last 24 grid loads; wait (slot_time
    record each allocator reports in its EvaState(k). A missing proposal is NaN: the projection
    replaces it by the EVA's zero-power point (reported as the setpoint, sender "") and counts a
    violation.
+Faults (docs/graph.md, "Faults"): the EVs a ledger marks unavailable, and every EV of an EVA whose
+ledger is missing, are counted at their worst case (graph/feeder_meter.py): reserved out of the
+projection's headroom and added to the slot's grid load. An EVA whose reports missed a phase's
+timeout is lost: later phases close without waiting for it (its interval is [0, 0], its missing
+setpoint no violation) until its ledger for the current slot comes again.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from v2g_ros.core import objective
 from v2g_ros.core.days import DayModel
 from v2g_ros.core.time_axis import HISTORY_SLOTS
 from v2g_ros.graph import slot_steps, topics
+from v2g_ros.graph.feeder_meter import LostEvMeter
 from v2g_ros.graph.lockstep import Diagnostics, SlotCollector, timer_state
 from v2g_ros.graph.messages import diagnostics_message, ledger_arrays, now_ns
 from v2g_ros.graph.validation import Rejection, validate_eva_setpoint, validate_eva_state
@@ -65,6 +71,9 @@ class DsoGridNode(Node):
         self.grid_load_kw = np.full(day.n_slots, np.nan)
         self.timed_out_slots: list[int] = []
         self.unavailable = [0] * n_eva  # most EVs an EVA reported unavailable in one slot
+        self.meter = LostEvMeter(day)
+        self.lost_evas: set[int] = set()  # missed a phase's timeout; not waited for until they report again
+        self.lost_eva_slots = 0
         self.finished = False
         self.indices: dict | None = None
 
@@ -98,6 +107,7 @@ class DsoGridNode(Node):
             self.reject(rejection, msg)
             return
         self.latest_ledger[msg.eva_id] = ledger_arrays(msg)
+        self.lost_evas.discard(msg.eva_id)  # its ledger of the current slot: waited for again
         self.try_close()
 
     def on_eva_state(self, msg: EvaState, eva_id: int) -> None:
@@ -114,7 +124,7 @@ class DsoGridNode(Node):
     def try_close(self, timed_out: bool = False) -> None:
         if self.phase != "collect":
             return
-        if not timed_out and not (self.ledgers.complete and (self.timeslot == 0 or self.closings.complete)):
+        if not timed_out and not (self.all_in(self.ledgers) and (self.timeslot == 0 or self.all_in(self.closings))):
             return
         k = self.timeslot
         self.ledgers.close()
@@ -124,12 +134,14 @@ class DsoGridNode(Node):
             self.diagnostics.count("slot_timeouts")
             self.diagnostics.count("missing_eva_reports", len(missing))
             self.timed_out_slots.append(k)
-            self.get_logger().warning(f"slot {k}: no report from EVAs {missing} in time; closing without them")
+            self.lost_evas.update(missing)
+            self.get_logger().warning(f"slot {k}: no report from EVAs {missing} in time; closing without them "
+                                      "(not waited for until they report again)")
         if k >= 1:
             for g, msg in self.closings.received.items():
                 self.eva_power_kw[g, k - 1] = msg.power_kw
-            self.grid_load_kw[k - 1] = objective.grid_load_kw(self.day.scenario.profiles,
-                                                              self.eva_power_kw.sum(axis=0))[k - 1]
+            self.grid_load_kw[k - 1] = objective.grid_load_kw(
+                self.day.scenario.profiles, self.eva_power_kw.sum(axis=0) + self.meter.unmetered_kw)[k - 1]
         if k >= self.day.n_slots:
             self.end_day()
             return
@@ -164,8 +176,12 @@ class DsoGridNode(Node):
         if rejection is not None:
             self.reject(rejection, msg)
             return
-        if self.proposals.complete:
+        if self.all_in(self.proposals):
             self.project()
+
+    def all_in(self, collector: SlotCollector) -> bool:
+        """Every EVA not lost has replied for the collector's slot."""
+        return set(collector.missing()) <= self.lost_evas
 
     def project(self, timed_out: bool = False) -> None:
         if self.phase != "propose":
@@ -177,16 +193,24 @@ class DsoGridNode(Node):
             self.diagnostics.count("missing_setpoints", len(self.proposals.missing()))
             self.timed_out_slots.append(k)
         proposed = np.full(n_eva, np.nan)
+        proposed[sorted(self.lost_evas - self.proposals.received.keys())] = 0.0  # [0, 0]: nothing to violate
+        self.lost_eva_slots += len(self.lost_evas)
         senders = [""] * n_eva
         for g, msg in self.proposals.received.items():
             proposed[g], senders[g] = msg.power_kw, msg.sender
         low, high = np.zeros(n_eva), np.zeros(n_eva)
+        lost_evs = []
         for g in range(n_eva):
             ledger = self.latest_ledger.get(g)
             if ledger is not None and g in self.ledgers.received:
                 aggregate = slot_steps.eva_aggregate(self.day, ledger)
                 low[g], high[g] = aggregate.feasible_low_kw, aggregate.feasible_high_kw
-        projection = slot_steps.project_eva_power(self.day, k, proposed, low, high)
+                self.meter.observe(ledger)
+                lost_evs += ledger["ev_id"][~ledger["available"].astype(bool)].tolist()
+            else:  # no ledger of this slot: none of the EVA's EVs is metered
+                lost_evs += self.day.scenario.fleet.ev_id[self.day.ev_index_of_eva(g)].tolist()
+        reserved_kw = self.meter.reserve(k, lost_evs)
+        projection = slot_steps.project_eva_power(self.day, k, proposed, low, high, reserved_kw)
         violation = projection.raw_violation[0]
         self.violations[:, k] = violation
         self.diagnostics.count("violations", int(violation.sum()))
@@ -265,9 +289,10 @@ class DsoGridNode(Node):
             for ev_id, soh, available in zip(ledger["ev_id"], ledger["soh_pct"], ledger["available"]):
                 if available and int(ev_id) in position and soh > 0:
                     soh_after[index[position[int(ev_id)]]] = soh
+        unmetered_kw = self.meter.unmetered_kw
         terms = objective.objective_terms(day.scenario.profiles, self.eva_power_kw, day.initial_soh_pct,
                                           soh_after, fleet.capacity_kwh, fleet.eva_index, day.scenario.costs,
-                                          day.dt_h)
+                                          day.dt_h, unmetered_kw)
         load = terms.grid_load_kw
         limit = day.scenario.grid.transformer_limit_kw
         msg = DsoIndices()
@@ -280,8 +305,8 @@ class DsoGridNode(Node):
         msg.total_cost = float(terms.total)
         msg.peak_load_kw = float(load.max())
         msg.overload_kwh = float(np.sum(np.maximum(load - limit, 0.0)) * day.dt_h)
-        msg.renewable_absorbed_kwh = objective.renewable_absorbed_kwh(day.scenario.profiles,
-                                                                      self.eva_power_kw.sum(axis=0), day.dt_h)
+        msg.renewable_absorbed_kwh = objective.renewable_absorbed_kwh(
+            day.scenario.profiles, self.eva_power_kw.sum(axis=0) + unmetered_kw, day.dt_h)
         msg.violations = int(self.violations.sum())
         msg.eva_charging_cost = [float(v) for v in terms.F2_per_eva]
         msg.eva_degradation_cost = [float(v) for v in terms.F3_per_eva]
@@ -298,6 +323,9 @@ class DsoGridNode(Node):
             "eva_degradation_cost": list(msg.eva_degradation_cost), "eva_energy_kwh": list(msg.eva_energy_kwh),
             "eva_violations": list(msg.eva_violations), "timed_out_slots": self.timed_out_slots,
             "eva_unavailable_evs": self.unavailable,
+            # The uncertainty of the feeder count (graph/feeder_meter.py): lost EVs at their worst case.
+            "lost_ev_slots": self.meter.lost_ev_slots, "unmetered_energy_kwh": self.meter.unmetered_energy_kwh,
+            "unmetered_kw": unmetered_kw.tolist(), "lost_eva_slots": self.lost_eva_slots,
             "eva_power_kw": self.eva_power_kw.tolist(), "grid_load_kw": load.tolist(),
             "counters": dict(zip(*self.diagnostics.as_lists())), "seed": int(day.scenario.seed or 0),
         }

@@ -48,6 +48,8 @@ PROFILE_DIR_ENV = "V2G_GRAPH_PROFILE_DIR"
 FLUSH_AFTER_DAY_S = 1.0
 FLUSH_MAX_AFTER_DAY_S = 10.0
 DONE_CHECK_S = 0.05
+# The start-up stage a node logs once its nodes exist and it spins (graph/supervision.py reads it).
+SPINNING_STAGE = "nodes created, spinning"
 
 
 def _read_parameters(node, parameters: Sequence[NodeParameter]) -> dict[str, Any]:
@@ -167,7 +169,7 @@ def run_node(argv, description: str, prog: str, parameters: Sequence[NodeParamet
         print(f"{prog}: {type(error).__name__}: {error}", file=sys.stderr)
         context.try_shutdown()
         return 1
-    _startup_log(prog, started, f"{len(nodes)} nodes created, spinning")
+    _startup_log(prog, started, f"{len(nodes)} {SPINNING_STAGE}")
     done = lambda: all(getattr(n, "finished", True) for n in nodes)  # noqa: E731
     profile_dir = os.environ.get(PROFILE_DIR_ENV)
     if not profile_dir:

@@ -56,10 +56,11 @@ def ev_power_bounds_kw(day: DayModel, energy_kwh, e_min_next_kwh, e_max_next_kwh
 
 
 def project_eva_power(day: DayModel, k: int, proposed_kw: np.ndarray, eva_low_kw: np.ndarray,
-                      eva_high_kw: np.ndarray) -> safety.Projection:
-    """Joint safety projection of the EVAs' proposals (G,) for slot k (core safety.py, eqs. 5-7)."""
+                      eva_high_kw: np.ndarray, reserved_kw: float = 0.0) -> safety.Projection:
+    """Joint safety projection of the EVAs' proposals (G,) for slot k (core safety.py, eqs. 5-7).
+    reserved_kw: feeder load no EVA can steer (lost EVs at their worst case), kept out of eq. (6)'s headroom."""
     grid = day.scenario.grid
-    exogenous = day.scenario.profiles.net_exogenous_kw()[k]
+    exogenous = day.scenario.profiles.net_exogenous_kw()[k] + reserved_kw
     return safety.project_eva_power(np.asarray(proposed_kw, dtype=float)[None, :], eva_low_kw[None, :],
                                     eva_high_kw[None, :], np.array([exogenous]), grid.tie_line_min_kw,
                                     grid.transformer_limit_kw)
