@@ -43,11 +43,16 @@ def qos_to_dict(qos_profile) -> dict:
     }
 
 
+# libyaml's emitter when PyYAML has it: the pure-Python one took ~20 s for the metadata of a
+# 548-topic bag (each topic's QoS profiles), which kept the recorder from closing in time.
+SAFE_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
 def qos_yaml(profiles: list[dict]) -> str:
     """The channel-metadata string: a YAML block sequence, empty string for no profiles."""
     if not profiles:
         return ""
-    return yaml.safe_dump(profiles, sort_keys=False, default_flow_style=False)
+    return yaml.dump(profiles, Dumper=SAFE_DUMPER, sort_keys=False, default_flow_style=False)
 
 
 def qos_from_dict(profile: dict):

@@ -45,10 +45,11 @@ def canonical_type_name(type_name: str) -> str:
 
 @dataclass
 class MessageDefinitionLibrary:
-    """Finds .msg texts and assembles rosbag2's full definition text; caches both."""
+    """Finds .msg texts and assembles rosbag2's full definition text; caches both, and the type hashes."""
 
     own_msg_dir: Path = field(default_factory=repo_msg_dir)
     _texts: dict[str, str] = field(default_factory=dict)
+    _hashes: dict[str, str] = field(default_factory=dict)  # a hash parses the text (~0.1 s): once per type
 
     def msg_path(self, type_name: str) -> Path:
         package, _, short_name = canonical_type_name(type_name).split("/")
@@ -93,9 +94,12 @@ class MessageDefinitionLibrary:
         from rosbags.typesys import get_types_from_msg
         from rosbags.typesys.store import Typestore
 
-        store = Typestore()
-        store.register(get_types_from_msg(self.full_text(type_name), canonical_type_name(type_name)))
-        return store.hash_rihs01(canonical_type_name(type_name))
+        key = canonical_type_name(type_name)
+        if key not in self._hashes:
+            store = Typestore()
+            store.register(get_types_from_msg(self.full_text(key), key))
+            self._hashes[key] = store.hash_rihs01(key)
+        return self._hashes[key]
 
 
 def _dependencies(text: str, package: str) -> set[str]:

@@ -24,7 +24,7 @@ from pathlib import Path
 import yaml
 from mcap.writer import CompressionType, Writer
 
-from v2g_ros.bag.qos import qos_yaml
+from v2g_ros.bag.qos import SAFE_DUMPER, qos_yaml
 from v2g_ros.bag.schema import MessageDefinitionLibrary, canonical_type_name
 
 METADATA_FILE = "metadata.yaml"
@@ -131,7 +131,7 @@ def write_metadata_yaml(bag_dir: Path, information: dict) -> Path:
     target = bag_dir / METADATA_FILE
     tmp = bag_dir / (METADATA_FILE + ".tmp")
     tmp.write_text(
-        yaml.safe_dump({"rosbag2_bagfile_information": information}, sort_keys=False), encoding="utf-8"
+        yaml.dump({"rosbag2_bagfile_information": information}, Dumper=SAFE_DUMPER, sort_keys=False), encoding="utf-8"
     )
     tmp.replace(target)
     return target
@@ -236,7 +236,7 @@ class BagWriter:
             return
         information = self.information(custom_data)
         self._writer.add_metadata(
-            "rosbag2", {"serialized_metadata": yaml.safe_dump(information, sort_keys=False)}
+            "rosbag2", {"serialized_metadata": yaml.dump(information, Dumper=SAFE_DUMPER, sort_keys=False)}
         )
         self._writer.finish()
         self._stream.close()

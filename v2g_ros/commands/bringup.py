@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         launch.start(processes, env)
         outcome = supervision.supervise_day(
-            processes, env, args.day_timeout_s, result_path, restart_agents=getattr(args, "restart_agents", False),
+            processes, env, args.day_timeout_s, result_path, restart_agents=args.restart_agents,
             on_fault=lambda fault: print(f"v2g bringup: fault: {fault.describe()}; the day goes on", flush=True))
     except KeyboardInterrupt:
         pass
@@ -110,9 +110,6 @@ def report_day(outcome: supervision.DayOutcome, processes: list[launch.NodeProce
             {"process": p.name, "exit_code": p.process.returncode, "at_s": None, "log": str(p.log_path),
              "restarted": False, "killed_at_shutdown": True} for p in killed]
         print(json.dumps(indices, indent=1) if as_json else format_indices(indices))
-        if not as_json:
-            print(f"degraded: {indices['degraded']}" + "".join(f"\n  {f.describe()}" for f in outcome.faults)
-                  + "".join(f"\n  {p.name} killed at shutdown" for p in killed))
         print(f"day completed in {time.monotonic() - started:.1f} s")
     for p in failed:
         print(f"node {p.name} failed with exit code {p.process.returncode}; log: {p.log_path}", file=sys.stderr)

@@ -16,4 +16,12 @@ def format_indices(indices: dict) -> str:
     ]
     if indices.get("timed_out_slots"):
         lines.append(f"slots closed by timeout {indices['timed_out_slots']}")
+    if indices.get("lost_ev_slots"):
+        lines.append(f"unmetered (lost EVs)    {indices['unmetered_energy_kwh']:14.1f} kWh at their worst case, "
+                     f"{indices['lost_ev_slots']} EV slots")
+    if "degraded" in indices:
+        lines.append(f"degraded                {indices['degraded']:14d} faults (lost processes, hung at shutdown)")
+        lines += [f"  {fault['process']}: exit {fault['exit_code']}"
+                  + (", restarted" if fault.get("restarted") else "")
+                  + (", killed at shutdown" if fault.get("killed_at_shutdown") else "") for fault in indices["faults"]]
     return "\n".join(lines)

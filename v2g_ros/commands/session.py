@@ -3,9 +3,14 @@
 - ``--days N``: N days one after the other, each a fresh graph (every node process restarts: the
   nodes hold one day's sessions), on one ROS domain, logs in ``LOG_DIR/day_NNN/``. Day d uses
   seed + d, or with ``--train`` the seed `v2g train` gives day d (below).
-- ``--record BAG``: the recorder node starts before the first day's graph (bringup waits until it
-  runs), records every v2g_interfaces topic of every day, the trainer's included, and is stopped
-  with SIGINT after the last day, which closes the bag.
+- ``--record BAG``: the recorder node starts before the first day's graph with the graph's topic
+  plan (v2g_ros.graph.topics.graph_topic_plan of the first day): bringup starts the graph once the
+  recorder has subscribed to every planned topic, and reports it if the recorder does not match a
+  publisher on each of them. It records every v2g_interfaces topic of every day, the trainer's
+  included (discovered), and is stopped with SIGINT after the last day, which closes the bag.
+- Faults as in a single day (v2g_ros.graph.supervision): a lost node is reported, the day goes on
+  (``--restart-agents`` restarts a lost agent), and the day's indices carry ``degraded`` and
+  ``faults``.
 - ``--train``: a trainer node (v2g_ros.training.trainer_node) starts first; the eva_agent nodes run with
   parameter trainer:=true (v2g_ros.training.session) and ``min_policy_version`` = d on day d, so
   day d acts with the policy the trainer published after learning from days 0..d-1. The scenario
@@ -28,11 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
+from v2g_ros.bag.recorder import RECORDER_MATCHED, RECORDER_READY
 from v2g_ros.commands.day_indices import format_indices
 from v2g_ros.core.env import draw_day_seeds
-from v2g_ros.graph import launch
+from v2g_ros.graph import launch, supervision
 
-RECORDER_READY = "recording into"  # the recorder's log line once its node runs (v2g_ros.bag.recorder)
 HELPER_START_TIMEOUT_S = 120.0
 AGENT_HANDOVER_TIMEOUT_S = 30.0  # after the DSO's day end: the agents' last transitions and acks
 TRAINER_FINISH_TIMEOUT_S = 300.0  # after the last day: the last update (CPU-bound on a busy machine)
@@ -72,19 +77,31 @@ def run_session(args: argparse.Namespace, config) -> int:
           f"logs in {log_dir}", flush=True)
     started = time.monotonic()
     results = []
+    recorder = None
+    if args.train:
+        from v2g_ros.rl.config import load_train_config
+
+        train_config = load_train_config(args.train_config or None)
+    first_seed = args.seed if args.seed >= 0 else config.seed
+
+    def day_seed(day: int) -> int:
+        return (training_day_seed(train_config, day, args.n_graphs, args.graph_index) if args.train
+                else first_seed + day)
+
+    def day_dir_of(day: int) -> Path:
+        return log_dir / f"day_{day:03d}" if args.days > 1 else log_dir
+
     try:
         if args.record:
             if Path(args.record).exists():
                 raise FileExistsError(f"--record {args.record}: exists; the recorder never overwrites a bag")
+            launch.prepare(config, day_seed(0), day_dir_of(0))  # the first day's file: the recorder's topic plan
+            options = ["-o", str(Path(args.record).resolve()), "--plan", str(day_dir_of(0) / launch.DAY_FILE)]
             recorder = launch.helper_process("recorder", "v2g_ros.nodes.recorder",
-                                             ["-o", str(Path(args.record).resolve())], log_dir)
+                                             options + (["--batched"] if args.batched else []), log_dir)
             helpers.append(recorder)
             launch.start([recorder], env)
             error = launch.wait_for_line(recorder, RECORDER_READY, HELPER_START_TIMEOUT_S)
-        if args.train:
-            from v2g_ros.rl.config import load_train_config
-
-            train_config = load_train_config(args.train_config or None)
         if args.train and not args.external_trainer and error is None:
             state_dim = GLOBAL_FIXED_DIM + GLOBAL_PER_AGENT * config.n_eva
             options = ["--graph-ids", args.graph_id, "--state-dim", str(state_dim), "--n-agents", str(config.n_eva),
@@ -94,11 +111,8 @@ def run_session(args: argparse.Namespace, config) -> int:
             trainer = launch.helper_process("trainer", "v2g_ros.nodes.trainer", options, log_dir)
             helpers.append(trainer)
             launch.start([trainer], env)
-        first_seed = args.seed if args.seed >= 0 else config.seed
         for day in range(args.days if error is None else 0):
-            seed = (training_day_seed(train_config, day, args.n_graphs, args.graph_index) if args.train
-                    else first_seed + day)
-            day_dir = log_dir / f"day_{day:03d}" if args.days > 1 else log_dir
+            seed, day_dir = day_seed(day), day_dir_of(day)
             day_args = argparse.Namespace(**{**vars(args), "seed": seed})
             n_eva = launch.prepare(config, seed, day_dir)
             parameters = {"dso_grid": {"day": day}}
@@ -109,19 +123,31 @@ def run_session(args: argparse.Namespace, config) -> int:
                     "reward_scale": float(config.reward.scale)}
             processes = launch.graph_processes(day_args, n_eva, day_dir, parameters)
             agents = [p for p in processes if p.name.startswith("eva_agent_")]
+            result_path = day_dir / "dso_result.json"
+            outcome = supervision.DayOutcome("interrupted", [])
             try:
                 launch.start(processes, env)
-                error = launch.wait_for_day(processes, args.day_timeout_s)
+                if recorder is not None and day == 0:
+                    unmatched = launch.wait_for_line(recorder, RECORDER_MATCHED, HELPER_START_TIMEOUT_S)
+                    if unmatched:
+                        print(f"v2g bringup: the recording may miss messages: {unmatched} (a planned topic "
+                              "without a matched publisher)", file=sys.stderr)
+                outcome = supervision.supervise_day(
+                    processes, env, args.day_timeout_s, result_path, restart_agents=args.restart_agents,
+                    on_fault=lambda fault: print(f"v2g bringup: fault: {fault.describe()}; the day goes on", flush=True))
+                error = outcome.error
                 if error is None and args.train:
                     launch.wait_for_exit(agents, AGENT_HANDOVER_TIMEOUT_S)
             finally:
                 launch.stop(processes, args.shutdown_timeout_s)
-            failed = launch.failed_processes(processes)
-            result_path = day_dir / "dso_result.json"
+            faulted = {f.name for f in outcome.faults if not f.restarted} | ({"dso_grid"} if outcome.dso_hung else set())
+            failed = [p for p in launch.failed_processes(processes) if p.name not in faulted]
             if error is None and not result_path.is_file():
                 error = f"day {day}: dso_grid finished without writing its result"
             if error is None:
                 indices = json.loads(result_path.read_text())
+                indices["degraded"] = len(outcome.faults) + int(outcome.dso_hung)
+                indices["faults"] = [f.as_dict() for f in outcome.faults]
                 results.append(indices)
                 print(f"day {day} (seed {seed}):", flush=True)
                 print(json.dumps(indices, indent=1) if args.json else format_indices(indices), flush=True)

@@ -116,7 +116,7 @@ class PosAllocatorNode(Node):
         self.early_votes: list[Vote] = []
         self.finished = False
 
-        lock, rounds = topics.LOCKSTEP_QOS, topics.ROUND_QOS
+        lock, rounds = topics.LOCKSTEP_QOS, topics.ROUND_WRITER_QOS
         self.eva_state_pub = self.create_publisher(EvaState, topics.eva_state(eva_id), lock)
         self.ledger_pub = self.create_publisher(EvStateArray, topics.eva_ledger(eva_id), lock)
         self.setpoint_pub = self.create_publisher(EvaSetpoint, topics.eva_setpoint(eva_id), lock)

@@ -81,7 +81,7 @@ class DsoGridNode(Node):
         self.grid_pub = self.create_publisher(GridState, topics.GRID_STATE, lock)
         self.indices_pub = self.create_publisher(DsoIndices, topics.DSO_INDICES, lock)
         self.day_end_publishers = (self.indices_pub,)  # graph.run keeps spinning until these are acknowledged
-        self.diag_pub = self.create_publisher(NodeDiagnostics, topics.DIAGNOSTICS, topics.ROUND_QOS)
+        self.diag_pub = self.create_publisher(NodeDiagnostics, topics.DIAGNOSTICS, topics.ROUND_WRITER_QOS)
         reader = topics.LOCKSTEP_READER_QOS
         for g in range(n_eva):
             # Each callback knows the EVA of its topic: a message claiming another EVA is rejected.

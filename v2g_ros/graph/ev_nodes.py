@@ -167,8 +167,8 @@ class EvBatteryNode(Node):
         self.shared = SharedSlotData(day, self.eva_id) if own_broadcasts else shared
         self.participant = PosParticipant(day, self.eva_id, self.ev_id, byzantine, self.shared.contexts)
         self.name = self.get_fully_qualified_name()
-        self.proposal_pub = self.create_publisher(PosProposal, topics.pos_proposal(self.eva_id), topics.ROUND_QOS)
-        self.vote_pub = self.create_publisher(PosVote, topics.pos_vote(self.eva_id), topics.ROUND_QOS)
+        self.proposal_pub = self.create_publisher(PosProposal, topics.pos_proposal(self.eva_id), topics.ROUND_WRITER_QOS)
+        self.vote_pub = self.create_publisher(PosVote, topics.pos_vote(self.eva_id), topics.ROUND_WRITER_QOS)
         if own_broadcasts:
             self.shared.subscribe(self, [self])
         self.publish_state()
@@ -305,7 +305,7 @@ class EvHostNode(Node):
         self.result_path = result_path
         self.day_ended = False
         self.ev_nodes: list = []  # the EV nodes of this process (EvBatteryNode or EvFleetNode), for describe()
-        self.diag_pub = self.create_publisher(NodeDiagnostics, topics.DIAGNOSTICS, topics.ROUND_QOS)
+        self.diag_pub = self.create_publisher(NodeDiagnostics, topics.DIAGNOSTICS, topics.ROUND_WRITER_QOS)
         self.create_subscription(GridState, topics.GRID_STATE, self.on_grid, topics.LOCKSTEP_READER_QOS)
 
     @property

@@ -84,9 +84,11 @@ def _day_end_delivered(nodes: list) -> bool:
                for node in nodes for publisher in getattr(node, "day_end_publishers", ()))
 
 
-def _spin(nodes: list, done: Callable[[], bool], context, on_done: Callable[[], None] | None = None) -> int:
+def _spin(nodes: list, done: Callable[[], bool], context, on_done: Callable[[], None] | None = None,
+          delivered: Callable[[], bool] = lambda: True) -> int:
     """Spin until done() (then flush briefly) or a signal; destroy the nodes and shut down.
-    on_done runs once when done() first holds (the profile's thread report, while DDS still runs)."""
+    on_done runs once when done() first holds (the published counts; the profile's thread report,
+    while DDS still runs); the flush lasts until delivered() holds (at most FLUSH_MAX_AFTER_DAY_S)."""
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
 
@@ -116,7 +118,8 @@ def _spin(nodes: list, done: Callable[[], bool], context, on_done: Callable[[], 
                         on_done()
             if finished_at is not None:
                 flushed_s = time.monotonic() - finished_at
-                if flushed_s > FLUSH_MAX_AFTER_DAY_S or (flushed_s > FLUSH_AFTER_DAY_S and _day_end_delivered(nodes)):
+                if flushed_s > FLUSH_MAX_AFTER_DAY_S or (flushed_s > FLUSH_AFTER_DAY_S and _day_end_delivered(nodes)
+                                                         and delivered()):
                     break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -160,6 +163,14 @@ def run_node(argv, description: str, prog: str, parameters: Sequence[NodeParamet
     # writing to the deleted participant's port: the start-up stall of docs/graph.md.
     reader = Node(f"{prog}_parameters", context=context, **lean_node_options())
     options = dict(lean_node_options(), context=context)
+    from v2g_interfaces.msg import NodeDiagnostics
+
+    from v2g_ros.graph import topics
+    from v2g_ros.graph.publications import PublicationCounter
+
+    publications = PublicationCounter()
+    publications.install()
+    counts_pub = reader.create_publisher(NodeDiagnostics, topics.DIAGNOSTICS, topics.ROUND_WRITER_QOS)
     try:
         values = _read_parameters(reader, all_parameters)
         day = _build_day(values)
@@ -171,9 +182,13 @@ def run_node(argv, description: str, prog: str, parameters: Sequence[NodeParamet
         return 1
     _startup_log(prog, started, f"{len(nodes)} {SPINNING_STAGE}")
     done = lambda: all(getattr(n, "finished", True) for n in nodes)  # noqa: E731
+
+    def publish_counts() -> None:
+        counts_pub.publish(publications.diagnostics_message(reader.get_fully_qualified_name(), day.n_slots))
+
     profile_dir = os.environ.get(PROFILE_DIR_ENV)
     if not profile_dir:
-        return _spin([*nodes, reader], done, context)
+        return _spin([*nodes, reader], done, context, publish_counts, publications.all_acknowledged)
     import cProfile
 
     stats_path = Path(profile_dir) / f"{nodes[0].get_fully_qualified_name().strip('/').replace('/', '.')}.prof"
@@ -181,10 +196,12 @@ def run_node(argv, description: str, prog: str, parameters: Sequence[NodeParamet
     stats_path.parent.mkdir(parents=True, exist_ok=True)
 
     def write_thread_report() -> None:  # the process CPU includes the DDS threads' work: per thread here
+        publish_counts()
         stats_path.with_suffix(".threads").write_text(_thread_cpu_report())
 
     try:
-        return profiler.runcall(_spin, [*nodes, reader], done, context, write_thread_report)
+        return profiler.runcall(_spin, [*nodes, reader], done, context, write_thread_report,
+                                publications.all_acknowledged)
     finally:
         profiler.dump_stats(stats_path)
 

@@ -13,10 +13,15 @@ QoS choices (all topics RELIABLE: a lost lockstep message would stall a slot unt
   subscribes to each topic only once it has discovered it (docs/bags.md), still gets the day from
   slot 0: with 10 a recorder that found its topics after slot 10 of a fast day lost slots 0-9
   (test/bag/test_bag_graph.py). Its cost is memory only (a 128-EV ledger is ~15 kB).
-- VOLATILE, keep-last ROUND_DEPTH on the PoS round topics (round, proposal, vote, commit) and
-  diagnostics: each message only means something inside its round; a round that misses messages
-  ends by its own timeout and the allocator retries or falls back. A writer sends at most two
-  messages per round (the allocator's call and relayed block), so 8 covers a slot's 4 rounds. The
+- On the PoS round topics (round, proposal, vote, commit) and diagnostics the readers are
+  VOLATILE, keep-last ROUND_DEPTH: each message only means something inside its round; a round
+  that misses messages ends by its own timeout and the allocator retries or falls back. A writer
+  sends at most two messages per round (the allocator's call and relayed block), so 8 covers a
+  slot's 4 rounds. Their writers (ROUND_WRITER_QOS) are TRANSIENT_LOCAL, keep-last
+  ROUND_WRITER_DEPTH, a whole day of any one writer's messages (the allocator's round topic, the
+  busiest, has at most 2 x pos.max_rounds x K = 160 on the default day): the graph's volatile
+  readers get nothing old, while a recorder (transient-local reader) that matched a writer late,
+  or lags it by many messages on a loaded machine, still gets every message (docs/bags.md). The
   allocator's vote and proposal readers collect one message from each of up to an EVA's EVs in a
   burst: keep-last COLLECT_DEPTH there, above any EVA size, or a burst would push votes out.
 - The round topology is one-to-many or many-to-one only (docs/graph.md, "PoS rounds over topics"):
@@ -47,6 +52,13 @@ ROUND_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
     history=HistoryPolicy.KEEP_LAST,
     depth=ROUND_DEPTH,
+)
+ROUND_WRITER_DEPTH = 256
+ROUND_WRITER_QOS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=ROUND_WRITER_DEPTH,
 )
 COLLECT_DEPTH = 4096
 COLLECT_QOS = QoSProfile(
@@ -149,3 +161,24 @@ def pos_context(eva_id: int) -> str:
     """EvStateArray: the slot's ledger as the PoS rounds' public data, broadcast once per slot to
     every EV node of the EVA (each finds its own role in it: proposer, committee member, neither)."""
     return f"{eva_namespace(eva_id)}/pos/context"
+
+
+def graph_topic_plan(ev_ids_by_eva: dict[int, list[int]], batched: bool, rounds: bool = True
+                     ) -> list[tuple[str, str, QoSProfile]]:
+    """Every topic the graph's nodes publish on: (name, 'v2g_interfaces/msg/Type', the writers' QoS).
+    ev_ids_by_eva: each EVA's EV ids (the day's fleet); rounds: per-EV PoS rounds over topics
+    (consensus topics, not batched). A recorder subscribes to these before the graph starts."""
+    lock, round_qos = LOCKSTEP_QOS, ROUND_WRITER_QOS
+    plan = [(GRID_STATE, "GridState", lock), (DSO_INDICES, "DsoIndices", lock), (DIAGNOSTICS, "NodeDiagnostics", round_qos)]
+    for g, ev_ids in sorted(ev_ids_by_eva.items()):
+        plan += [(eva_setpoint(g), "EvaSetpoint", lock), (eva_state(g), "EvaState", lock),
+                 (eva_ledger(g), "EvStateArray", lock), (ev_setpoints(g), "EvSetpointArray", lock)]
+        if batched:
+            plan.append((ev_states_batched(g), "EvStateArray", lock))
+            continue
+        plan += [(ev_state(g, e), "EvState", lock) for e in ev_ids]
+        if rounds:
+            plan += [(pos_context(g), "EvStateArray", lock), (pos_round(g), "PosProposal", round_qos),
+                     (pos_proposal(g), "PosProposal", round_qos), (pos_vote(g), "PosVote", round_qos),
+                     (pos_commit(g), "PosCommit", round_qos)]
+    return [(name, f"v2g_interfaces/msg/{type_name}", qos) for name, type_name, qos in plan]

@@ -32,6 +32,21 @@ def add_record_options(parser: argparse.ArgumentParser) -> None:
                         help="end a chunk at least this often: what a SIGKILL can lose (default 1 s)")
     parser.add_argument("--queue-depth", type=int, default=10_000, help="subscription queue depth per topic")
     parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
+    parser.add_argument("--plan", type=Path, default=None, metavar="DAY_FILE",
+                        help="subscribe before reporting ready to every topic of the graph of this day file "
+                             "(v2g bringup's day.npz; v2g_ros.graph.topics.graph_topic_plan)")
+    parser.add_argument("--batched", action="store_true", help="with --plan: the graph's EV hosts are batched")
+
+
+def planned_topics(day_file: Path, batched: bool) -> list:
+    """The graph's topics for the day in day_file (its fleet's EVs per EVA)."""
+    from v2g_ros.core.days import load_day
+    from v2g_ros.graph.topics import graph_topic_plan
+
+    day = load_day(day_file)
+    fleet = day.scenario.fleet
+    ev_ids = {g: [int(e) for e in fleet.ev_id[day.ev_index_of_eva(g)]] for g in range(day.n_eva)}
+    return graph_topic_plan(ev_ids, batched)
 
 
 def record(args) -> int:
@@ -41,6 +56,7 @@ def record(args) -> int:
     settings = RecorderSettings(
         bag_dir=args.output, topics=tuple(args.topics), exclude=tuple(args.exclude), queue_depth=args.queue_depth,
         flush_period_s=args.flush_period_s, compression=args.compression, max_messages=args.max_messages,
+        planned=tuple(planned_topics(args.plan, args.batched)) if getattr(args, "plan", None) else (),
     )
     return run_recorder(settings, ros_args=getattr(args, "ros_args", None))
 
