@@ -4,7 +4,9 @@
   the graph's step-latency target (100 ms per slot): per slot 1 GridState, 4 EvaSetpoint,
   4 EvStateArray (127 EVs each), 4 EvSetpointArray, 4 EvaState; 20 slots. Recorded by
   `v2g bag record` in its own process; drops = published - recorded.
-- recorder, burst: 100,000 EvaSetpoint messages published back to back.
+- recorder, burst: 100,000 EvaSetpoint messages published back to back. Besides the rate (messages
+  over the span of their log times) the recorder process's CPU per message (user + system, /proc;
+  its writer process apart): the rate a core of its own would give, whatever else loads the machine.
 - replay timing error: |actual - scheduled| publish time of a 2 s bag of 200 messages at
   --rate 1 and --rate 10 (median and p95).
 - trainer: episodes/s of one MACPO update on the paper's shape (4 agents, 20 slots, 5 parallel
@@ -94,6 +96,7 @@ def publish(mode: str) -> None:
 
 def recorder_figures(mode: str) -> list[dict]:
     from v2g_ros.bag.reader import open_bag
+    from v2g_ros.graph.run import cpu_seconds
 
     with tempfile.TemporaryDirectory() as tmp:
         bag_dir = Path(tmp) / mode
@@ -103,9 +106,11 @@ def recorder_figures(mode: str) -> list[dict]:
         try:
             while not bag_dir.exists():
                 time.sleep(0.1)
+            cpu_before_s = cpu_seconds(Path(f"/proc/{recorder.pid}/stat"))
             published = int(subprocess.run([sys.executable, __file__, "--publish", mode], env=_env(), cwd=REPO,
                                            capture_output=True, text=True, timeout=600, check=True).stdout.split()[-1])
             time.sleep(2.0)
+            cpu_s = cpu_seconds(Path(f"/proc/{recorder.pid}/stat")) - cpu_before_s
         finally:
             os.killpg(recorder.pid, signal.SIGINT)
             recorder.wait(timeout=60)
@@ -120,6 +125,8 @@ def recorder_figures(mode: str) -> list[dict]:
          "command": COMMAND},
         {"benchmark": "bag recorder", "figure": f"{label}: dropped", "value": float(published - len(sizes)),
          "unit": "messages", "command": COMMAND},
+        {"benchmark": "bag recorder", "figure": f"{label}: recorder process CPU per message", "value": cpu_s / published * 1e6,
+         "unit": "us", "command": COMMAND},
     ]
 
 
