@@ -127,3 +127,46 @@ def test_the_dso_reserves_the_lost_evs_worst_case_and_counts_it_in_the_load(day)
     finally:
         dso.destroy_node()
         context.try_shutdown()
+
+
+def test_an_eva_whose_reports_timed_out_is_not_waited_for_and_its_evs_count_at_their_worst_case(day):
+    pytest.importorskip("v2g_interfaces.msg", reason="v2g_interfaces not built (scripts/bootstrap)")
+    import rclpy
+    from v2g_interfaces.msg import EvaSetpoint, EvaState
+
+    from v2g_ros.graph import topics
+    from v2g_ros.graph.dso_node import DsoGridNode
+    from v2g_ros.graph.entry import lean_node_options
+    from v2g_ros.graph.ev_logic import EvBatteries
+    from v2g_ros.graph.messages import ev_state_array
+
+    fleet = day.scenario.fleet
+    fleet.arrival_slot[:] = 0
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    dso = DsoGridNode(day, slot_timeout_s=40.0, startup_timeout_s=120.0, context=context, **lean_node_options())
+    for name in ("grid_pub", "indices_pub", "diag_pub"):
+        setattr(dso, name, Captured())
+    alive = range(day.n_eva - 1)  # the last EVA's allocator is gone
+    reports = {g: EvBatteries(day, day.ev_index_of_eva(g)).report() for g in alive}
+    try:
+        for k in (0, 1):
+            for g in alive:
+                dso.on_ledger(ev_state_array(k, topics.allocator_name(g), g, reports[g]), g)
+                if k:
+                    dso.on_eva_state(EvaState(timeslot=k - 1, sender=topics.allocator_name(g), eva_id=g), g)
+            if k == 0:
+                assert dso.phase == "collect"  # slot 0 waits for the last EVA: its timeout closes it
+                dso.on_timeout()
+            assert dso.phase == "propose" and dso.timeslot == k  # slot 1 did not wait
+            for g in alive:
+                dso.on_setpoint(EvaSetpoint(timeslot=k, sender=topics.agent_name(g), eva_id=g), g)
+            assert dso.timeslot == k + 1  # projected without the last EVA's setpoint
+        assert dso.timed_out_slots == [0] and dso.lost_eva_slots == 2
+        assert not dso.violations.any()  # the lost EVA's [0, 0] interval holds its 0 kW
+        lost = day.ev_index_of_eva(day.n_eva - 1)
+        assert dso.meter.unmetered_kw[0] == pytest.approx(float(fleet.p_charge_max_kw[lost].sum()))
+        assert dso.meter.lost_ev_slots == 2 * lost.size
+    finally:
+        dso.destroy_node()
+        context.try_shutdown()
