@@ -80,5 +80,5 @@ def test_a_dso_hung_after_its_result_is_killed_within_the_shutdown_timeouts(tmp_
     assert bringup.report_day(outcome, processes, result, True, started) == 0
     printed = capsys.readouterr()
     indices = json.loads(printed.out[:printed.out.rindex("}") + 1])
-    assert indices["degraded"] == 1 and indices["faults"][0]["killed_at_shutdown"]
+    assert indices["degraded"] == 1 and indices["faults"][0]["at_shutdown"]
     assert "dso_grid did not stop within the shutdown timeouts" in printed.err

@@ -227,6 +227,7 @@ class BagRecorder:
             message_class(type_name), topic, self._make_callback(topic),
             subscription_qos(offered_qos, self.settings.queue_depth), raw=True,
         )
+        self.node.get_logger().info(f"recording {topic} [{type_name}]")
 
     def check_matched(self) -> None:
         """Log RECORDER_MATCHED once every planned topic has matched a publisher."""

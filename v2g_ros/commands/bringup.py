@@ -94,28 +94,31 @@ def report_day(outcome: supervision.DayOutcome, processes: list[launch.NodeProce
                as_json: bool, started: float) -> int:
     """Print the day's indices with its faults (or why it did not complete); the exit code."""
     faulted = {f.name for f in outcome.faults if not f.restarted}
-    killed = [p for p in processes if p.process is not None and p.process.returncode == -signal.SIGKILL
-              and p.name not in faulted]
-    for p in killed:
-        print(f"v2g bringup: {p.name} did not stop within the shutdown timeouts: killed (log: {p.log_path})",
-              file=sys.stderr)
+    # Exits at or after the stop that are not the stop's SIGINT / SIGTERM: a process killed because it
+    # did not stop in time, or one that failed on its way out.
+    at_shutdown = [p for p in processes if p.name not in faulted and p.process is not None
+                   and p.process.returncode == -signal.SIGKILL] + \
+                  [p for p in launch.failed_processes(processes) if p.name not in faulted
+                   and p.process.returncode != -signal.SIGKILL]
+    for p in at_shutdown:
+        how = ("did not stop within the shutdown timeouts: killed" if p.process.returncode == -signal.SIGKILL
+               else f"failed with exit code {p.process.returncode}")
+        print(f"v2g bringup: {p.name} {how} (log: {p.log_path})", file=sys.stderr)
     error = outcome.error
     if error is None and not result_path.is_file():
         error = "dso_grid finished without writing its result"
-    failed = [p for p in launch.failed_processes(processes) if p.name not in faulted and p not in killed]
     if error is None:
         indices = json.loads(result_path.read_text())
-        indices["degraded"] = len(outcome.faults) + len(killed)
+        indices["degraded"] = len(outcome.faults) + len(at_shutdown)
         indices["faults"] = [f.as_dict() for f in outcome.faults] + [
             {"process": p.name, "exit_code": p.process.returncode, "at_s": None, "log": str(p.log_path),
-             "restarted": False, "killed_at_shutdown": True} for p in killed]
+             "restarted": False, "at_shutdown": True} for p in at_shutdown]
         print(json.dumps(indices, indent=1) if as_json else format_indices(indices))
         print(f"day completed in {time.monotonic() - started:.1f} s")
-    for p in failed:
-        print(f"node {p.name} failed with exit code {p.process.returncode}; log: {p.log_path}", file=sys.stderr)
     if error:
         print(f"v2g bringup: {error}", file=sys.stderr)
     return 1 if error else 0
+
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -23,5 +23,5 @@ def format_indices(indices: dict) -> str:
         lines.append(f"degraded                {indices['degraded']:14d} faults (lost processes, hung at shutdown)")
         lines += [f"  {fault['process']}: exit {fault['exit_code']}"
                   + (", restarted" if fault.get("restarted") else "")
-                  + (", killed at shutdown" if fault.get("killed_at_shutdown") else "") for fault in indices["faults"]]
+                  + (", at shutdown" if fault.get("at_shutdown") else "") for fault in indices["faults"]]
     return "\n".join(lines)
