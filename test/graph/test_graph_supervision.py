@@ -34,7 +34,7 @@ def test_a_lost_agent_is_a_fault_reported_once_and_restarted_and_the_day_complet
     # The agent dies by SIGKILL on its first run, and runs on after a restart.
     agent = (f"import os, pathlib, signal, time\nprint({SPINNING_STAGE!r}, flush=True)\n"
              f"m = pathlib.Path({str(marker)!r})\nfirst = not m.exists()\nm.write_text('x')\ntime.sleep(0.5)\n"
-             "if first: os.kill(os.getpid(), signal.SIGKILL)\ntime.sleep(30)\n")
+             "if first: os.kill(os.getpid(), signal.SIGKILL)\ntime.sleep(4)\n")
     processes = [stand_in(tmp_path, "dso_grid", dso_writing(result, 3.0)),
                  stand_in(tmp_path, "eva_agent_0", agent),
                  stand_in(tmp_path, "ev_host_0", f"import os, signal, time\nprint({SPINNING_STAGE!r}, flush=True)\n"

@@ -25,7 +25,8 @@ from v2g_ros.graph.run import FLUSH_MAX_AFTER_DAY_S, SPINNING_STAGE
 
 POLL_S = 0.2
 # After its result file appears the DSO only flushes (graph/run.py: at most FLUSH_MAX_AFTER_DAY_S)
-# and destroys its nodes: this much longer and it counts as hung.
+# and destroys its nodes: this much longer and it counts as hung. After the DSO's exit the other
+# processes get as long to finish their own day end.
 RESULT_GRACE_S = FLUSH_MAX_AFTER_DAY_S + 5.0
 
 
@@ -79,8 +80,13 @@ def supervise_day(processes: list[launch.NodeProcess], env: dict[str, str], time
     result_seen_at = None
     while time.monotonic() < deadline:
         code = dso.process.poll()
-        if code is not None:
-            return DayOutcome(None if code == 0 else f"dso_grid exited with {code} (log: {dso.log_path})", faults)
+        if code is not None and code != 0:
+            return DayOutcome(f"dso_grid exited with {code} (log: {dso.log_path})", faults)
+        if code == 0:
+            # The others end their day on the DSO's day end and exit once their last messages (their
+            # publication counts among them) are acknowledged: let them, rather than stop them mid-flush.
+            launch.wait_for_exit(others, RESULT_GRACE_S)
+            return DayOutcome(None, faults)
         now = time.monotonic()
         if result_seen_at is None and result_path.is_file():
             result_seen_at = now
