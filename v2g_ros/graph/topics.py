@@ -34,39 +34,24 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+def _reliable_keep_last(durability: DurabilityPolicy, depth: int) -> QoSProfile:
+    return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=durability, history=HistoryPolicy.KEEP_LAST,
+                      depth=depth)
+
+
 # A day of 2 K + 1 GridStates for K up to 31 slots (the default scenario has K = 20; a longer day
 # keeps its last 64 messages per topic, and a late joiner then misses its first slots).
 LOCKSTEP_DEPTH = 64
-LOCKSTEP_QOS = QoSProfile(
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-    depth=LOCKSTEP_DEPTH,
-)
+LOCKSTEP_QOS = _reliable_keep_last(DurabilityPolicy.TRANSIENT_LOCAL, LOCKSTEP_DEPTH)
 # Readers keep as many: a burst (e.g. a stray or injected message next to the real one) must not
 # push out the one the lockstep waits for; every sample is checked on its timeslot anyway.
 LOCKSTEP_READER_QOS = LOCKSTEP_QOS
 ROUND_DEPTH = 8
-ROUND_QOS = QoSProfile(
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-    history=HistoryPolicy.KEEP_LAST,
-    depth=ROUND_DEPTH,
-)
+ROUND_QOS = _reliable_keep_last(DurabilityPolicy.VOLATILE, ROUND_DEPTH)
 ROUND_WRITER_DEPTH = 256
-ROUND_WRITER_QOS = QoSProfile(
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-    depth=ROUND_WRITER_DEPTH,
-)
+ROUND_WRITER_QOS = _reliable_keep_last(DurabilityPolicy.TRANSIENT_LOCAL, ROUND_WRITER_DEPTH)
 COLLECT_DEPTH = 4096
-COLLECT_QOS = QoSProfile(
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-    history=HistoryPolicy.KEEP_LAST,
-    depth=COLLECT_DEPTH,
-)
+COLLECT_QOS = _reliable_keep_last(DurabilityPolicy.VOLATILE, COLLECT_DEPTH)
 
 # Training over topics (v2g_ros.training.trainer_node, the eva_agents with trainer:=true; docs/bags.md).
 TRAINER_TRANSITIONS = "/trainer/transitions"
