@@ -5,16 +5,22 @@ EVA (hosting that EVA's per-EV nodes, or one batched node with --batched), each 
 file in --log-dir, on a fresh ROS_DOMAIN_ID (unless --domain-id), talking UDP within this machine
 (v2g_ros/graph/transport.py; --transport network or discovery-server for several machines, and
 --plan FILE --host NAME to start one host's share: docs/deployment.md): the launch plan of
-v2g_ros.graph.launch. Waits for the DSO to finish the day (a host without dso_grid: for its own
-processes to see the day's end), prints the day's indices, then stops every process: SIGINT, then
-SIGTERM and SIGKILL after --shutdown-timeout-s (also on Ctrl-C). Exits 1 if any node exited with an
-error or the day did not complete.
+v2g_ros.graph.launch. Waits for the DSO to finish the day (v2g_ros.graph.supervision; a host
+without dso_grid: for its own processes to see the day's end), prints the day's indices, then stops
+every process: SIGINT, then SIGTERM and SIGKILL after --shutdown-timeout-s (also on Ctrl-C, and for
+a DSO that wrote its result but hangs in its shutdown). A process lost during the day (an EV host,
+agent or allocator killed or crashed) is a fault the graph tolerates: reported when it happens, the
+day goes on (with --restart-agents a lost agent is started again), and the indices carry
+`degraded`, the number of faults and of processes that had to be killed at shutdown, and `faults`,
+one entry each. Exits 0 when the day completed, degraded or not; 1 when it did not (the DSO failed
+or timed out, or a node refused its input at start-up).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import tempfile
 import time
@@ -22,7 +28,7 @@ from pathlib import Path
 
 from v2g_ros.commands.day_indices import format_indices
 from v2g_ros.core.errors import ConfigError
-from v2g_ros.graph import deployment, launch
+from v2g_ros.graph import deployment, launch, supervision
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the run's key set (v2g keys init DIR; default: a fresh one in the log dir)")
     parser.add_argument("--security", default="on", choices=["on", "off"],
                         help="off: nodes neither sign nor check messages (replaying old bags; docs/security.md)")
+    parser.add_argument("--restart-agents", action="store_true",
+                        help="start a lost eva_agent again (it rejoins the day from the next slot)")
     # Several days, recording and training over topics (v2g_ros.commands.session, docs/bags.md).
     parser.add_argument("--days", type=int, default=1, help="run this many days in sequence (day d: seed + d)")
     parser.add_argument("--record", default="", metavar="BAG_DIR",
@@ -98,37 +106,65 @@ def run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     print(f"v2g bringup: {len(processes)} processes, ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, "
           f"transport {share.transport.kind}, logs in {log_dir}", flush=True)
-    error = None
+    result_path = log_dir / "dso_result.json"
+    outcome = supervision.DayOutcome("interrupted (Ctrl-C)", [])
     try:
         launch.start(share.helpers, env)  # a discovery server, before its clients
         launch.start(processes, env)
         if share.runs_dso:
-            error = launch.wait_for_day(processes, args.day_timeout_s)
+            outcome = supervision.supervise_day(
+                processes, env, args.day_timeout_s, result_path, restart_agents=args.restart_agents,
+                on_fault=lambda fault: print(f"v2g bringup: fault: {fault.describe()}; the day goes on", flush=True))
         else:  # another host runs the DSO: this share ends when its nodes see the day's end
             launch.wait_for_exit(processes, args.day_timeout_s)
-            if any(p.process.poll() is None for p in processes):
-                error = f"this host's share did not finish within {args.day_timeout_s} s"
+            unfinished = any(p.process.poll() is None for p in processes)
+            outcome = supervision.DayOutcome(
+                f"this host's share did not finish within {args.day_timeout_s} s" if unfinished else None, [])
     except KeyboardInterrupt:
-        error = "interrupted (Ctrl-C)"
+        pass
     finally:
         launch.stop(processes, args.shutdown_timeout_s)
         launch.stop(share.helpers, args.shutdown_timeout_s)
-    failed = launch.failed_processes(processes)
-    result_path = log_dir / "dso_result.json"
     if not share.runs_dso:
-        if error is None:
+        failed = launch.failed_processes(processes)
+        for p in failed:
+            print(f"node {p.name} failed with exit code {p.process.returncode}; log: {p.log_path}", file=sys.stderr)
+        if outcome.error:
+            print(f"v2g bringup: {outcome.error}", file=sys.stderr)
+        else:
             print(f"this host's share completed in {time.monotonic() - started:.1f} s")
-    elif error is None and result_path.is_file():
-        indices = json.loads(result_path.read_text())
-        print(json.dumps(indices, indent=1) if args.json else format_indices(indices))
-        print(f"day completed in {time.monotonic() - started:.1f} s")
-    elif error is None:
+        return 1 if (outcome.error or failed) else 0
+    return report_day(outcome, processes, result_path, args.json, started)
+
+
+def report_day(outcome: supervision.DayOutcome, processes: list[launch.NodeProcess], result_path: Path,
+               as_json: bool, started: float) -> int:
+    """Print the day's indices with its faults (or why it did not complete); the exit code."""
+    faulted = {f.name for f in outcome.faults if not f.restarted}
+    # Exits at or after the stop that are not the stop's SIGINT / SIGTERM: a process killed because it
+    # did not stop in time, or one that failed on its way out.
+    at_shutdown = [p for p in processes if p.name not in faulted and p.process is not None
+                   and p.process.returncode == -signal.SIGKILL] + \
+                  [p for p in launch.failed_processes(processes) if p.name not in faulted
+                   and p.process.returncode != -signal.SIGKILL]
+    for p in at_shutdown:
+        how = ("did not stop within the shutdown timeouts: killed" if p.process.returncode == -signal.SIGKILL
+               else f"failed with exit code {p.process.returncode}")
+        print(f"v2g bringup: {p.name} {how} (log: {p.log_path})", file=sys.stderr)
+    error = outcome.error
+    if error is None and not result_path.is_file():
         error = "dso_grid finished without writing its result"
-    for p in failed:
-        print(f"node {p.name} failed with exit code {p.process.returncode}; log: {p.log_path}", file=sys.stderr)
+    if error is None:
+        indices = json.loads(result_path.read_text())
+        indices["degraded"] = len(outcome.faults) + len(at_shutdown)
+        indices["faults"] = [f.as_dict() for f in outcome.faults] + [
+            {"process": p.name, "exit_code": p.process.returncode, "at_s": None, "log": str(p.log_path),
+             "restarted": False, "at_shutdown": True} for p in at_shutdown]
+        print(json.dumps(indices, indent=1) if as_json else format_indices(indices))
+        print(f"day completed in {time.monotonic() - started:.1f} s")
     if error:
         print(f"v2g bringup: {error}", file=sys.stderr)
-    return 1 if (error or failed) else 0
+    return 1 if error else 0
 
 
 if __name__ == "__main__":
