@@ -15,6 +15,8 @@
     result_path: ""         # dso_grid: indices JSON; pos_allocator: the EVA's day as .npz
     day: 0
     slot_period_s: 0.0      # pacing: a slot opens no sooner than this after the previous one (0 = at once)
+    clock: lockstep         # lockstep (simulation, replay) | wall: slot k opens at slot 0's opening + k dt / time_scale
+    time_scale: 1.0         # clock wall: simulated seconds per wall-clock second (3600: an hourly slot per second)
     # pos_allocator
     batched: false          # EvStateArray / EvSetpointArray instead of per-EV topics (also ev_battery)
     ev_timeout_s: 5.0       # an EV silent this long in a slot is marked unavailable

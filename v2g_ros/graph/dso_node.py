@@ -34,12 +34,22 @@ from v2g_ros.graph.lockstep import Diagnostics, SlotCollector, timer_state
 from v2g_ros.graph.messages import diagnostics_message, ledger_arrays, now_ns
 from v2g_ros.graph.validation import Rejection, validate_eva_setpoint, validate_eva_state
 
+WALL_CLOCKS = ("lockstep", "wall")
+
 
 class DsoGridNode(Node):
     def __init__(self, day: DayModel, slot_timeout_s: float, startup_timeout_s: float,
-                 result_path: str = "", day_index: int = 0, slot_period_s: float = 0.0, **node_options):
+                 result_path: str = "", day_index: int = 0, slot_period_s: float = 0.0, clock: str = "lockstep",
+                 time_scale: float = 1.0, **node_options):
         super().__init__("dso_grid", **node_options)
         self.day, self.day_index = day, day_index
+        # clock "wall": slot k opens at the opening of slot 0 + k dt / time_scale (real chargers run in
+        # real time); a slot whose reports come late opens late, and the timeouts decide the rest.
+        if clock not in WALL_CLOCKS:
+            raise ValueError(f"dso_grid parameter clock: {clock!r} is not one of {', '.join(WALL_CLOCKS)}")
+        self.wall_slot_s = day.dt_h * 3600.0 / time_scale if clock == "wall" else 0.0
+        self.day_opened_at: float | None = None
+        self.opened_after_s: list[float] = []  # each slot's opening, s after slot 0's (the day's result)
         # Pacing only (0: as fast as the graph answers): a slot opens no sooner than this after the
         # previous opening, as a DSO on the clock would; what happens in a slot never depends on it.
         self.slot_period_s = slot_period_s
@@ -134,6 +144,8 @@ class DsoGridNode(Node):
             self.end_day()
             return
         wait_s = 0.0 if self.last_opened_at is None else self.last_opened_at + self.slot_period_s - time.monotonic()
+        if self.day_opened_at is not None and self.wall_slot_s:
+            wait_s = max(wait_s, self.day_opened_at + k * self.wall_slot_s - time.monotonic())
         if wait_s > 0.0:
             self.phase = "pace"
             self.timer.cancel()
@@ -150,6 +162,9 @@ class DsoGridNode(Node):
     def open_slot(self, k: int) -> None:
         self.phase = "propose"
         self.last_opened_at = time.monotonic()
+        if k == 0:
+            self.day_opened_at = self.last_opened_at
+        self.opened_after_s.append(self.last_opened_at - self.day_opened_at)
         self.proposals.open(k)
         self.publish_grid(k, GridState.PHASE_OPEN, [])
         self.publish_diagnostics(k)
@@ -297,7 +312,7 @@ class DsoGridNode(Node):
             "violations": msg.violations, "eva_charging_cost": list(msg.eva_charging_cost),
             "eva_degradation_cost": list(msg.eva_degradation_cost), "eva_energy_kwh": list(msg.eva_energy_kwh),
             "eva_violations": list(msg.eva_violations), "timed_out_slots": self.timed_out_slots,
-            "eva_unavailable_evs": self.unavailable,
+            "eva_unavailable_evs": self.unavailable, "slot_opened_after_s": self.opened_after_s,
             "eva_power_kw": self.eva_power_kw.tolist(), "grid_load_kw": load.tolist(),
             "counters": dict(zip(*self.diagnostics.as_lists())), "seed": int(day.scenario.seed or 0),
         }

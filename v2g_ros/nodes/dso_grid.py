@@ -18,12 +18,17 @@ def main(argv=None) -> int:
         NodeParameter("day", 0, "index of the simulated day, carried in the messages", minimum=0),
         NodeParameter("slot_period_s", 0.0, "open a slot no sooner than this after the previous one, s (0: at once)",
                       minimum=0.0),
+        NodeParameter("clock", "lockstep", "lockstep: open each slot once the previous one closed; wall: slot k opens "
+                                           "at the opening of slot 0 + k dt / time_scale (real chargers)"),
+        NodeParameter("time_scale", 1.0, "with clock wall: simulated seconds per wall-clock second", minimum=0.0,
+                      above_minimum=True),
     )
 
     def make(day, v, options):
         check_timeouts(day, v)
         return [DsoGridNode(day, float(v["slot_timeout_s"]), float(v["startup_timeout_s"]), v["result_path"],
-                            int(v["day"]), float(v["slot_period_s"]), **options)]
+                            int(v["day"]), float(v["slot_period_s"]), v["clock"], float(v["time_scale"]),
+                            **options)]
 
     return run_node(argv, "DSO grid node: owns simulated time, closes each slot, publishes the day's indices.",
                     "dso_grid", parameters, make)
