@@ -28,6 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="agent policy: the MACPO checkpoint, or a documented fallback")
     parser.add_argument("--checkpoint", default="", help="MACPO checkpoint (default: checkpoints/macpo_default.pt)")
     parser.add_argument("--batched", action="store_true", help="EV hosts use the batched array messages")
+    parser.add_argument("--chargers", default="nodes", choices=["nodes", "ocpp"],
+                        help="the EVs: ev_battery nodes, or simulated OCPP stations behind the ocpp_gateway "
+                             "(wall clock, --time-scale; docs/chargers.md)")
+    parser.add_argument("--time-scale", type=float, default=1800.0,
+                        help="with --chargers ocpp: simulated seconds per wall-clock second (1800: a 1 h slot in 2 s)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a random free-looking one)")
     parser.add_argument("--log-dir", default="", help="directory for one log per node and the results "
                         "(default: a new temporary directory)")
@@ -52,6 +57,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --train: do not start a trainer; one runs already (several graphs share it)")
 
 
+def ocpp_parameters(args: argparse.Namespace) -> dict:
+    """With --chargers ocpp: the DSO on the wall clock, the gateway on a free port, both on one time scale."""
+    if getattr(args, "chargers", "nodes") != "ocpp":
+        return {}
+    import socket
+
+    with socket.socket() as probe:  # a free port now; the gateway binds it a moment later
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    return {"dso_grid": {"clock": "wall", "time_scale": args.time_scale},
+            "ocpp_gateway": {"port": port, "time_scale": args.time_scale}}
+
+
 def run(args: argparse.Namespace) -> int:
     from v2g_ros.core.config import load_config
 
@@ -62,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         return run_session(args, config)
     log_dir = Path(args.log_dir) if args.log_dir else Path(tempfile.mkdtemp(prefix="v2g_bringup_"))
     n_eva = launch.prepare(config, args.seed if args.seed >= 0 else config.seed, log_dir)
-    processes = launch.graph_processes(args, n_eva, log_dir)
+    processes = launch.graph_processes(args, n_eva, log_dir, ocpp_parameters(args))
     env = launch.graph_environment(args.domain_id)
     started = time.monotonic()
     print(f"v2g bringup: {len(processes)} processes, ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, logs in {log_dir}",

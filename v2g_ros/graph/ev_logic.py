@@ -132,28 +132,41 @@ class EvBatteries:
             stake_kwh=self.stake_kwh,
         )
 
-    def apply(self, power_kw: np.ndarray) -> np.ndarray:
-        """Apply the current slot's setpoints (N,), clipped to the EV's own SOP and to the energy
-        headroom that keeps its SOC within [soc_min, soc_max]; advance one slot.
-
-        Returns the power actually applied. An EV that is not plugged in applies 0 kW.
-        """
-        if self.day_over:
-            raise RuntimeError(f"apply: the day of {self.day.n_slots} slots is over")
+    def clip(self, power_kw: np.ndarray) -> np.ndarray:
+        """The current slot's setpoints (N,) clipped to the EV's own SOP and to the energy headroom
+        that keeps its SOC within [soc_min, soc_max]; 0 kW for an EV that is not plugged in."""
         charge, discharge = self.power_limits_kw()
         scenario = self.day.scenario
         low, high = ev_power_bounds_kw(self.energy_kwh, self.soc_min_kwh, self.soc_max_kwh, charge, discharge,
                                        self.plugged(), scenario.eta_charge, scenario.eta_discharge, self.day.dt_h)
         # 0 stays allowed: an EV outside [soc_min, soc_max] (arrived above soc_max) may idle or move
         # towards the range, never away from it; the bounds would otherwise force it to move
-        applied = np.clip(np.asarray(power_kw, dtype=float), np.minimum(low, 0.0), np.maximum(high, 0.0))
+        return np.clip(np.asarray(power_kw, dtype=float), np.minimum(low, 0.0), np.maximum(high, 0.0))
+
+    def apply(self, power_kw: np.ndarray) -> np.ndarray:
+        """Apply the current slot's setpoints (N,), clipped (clip), to the battery model; advance one
+        slot. Returns the power actually applied."""
+        applied = self.clip(power_kw)
+        self.advance(applied, slot_steps.next_energy_kwh(self.day, self.energy_kwh, applied))
+        return applied
+
+    def observe(self, energy_kwh: np.ndarray) -> None:
+        """The energy at the current boundary as a charger measured it (before the slot starts)."""
+        self.energy_kwh = np.asarray(energy_kwh, dtype=float).copy()
+        self._limits_slot = -1
+        self._record_boundary()
+
+    def advance(self, applied_power_kw: np.ndarray, energy_kwh: np.ndarray) -> None:
+        """Close the current slot with the power applied in it and the energy at its end (the battery
+        model's, or a charger's measurement); at the day's end the SOH after the day."""
+        if self.day_over:
+            raise RuntimeError(f"apply: the day of {self.day.n_slots} slots is over")
         k = self.timeslot
-        self.energy_kwh = slot_steps.next_energy_kwh(self.day, self.energy_kwh, applied)
-        self.applied_power_kw = applied
-        self.power_trajectory_kw[:, k] = applied
+        self.energy_kwh = np.asarray(energy_kwh, dtype=float).copy()
+        self.applied_power_kw = np.asarray(applied_power_kw, dtype=float).copy()
+        self.power_trajectory_kw[:, k] = self.applied_power_kw
         self.timeslot = k + 1
         self._record_boundary()
         if self.day_over:
             self.soh_pct, self.equivalent_full_cycles = slot_steps.soh_after_day(
                 self.day, self.index, self.energy_trajectory_kwh)
-        return applied

@@ -238,6 +238,11 @@ class EvBatteryNode(Node):
         if rejection is not None:
             self.diagnostics.count(rejection)
             return
+        self.apply_setpoint(power_kw)
+
+    def apply_setpoint(self, power_kw: float) -> None:
+        """A valid setpoint of the current slot: the battery model applies it (a charger gateway's EV
+        hands it to its charger instead, graph/ocpp/gateway_node.py)."""
         self.battery.apply(np.array([power_kw]))
         self.diagnostics.count("setpoints_applied")
         self.publish_state()

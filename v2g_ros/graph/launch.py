@@ -61,12 +61,17 @@ class PlannedNode:
     parameters: dict[str, Any]
 
 
-def graph_nodes(n_eva: int, batched: bool = False, policy: str = "checkpoint", checkpoint: str = "") -> list[PlannedNode]:
+def graph_nodes(n_eva: int, batched: bool = False, policy: str = "checkpoint", checkpoint: str = "",
+                chargers: str = "nodes") -> list[PlannedNode]:
     """The graph's node processes, dso_grid first, then per EVA its EV host, allocator and agent.
-    checkpoint: the agents' MACPO checkpoint (empty: their default)."""
+    checkpoint: the agents' MACPO checkpoint (empty: their default). chargers "ocpp": one
+    ocpp_gateway process hosts every EVA's EVs instead of the EV hosts (docs/chargers.md)."""
     nodes = [PlannedNode("dso_grid", "dso_grid", {})]
+    if chargers == "ocpp":
+        nodes.append(PlannedNode("ocpp_gateway", "ocpp_gateway", {}))
     for g in range(n_eva):
-        nodes.append(PlannedNode(f"ev_host_{g}", "ev_battery", {"eva_id": g, "batched": batched}))
+        if chargers != "ocpp":
+            nodes.append(PlannedNode(f"ev_host_{g}", "ev_battery", {"eva_id": g, "batched": batched}))
         nodes.append(PlannedNode(f"pos_allocator_{g}", "pos_allocator", {"eva_id": g, "batched": batched}))
         agent = {"eva_id": g, "policy": policy} | ({"checkpoint": checkpoint} if checkpoint else {})
         nodes.append(PlannedNode(f"eva_agent_{g}", "eva_agent", agent))
@@ -98,14 +103,22 @@ def graph_processes(args: argparse.Namespace, n_eva: int, log_dir: Path,
         common += ["--params-file", str(params_file)]
     checkpoint = str(Path(args.checkpoint).resolve()) if args.checkpoint else ""
     processes = []
-    for planned in graph_nodes(n_eva, bool(args.batched), args.policy, checkpoint):
+    chargers = getattr(args, "chargers", "nodes")
+    for planned in graph_nodes(n_eva, bool(args.batched), args.policy, checkpoint, chargers):
         own = dict(planned.parameters)
-        if planned.executable != "eva_agent":
+        if planned.executable == "ocpp_gateway":
+            own["result_dir"] = log_dir  # ev_host_<g>.json, as the EV hosts write them
+        elif planned.executable != "eva_agent":
             own["result_path"] = result_path(planned, log_dir)
         own.update(parameters.get(planned.executable, {}))
         overrides = [item for key, value in own.items() for item in ("-p", f"{key}:={ros_parameter_text(value)}")]
         processes.append(NodeProcess(planned.name, [*python, planned.executable, "--ros-args", *common, *overrides],
                                      log_dir / f"{planned.name}.log"))
+    if chargers == "ocpp":  # the chargers themselves: simulated stations for the day's EVs
+        gateway = parameters.get("ocpp_gateway", {})
+        processes.append(helper_process("ocpp_station_sim", f"{NODES_MODULE}.ocpp_station_sim", [
+            "--day-file", str(log_dir / DAY_FILE), "--url", f"ws://127.0.0.1:{gateway['port']}/ocpp",
+            "--time-scale", str(gateway.get("time_scale", 1.0))], log_dir))
     return processes
 
 

@@ -4,7 +4,7 @@ plan, v2g_ros.graph.launch, starts; the same entry points as the installed execu
 import importlib
 import sys
 
-GRAPH_EXECUTABLES = ("dso_grid", "eva_agent", "pos_allocator", "ev_battery")
+GRAPH_EXECUTABLES = ("dso_grid", "eva_agent", "pos_allocator", "ev_battery", "ocpp_gateway", "ocpp_station_sim")
 
 if __name__ == "__main__":
     if len(sys.argv) < 2 or sys.argv[1] not in GRAPH_EXECUTABLES:

@@ -1,0 +1,329 @@
+"""ocpp_gateway: chargers behind the EV contract (docs/chargers.md, docs/graph.md "The EV contract").
+
+Each configured EV of an EVA is an OcppEvNode, an ev_battery EvBatteryNode (same name, topics,
+setpoint checks, PoS proposals and votes on its true limits) whose battery is its charger: the EV's
+station (ocpp central.CentralSystem, in an asyncio thread) reports the connector, the transaction
+and its meter values, and the node turns a committed setpoint into the slot's SetChargingProfile
+instead of applying it to a model. Per slot k of an EV:
+- in a transaction: the setpoint, clipped to the EV's SOP and SOC headroom (and to charging on
+  2.0.1 / 1.6), goes out as a TxProfile; the first plausible meter report after it closes slot k:
+  the power applied is the energy registers' step over the slot, the energy at boundary k+1 the
+  reported SoC x capacity (without SoC: the battery model's step on that power, counted as
+  soc_from_model). A rejected profile is counted and the EV counted at what it drew.
+- not in a transaction: the slot is idle; the gateway tells the station the slot's end (DataTransfer
+  SlotEnd, the simulator's clock) and closes the slot at its answer, or at the transaction that
+  starts with it.
+The EV's arrival is the slot its transaction starts in, its departure the charger's (NotifyEVChargingNeeds
+departureTime) or, without one, the day's (counted as departure_from_day); the envelope and the SOP
+model are the day's for that EV. A station that is not connected leaves its EV silent: the allocator
+marks it unavailable, and a station back in the same transaction resumes it: the slots it missed are
+closed from its registers at once, and it reports for the current slot.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from v2g_interfaces.msg import GridState
+
+from v2g_ros.core.days import DayModel
+from v2g_ros.graph import slot_steps
+from v2g_ros.graph.ev_nodes import EvBatteryNode, EvHostNode, SharedSlotData
+from v2g_ros.graph.lockstep import Diagnostics
+from v2g_ros.graph.ocpp import central, mapping
+
+EVENT_POLL_S = 0.005  # how often the ROS side takes the stations' events
+GATEWAY_COUNTERS = ("setpoints_applied", "profiles_sent", "profiles_accepted", "profiles_rejected",
+                    "setpoints_clipped_to_charging", "stations_connected", "stations_lost", "stations_resumed",
+                    "stations_refused", "stations_unauthorised", "transactions_started", "transactions_ended",
+                    "departure_from_day", "soc_from_model", "meter_reports_outside_slot", *mapping.METER_REJECTIONS)
+
+
+@dataclass
+class Pending:
+    """The slot an EV's station is closing: a profile sent (charging) or the slot clock (idle)."""
+
+    timeslot: int
+    kind: str  # "profile" | "clock"
+    sent_at: float
+    start: mapping.MeterSample | None = None
+    sent_kw: float = 0.0
+
+
+class OcppEvNode(EvBatteryNode):
+    """One EV behind an OCPP station (see the module docstring)."""
+
+    def __init__(self, day: DayModel, fleet_index: int, diagnostics: Diagnostics, shared: SharedSlotData,
+                 gateway: "OcppGateway", station_id: str, **node_options):
+        self.gateway, self.station_id = gateway, station_id
+        self.connected = False
+        self.version = ""
+        self.transaction_id: str | None = None
+        self.last_sample: mapping.MeterSample | None = None
+        self.pending: Pending | None = None
+        self.published_slot = -1
+        self.departure_given = False
+        super().__init__(day, fleet_index, diagnostics, False, shared, **node_options)
+        self.profile_id = self.ev_id + 1
+
+    def log_first(self, counter: str, text: str) -> None:
+        if self.diagnostics.count(counter):
+            self.get_logger().warning(f"{self.station_id}: {text}; further ones only counted ({counter})")
+
+    # ---- the EV contract -----------------------------------------------------------------------
+    def publish_state(self) -> None:
+        """The state of the current boundary, once, and only while the station is connected."""
+        if self.connected and self.published_slot != self.battery.timeslot:
+            self.published_slot = self.battery.timeslot
+            super().publish_state()
+
+    def apply_setpoint(self, power_kw: float) -> None:
+        k = self.battery.timeslot
+        if not self.connected or self.pending is not None or self.published_slot != k:
+            return  # silent (the allocator has it unavailable) or the slot is already on its way
+        self.diagnostics.count("setpoints_applied")
+        if self.transaction_id is None or not self.battery.plugged()[0]:
+            self.pending = Pending(k, "clock", time.monotonic())
+            self.gateway.submit(self, self.gateway.central.slot_end(self.station_id, k), "clock")
+            return
+        clipped = float(self.battery.clip(np.array([power_kw]))[0])
+        sent = mapping.applied_for_version(clipped, self.version)
+        if sent != clipped:
+            self.diagnostics.count("setpoints_clipped_to_charging")
+        self.pending = Pending(k, "profile", time.monotonic(), start=self.last_sample, sent_kw=sent)
+        self.diagnostics.count("profiles_sent")
+        self.gateway.submit(self, self.gateway.central.set_profile(
+            self.station_id, sent, self.profile_id, self.transaction_id, self.gateway.profile_duration_s), "profile")
+
+    # ---- the station's events ------------------------------------------------------------------
+    def on_station_event(self, event: central.StationEvent) -> None:
+        handler = getattr(self, f"_on_{event.kind}")
+        handler(event)
+
+    def _on_connected(self, event: central.StationEvent) -> None:
+        self.connected, self.version, self.pending = True, event.values["version"], None
+        self.diagnostics.count("stations_connected")
+
+    def _on_disconnected(self, _event: central.StationEvent) -> None:
+        self.connected, self.pending = False, None
+        if self.battery.day_over:
+            return
+        self.get_logger().warning(f"{self.station_id}: station disconnected at slot {self.battery.timeslot}; "
+                                  f"EV {self.ev_id} silent until it is back")
+        self.diagnostics.count("stations_lost")
+
+    def _on_status(self, event: central.StationEvent) -> None:
+        if event.values["connector_status"] == "Available" and self.transaction_id is None and self.pending is None:
+            self.publish_state()
+
+    def _on_needs(self, event: central.StationEvent) -> None:
+        departure = event.values.get("departure_iso")
+        if departure and self.transaction_id is not None:
+            slot = mapping.departure_slot(departure, event.values["sent_iso"], self.battery.timeslot,
+                                          self.gateway.wall_slot_s)
+            self.battery.departure_slot[0] = min(slot, self.battery.day.n_slots)
+            self.departure_given = True
+
+    def _accepted(self, sample: mapping.MeterSample | None) -> mapping.MeterSample | None:
+        """The reading merged with the previous one if plausible, else None (counted and logged)."""
+        if sample is None:
+            return None
+        sample = mapping.merged(self.last_sample, sample)
+        reason = mapping.check_sample(sample, self.last_sample, float(self.battery.p_charge_hw_kw[0]),
+                                      float(self.battery.p_discharge_hw_kw[0]), self.gateway.power_tolerance)
+        if reason is not None:
+            self.log_first(reason, f"meter reading {sample} rejected")
+            return None
+        return sample
+
+    def _energy_kwh(self, sample: mapping.MeterSample, applied_kw: float) -> float:
+        """The energy at the slot's end: the reported SoC x capacity, or the battery model's step on
+        the applied power where the two agree within the meter's resolution (or no SoC came): noise
+        below the resolution never reaches the SOC trajectory, whose cycle count it would change."""
+        model = float(slot_steps.next_energy_kwh(self.battery.day, self.battery.energy_kwh, np.array([applied_kw]))[0])
+        if sample.soc_pct is None:
+            self.diagnostics.count("soc_from_model")
+            return model
+        measured = sample.soc_pct / 100.0 * float(self.battery.capacity_kwh[0])
+        return model if abs(measured - model) <= self.gateway.energy_resolution_kwh else measured
+
+    def _on_started(self, event: central.StationEvent) -> None:
+        sample = self._accepted(event.sample)
+        if sample is None:
+            return
+        self.transaction_id, self.last_sample = event.transaction_id, sample
+        self.diagnostics.count("transactions_started")
+        battery = self.battery
+        boundary = battery.timeslot + (1 if self.pending is not None else 0)
+        battery.arrival_slot[0] = boundary
+        if not self.departure_given:
+            if battery.departure_slot[0] <= boundary:
+                battery.departure_slot[0] = battery.day.n_slots
+        energy = self._energy_kwh(sample, 0.0)
+        if self.pending is not None:  # the idle slot ends with the EV plugged in
+            self.pending = None
+            battery.advance(np.zeros(1), np.array([energy]))
+        else:
+            battery.observe(np.array([energy]))
+        self.publish_state()
+
+    def _close_slot(self, sample: mapping.MeterSample) -> None:
+        start = self.pending.start or self.last_sample
+        applied = mapping.slot_power_kw(start, sample, self.battery.day.dt_h) if start is not None else None
+        if applied is None:
+            applied = sample.power_kw if sample.power_kw is not None else 0.0
+        if abs(applied - self.pending.sent_kw) * self.battery.day.dt_h <= self.gateway.energy_resolution_kwh:
+            applied = self.pending.sent_kw  # the profile, to the meter's resolution
+        energy = self._energy_kwh(sample, applied)
+        self.pending = None
+        self.battery.advance(np.array([applied]), np.array([energy]))
+
+    def _on_meter(self, event: central.StationEvent) -> None:
+        sample = self._accepted(event.sample)
+        if sample is None:
+            return
+        if self.pending is not None and self.pending.kind == "profile":
+            self._close_slot(sample)
+            self.last_sample = sample
+            self.publish_state()
+        elif self.pending is None and self.transaction_id is not None and self.published_slot < self.battery.timeslot:
+            self.last_sample = sample  # back after a lost link: report the current boundary
+            self._resume(sample)
+        else:
+            self.last_sample = sample
+            self.diagnostics.count("meter_reports_outside_slot")
+
+    def _resume(self, sample: mapping.MeterSample) -> None:
+        """Close the slots the EV missed while its station was away (their mean power from the
+        registers) up to the graph's current slot, then report."""
+        battery = self.battery
+        missed = max(self.gateway.grid_slot - battery.timeslot, 0)
+        for _ in range(missed):
+            if battery.day_over:
+                break
+            battery.advance(np.array([0.0]), np.array([self._energy_kwh(sample, 0.0)]))
+        self.diagnostics.count("stations_resumed")
+        self.publish_state()
+
+    def _on_ended(self, event: central.StationEvent) -> None:
+        sample = self._accepted(event.sample)
+        self.diagnostics.count("transactions_ended")
+        if not self.departure_given:
+            self.diagnostics.count("departure_from_day")
+        if sample is not None and self.pending is not None and self.pending.kind == "profile":
+            self._close_slot(sample)
+        self.last_sample = sample or self.last_sample
+        self.transaction_id, self.departure_given = None, False
+        self.battery.departure_slot[0] = self.battery.timeslot
+        self.battery.observe(self.battery.energy_kwh)
+        self.gateway.submit(self, self.gateway.central.clear_profile(self.station_id, self.profile_id), "clear")
+        self.publish_state()
+
+    def on_answer(self, kind: str, status: str, data, latency_s: float) -> None:
+        """The station's answer to the gateway's call of `kind` (profile, clock, clear)."""
+        if kind == "profile":
+            if status == "Accepted":
+                self.diagnostics.count("profiles_accepted")
+                self.gateway.latencies_s.append(latency_s)
+            else:
+                self.log_first("profiles_rejected", f"SetChargingProfile answered {status}; the EV counts at what "
+                                                    "it draws")
+        elif kind == "clock" and self.pending is not None and self.pending.kind == "clock":
+            plugs_in = status == "Accepted" and isinstance(data, dict) and bool(data.get("plugged"))
+            if not plugs_in:  # no EV (or a charger without the slot clock): the idle slot is over
+                self.pending = None
+                self.battery.advance(np.zeros(1), self.battery.energy_kwh)
+                self.publish_state()
+
+
+class OcppGateway:
+    """The process's central system, its asyncio thread and the EV nodes by station id."""
+
+    def __init__(self, day: DayModel, diagnostics: Diagnostics, time_scale: float, power_tolerance: float,
+                 energy_resolution_kwh: float):
+        self.day, self.diagnostics = day, diagnostics
+        self.energy_resolution_kwh = energy_resolution_kwh
+        self.wall_slot_s = day.dt_h * 3600.0 / time_scale
+        self.profile_duration_s = max(int(math.ceil(self.wall_slot_s)), 1)
+        self.power_tolerance = power_tolerance
+        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.ev_nodes: dict[str, OcppEvNode] = {}
+        self.latencies_s: list[float] = []
+        self.grid_slot = 0
+        self.loop = asyncio.new_event_loop()
+        self.thread = threading.Thread(target=self.loop.run_forever, name="ocpp", daemon=True)
+        self.central: central.CentralSystem | None = None
+
+    def start(self, station_ids: set[str], host: str, port: int, path_prefix: str, id_tokens, credentials,
+              ssl_context, response_timeout_s: float) -> int:
+        """Serve; the port it listens on."""
+        self.central = central.CentralSystem(station_ids, self.events.put, lambda name: self.events.put(("count", name)),
+                                             path_prefix, id_tokens, credentials, response_timeout_s)
+        self.thread.start()
+        asyncio.run_coroutine_threadsafe(self.central.start(host, port, ssl_context), self.loop).result(timeout=30)
+        return self.central.port
+
+    def submit(self, node: OcppEvNode, coroutine, kind: str) -> None:
+        sent_at = time.monotonic()
+        future = asyncio.run_coroutine_threadsafe(coroutine, self.loop)
+        future.add_done_callback(lambda f: self.events.put(("answer", node, kind, f, time.monotonic() - sent_at)))
+
+    def drain(self) -> None:
+        """Hand the stations' events to their EV nodes (the ROS thread: all EV state changes here)."""
+        while True:
+            try:
+                item = self.events.get_nowait()
+            except queue.Empty:
+                return
+            if isinstance(item, central.StationEvent):
+                node = self.ev_nodes.get(item.station_id)
+                if node is not None:
+                    node.on_station_event(item)
+            elif item[0] == "count":
+                self.diagnostics.count(item[1])
+            else:
+                _, node, kind, future, latency_s = item
+                status, data = "Failed", None
+                if future.exception() is None:
+                    status, data = future.result()
+                node.on_answer(kind, status, data, latency_s)
+
+    def stop(self) -> None:
+        if self.central is not None and self.thread.is_alive():
+            asyncio.run_coroutine_threadsafe(self.central.close(), self.loop).result(timeout=10)
+        self.loop.call_soon_threadsafe(self.loop.stop)
+
+
+class OcppHostNode(EvHostNode):
+    """An EVA's EV host inside the gateway process: day end, diagnostics and, for the first host,
+    the stations' event pump and the slot the graph is in (for resumed stations)."""
+
+    def __init__(self, eva_id: int, diagnostics: Diagnostics, result_path: str, gateway: OcppGateway,
+                 pump: bool, **node_options):
+        super().__init__(eva_id, diagnostics, result_path, **node_options)
+        self.gateway, self.pump = gateway, pump
+        if pump:
+            self.create_timer(EVENT_POLL_S, gateway.drain)
+
+    def destroy_node(self) -> None:
+        if self.pump:
+            self.gateway.stop()
+        super().destroy_node()
+
+    def on_grid(self, msg: GridState) -> None:
+        self.gateway.grid_slot = max(self.gateway.grid_slot, int(msg.timeslot))
+        super().on_grid(msg)
+
+    def write_result(self) -> None:
+        if self.result_path:
+            import json
+            from pathlib import Path
+
+            counters = dict(zip(*self.diagnostics.as_lists()))
+            Path(self.result_path).write_text(json.dumps(counters | {"profile_latency_s": self.gateway.latencies_s}))

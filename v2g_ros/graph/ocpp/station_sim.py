@@ -1,0 +1,228 @@
+"""Simulated charge points (the ocpp library's client role over websockets, no ROS): one station
+per EV of a day, the project's battery model behind each (graph/ev_logic.EvBatteries, the core
+models ev_battery runs), plugged in and away as the day's sessions say.
+
+A station boots, reports its connector (Occupied while its EV is there), starts a transaction
+(TransactionEvent Started with the energy registers and SoC) and tells its EV's needs
+(NotifyEVChargingNeeds: departure, energy, V2X limits). Per slot it gets either a SetChargingProfile
+(its EV charging): it applies the period's power for the slot to its battery, clipped as the EV's
+own limits clip it, and reports the slot's meter values (TransactionEvent Updated, or Ended when
+its EV leaves at the slot's end); or the gateway's slot clock (DataTransfer SlotEnd, no EV): it
+steps the idle slot and answers whether its EV plugs in now. A station told to reject profiles
+charges at its charger's limit instead (its own default), and reports what it really drew.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import datetime
+import json
+import logging
+import ssl
+from dataclasses import dataclass
+
+import numpy as np
+import websockets
+from ocpp.routing import after, on
+
+from v2g_ros.core.days import DayModel
+from v2g_ros.graph.ev_logic import EvBatteries
+from v2g_ros.graph.ocpp import mapping
+
+LOGGER = logging.getLogger("v2g_ros.ocpp_sim")
+ID_TOKEN = "v2g_ros_sim"
+RECONNECT_WAIT_S = 1.0
+
+
+def _now_iso() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat()
+
+
+@dataclass
+class StationOptions:
+    version: str = mapping.OCPP21
+    time_scale: float = 1.0  # simulated seconds per wall-clock second (the departure times it reports)
+    reject_profiles: bool = False
+    disconnect_after_slot: int = -1  # drop the link after this slot's report, then reconnect (fault tests)
+
+
+class SimStation:
+    """One simulated charge point and its EV."""
+
+    def __init__(self, day: DayModel, fleet_index: int, station_id: str, options: StationOptions):
+        self.day, self.station_id, self.options = day, station_id, options
+        self.battery = EvBatteries(day, np.array([fleet_index]))
+        self.wall_slot_s = day.dt_h * 3600.0 / options.time_scale
+        self.import_kwh = 0.0
+        self.export_kwh = 0.0
+        self.transaction_id = ""
+        self.seq_no = 0
+        self.charge_point = None
+        self.profiles_applied = 0
+        self.done = asyncio.Event()
+        self._drop_link = False
+
+    # ---- what the station reports --------------------------------------------------------------
+    def meter_value(self) -> list[dict]:
+        applied_w = float(self.battery.applied_power_kw[0]) * 1000.0
+        soc_pct = float(self.battery.energy_kwh[0] / self.battery.capacity_kwh[0]) * 100.0
+        sampled = [
+            {"value": self.import_kwh * 1000.0, "measurand": mapping.IMPORT_REGISTER, "unit_of_measure": {"unit": "Wh"}},
+            {"value": self.export_kwh * 1000.0, "measurand": mapping.EXPORT_REGISTER, "unit_of_measure": {"unit": "Wh"}},
+            {"value": max(applied_w, 0.0), "measurand": mapping.POWER_IMPORT, "unit_of_measure": {"unit": "W"}},
+            {"value": max(-applied_w, 0.0), "measurand": mapping.POWER_EXPORT, "unit_of_measure": {"unit": "W"}},
+            {"value": soc_pct, "measurand": mapping.SOC, "unit_of_measure": {"unit": "Percent"}},
+        ]
+        return [{"timestamp": _now_iso(), "sampled_value": sampled}]
+
+    @property
+    def plugged(self) -> bool:
+        return bool(self.battery.plugged()[0])
+
+    async def transaction_event(self, event_type: str, trigger_reason: str) -> None:
+        self.seq_no += 1
+        fields = {"event_type": event_type, "timestamp": _now_iso(), "trigger_reason": trigger_reason,
+                  "seq_no": self.seq_no, "transaction_info": {"transaction_id": self.transaction_id},
+                  "evse": {"id": 1, "connector_id": 1}, "meter_value": self.meter_value()}
+        if event_type == "Started":
+            fields["id_token"] = {"id_token": ID_TOKEN, "type": "Central"}
+        await self.charge_point.call(self.charge_point._call.TransactionEvent(**fields))
+
+    async def start_transaction(self) -> None:
+        self.transaction_id = f"{self.station_id}-{self.battery.timeslot}"
+        await self.charge_point.call(self.charge_point._call.StatusNotification(
+            timestamp=_now_iso(), connector_status="Occupied", evse_id=1, connector_id=1))
+        await self.transaction_event("Started", "EVDetected")
+        p_charge_w = float(self.battery.p_charge_hw_kw[0]) * 1000.0
+        now = _now_iso()
+        needs = {"requested_energy_transfer": "AC_BPT" if self.options.version == mapping.OCPP21 else "AC_single_phase",
+                 "departure_time": mapping.departure_iso(int(self.battery.departure_slot[0]), now,
+                                                         self.battery.timeslot, self.wall_slot_s),
+                 "ac_charging_parameters": {"energy_amount": max(float(self.battery.e_max_kwh[0, -1]
+                                                                       - self.battery.energy_kwh[0]), 0.0) * 1000.0,
+                                            "ev_min_current": 0, "ev_max_current": 32, "ev_max_voltage": 400}}
+        if self.options.version == mapping.OCPP21:
+            needs["v2x_charging_parameters"] = {"max_charge_power": p_charge_w,
+                                                "max_discharge_power": float(self.battery.p_discharge_hw_kw[0]) * 1000.0}
+        await self.charge_point.call(self.charge_point._call.NotifyEVChargingNeeds(charging_needs=needs, evse_id=1,
+                                                                                   timestamp=now))
+
+    # ---- slots ---------------------------------------------------------------------------------
+    def step(self, power_kw: float) -> None:
+        """Apply the slot's power to the battery (clipped by the EV's own limits) and count it."""
+        applied = float(self.battery.apply(np.array([power_kw]))[0])
+        energy_kwh = applied * self.day.dt_h
+        if applied >= 0:
+            self.import_kwh += energy_kwh
+        else:
+            self.export_kwh -= energy_kwh
+
+    async def after_profile(self, power_kw: float) -> None:
+        self.step(power_kw)
+        self.profiles_applied += 1
+        if self.plugged:
+            await self.transaction_event("Updated", "ChargingRateChanged")
+        else:
+            await self.transaction_event("Ended", "EVDeparted")
+            self.transaction_id = ""
+            await self.charge_point.call(self.charge_point._call.StatusNotification(
+                timestamp=_now_iso(), connector_status="Available", evse_id=1, connector_id=1))
+        self._after_slot()
+
+    def _after_slot(self) -> None:
+        if self.battery.day_over:
+            self.done.set()
+        elif self.battery.timeslot - 1 == self.options.disconnect_after_slot:
+            self._drop_link = True
+
+    def handlers(self):
+        station = self
+
+        class Handlers:
+            @on("SetChargingProfile")
+            def on_set_charging_profile(self, evse_id, charging_profile, **_):
+                status = "Rejected" if station.options.reject_profiles else "Accepted"
+                return self._call_result.SetChargingProfile(status=status)
+
+            @after("SetChargingProfile")
+            async def after_set_charging_profile(self, evse_id, charging_profile, **_):
+                if station.options.reject_profiles:  # its own default: charge at the charger's limit
+                    power_kw = float(station.battery.p_charge_hw_kw[0])
+                else:
+                    power_kw = mapping.profile_power_kw(station.options.version, charging_profile)
+                await station.after_profile(power_kw)
+
+            @on("ClearChargingProfile")
+            def on_clear_charging_profile(self, **_):
+                return self._call_result.ClearChargingProfile(status="Accepted")
+
+            @on("DataTransfer")
+            def on_data_transfer(self, vendor_id, message_id=None, data=None, **_):
+                if vendor_id != mapping.VENDOR_ID or message_id != mapping.SLOT_END_MESSAGE:
+                    return self._call_result.DataTransfer(status="UnknownVendorId")
+                if station.battery.day_over or station.plugged:  # out of step: its EV is charging
+                    return self._call_result.DataTransfer(status="Rejected")
+                station.step(0.0)
+                starts = station.plugged
+                return self._call_result.DataTransfer(status="Accepted", data=json.dumps({"plugged": starts}))
+
+            @after("DataTransfer")
+            async def after_data_transfer(self, vendor_id, message_id=None, data=None, **_):
+                if vendor_id == mapping.VENDOR_ID and station.plugged and not station.transaction_id:
+                    await station.start_transaction()
+                station._after_slot()
+
+        return Handlers
+
+    def charge_point_class(self):
+        if self.options.version == mapping.OCPP201:
+            from ocpp.v201 import ChargePoint
+        else:
+            from ocpp.v21 import ChargePoint
+        return type("SimStation", (self.handlers(), ChargePoint), {})
+
+    async def run(self, url: str, ssl_context: ssl.SSLContext | None, password: str | None) -> None:
+        """Connect (again after a dropped link) until the day is over."""
+        while not self.done.is_set():
+            headers = {}
+            if password is not None:
+                token = base64.b64encode(f"{self.station_id}:{password}".encode()).decode()
+                headers["Authorization"] = f"Basic {token}"
+            try:
+                async with websockets.connect(f"{url.rstrip('/')}/{self.station_id}", ssl=ssl_context,
+                                              subprotocols=[self.options.version], additional_headers=headers,
+                                              open_timeout=30, max_queue=None) as connection:
+                    await self._session(connection)
+            except (OSError, websockets.exceptions.WebSocketException) as error:
+                LOGGER.warning("%s: link lost (%s); reconnecting", self.station_id, type(error).__name__)
+            if not self.done.is_set():
+                await asyncio.sleep(RECONNECT_WAIT_S)
+
+    async def _session(self, connection) -> None:
+        self.charge_point = self.charge_point_class()(self.station_id, connection, response_timeout=60, logger=LOGGER)
+        listener = asyncio.ensure_future(self.charge_point.start())
+        try:
+            await self.charge_point.call(self.charge_point._call.BootNotification(
+                charging_station={"model": "v2g_ros sim", "vendor_name": "v2g_ros"}, reason="PowerUp"))
+            if self.transaction_id:  # back after a dropped link: the transaction goes on
+                await self.charge_point.call(self.charge_point._call.StatusNotification(
+                    timestamp=_now_iso(), connector_status="Occupied", evse_id=1, connector_id=1))
+                await self.transaction_event("Updated", "MeterValuePeriodic")
+            elif self.plugged:
+                await self.start_transaction()
+            else:
+                await self.charge_point.call(self.charge_point._call.StatusNotification(
+                    timestamp=_now_iso(), connector_status="Available", evse_id=1, connector_id=1))
+            while not self.done.is_set() and not self._drop_link and not listener.done():
+                await asyncio.sleep(0.05)
+            if self._drop_link:
+                self._drop_link = False
+                self.options.disconnect_after_slot = -1
+                await connection.close()
+        finally:
+            listener.cancel()
+
+
+def station_id_of(prefix: str, ev_id: int) -> str:
+    return f"{prefix}{ev_id:04d}"
