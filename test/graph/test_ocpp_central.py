@@ -1,0 +1,188 @@
+"""The gateway's OCPP endpoint (v2g_ros/graph/ocpp/central.py) against the library's own charge
+points and raw websockets, no ROS: subprotocols, refused stations, CALLERRORs, security profiles 1
+and 2 (trustme certificates), and the slot's profile as each version's schema takes it."""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import json
+import logging
+import ssl
+from contextlib import asynccontextmanager
+
+import pytest
+import trustme
+import websockets
+from ocpp.routing import on
+
+from v2g_ros.graph.ocpp import central
+
+STATION = "cs_0001"
+PASSWORD = "correct-horse-battery"
+
+
+@asynccontextmanager
+async def endpoint(credentials=None, ssl_context=None, id_tokens=None):
+    events, counters = [], []
+    system = central.CentralSystem({STATION}, events.append, counters.append, "ocpp", id_tokens, credentials, 5.0)
+    await system.start("127.0.0.1", 0, ssl_context)
+    try:
+        yield system, events, counters
+    finally:
+        await system.close()
+
+
+def url(system, scheme="ws", station=STATION) -> str:
+    return f"{scheme}://127.0.0.1:{system.port}/ocpp/{station}"
+
+
+def basic(password: str, user: str = STATION) -> dict:
+    return {"Authorization": "Basic " + base64.b64encode(f"{user}:{password}".encode()).decode()}
+
+
+def run(coroutine):
+    return asyncio.run(asyncio.wait_for(coroutine, 60))
+
+
+def test_the_newest_common_subprotocol_is_chosen():
+    async def check():
+        async with endpoint() as (system, events, _):
+            for offered, chosen in ((["ocpp1.6", "ocpp2.0.1"], "ocpp2.0.1"), (["ocpp2.1", "ocpp1.6"], "ocpp2.1"),
+                                    (["ocpp1.6"], "ocpp1.6")):
+                async with websockets.connect(url(system), subprotocols=offered) as connection:
+                    assert connection.subprotocol == chosen
+                    await asyncio.sleep(0.05)
+            assert [e.values["version"] for e in events if e.kind == "connected"] == ["ocpp2.0.1", "ocpp2.1", "ocpp1.6"]
+    run(check())
+
+
+def test_an_unknown_station_is_refused_at_connection():
+    async def check():
+        async with endpoint() as (system, events, counters):
+            with pytest.raises(websockets.exceptions.InvalidStatus, match="404"):
+                async with websockets.connect(url(system, station="cs_9999"), subprotocols=["ocpp2.1"]):
+                    pass
+            assert counters == ["stations_refused"] and events == []
+    run(check())
+
+
+def test_malformed_frames_and_unknown_actions_get_a_callerror():
+    async def check():
+        async with endpoint() as (system, _, counters):
+            async with websockets.connect(url(system), subprotocols=["ocpp2.0.1"]) as connection:
+                answers = []
+                for frame in ("not json", json.dumps({"an": "object"}), json.dumps([2, "id-1", "NoSuchAction", {}]),
+                              json.dumps([2, "id-2", "BootNotification", {"reason": "PowerUp"}]),
+                              json.dumps([9, "id-3"])):
+                    await connection.send(frame)
+                    answers.append(json.loads(await connection.recv()))
+            assert all(answer[0] == 4 for answer in answers)  # CALLERROR
+            assert [answer[1] for answer in answers] == ["-1", "-1", "id-1", "id-2", "id-3"]
+            assert answers[0][2] == "FormatViolation" and answers[1][2] == "ProtocolError"
+            assert answers[2][2] in ("NotImplemented", "NotSupported")
+            assert answers[3][2] == "ProtocolError"  # a required field missing (OCPP: payload incomplete)
+            assert "call_errors_FormatViolation" in counters
+    run(check())
+
+
+def test_security_profile_1_basic_auth_and_the_password_is_never_logged(caplog):
+    caplog.set_level(logging.DEBUG)
+
+    async def check():
+        async with endpoint(credentials={STATION: PASSWORD}) as (system, events, counters):
+            for headers in ({}, basic("wrong"), basic(PASSWORD, user="cs_0002")):
+                with pytest.raises(websockets.exceptions.InvalidStatus, match="401"):
+                    async with websockets.connect(url(system), subprotocols=["ocpp2.1"], additional_headers=headers):
+                        pass
+            async with websockets.connect(url(system), subprotocols=["ocpp2.1"],
+                                          additional_headers=basic(PASSWORD)) as connection:
+                assert connection.subprotocol == "ocpp2.1"
+                await asyncio.sleep(0.05)
+            assert counters.count("stations_unauthorised") == 3
+            assert [e.kind for e in events][:1] == ["connected"]
+    run(check())
+    assert PASSWORD not in caplog.text
+
+
+def test_security_profile_2_tls_with_basic_auth(tmp_path):
+    authority = trustme.CA()
+    server_context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+    authority.issue_cert("127.0.0.1").configure_cert(server_context)
+    client_context = ssl.create_default_context()
+    authority.configure_trust(client_context)
+
+    async def check():
+        async with endpoint(credentials={STATION: PASSWORD}, ssl_context=server_context) as (system, events, _):
+            async with websockets.connect(url(system, "wss"), subprotocols=["ocpp2.0.1"], ssl=client_context,
+                                          additional_headers=basic(PASSWORD)) as connection:
+                assert connection.subprotocol == "ocpp2.0.1"
+                await asyncio.sleep(0.05)
+            with pytest.raises(ssl.SSLError):  # a client that does not trust the certificate
+                async with websockets.connect(url(system, "wss"), subprotocols=["ocpp2.0.1"],
+                                              ssl=ssl.create_default_context(), additional_headers=basic(PASSWORD)):
+                    pass
+            assert events[0].kind == "connected"
+    run(check())
+
+
+def library_station(version: str, received: list):
+    """A charge point of the ocpp library that accepts profiles and keeps what it got."""
+    from ocpp import v16, v21, v201
+
+    base = {"ocpp1.6": v16.ChargePoint, "ocpp2.0.1": v201.ChargePoint, "ocpp2.1": v21.ChargePoint}[version]
+
+    class Station(base):
+        @on("SetChargingProfile")
+        def on_set_charging_profile(self, **payload):
+            received.append(payload)
+            return self._call_result.SetChargingProfile(status="Accepted")
+
+        @on("ClearChargingProfile")
+        def on_clear_charging_profile(self, **payload):
+            return self._call_result.ClearChargingProfile(status="Accepted")
+
+    return Station
+
+
+@pytest.mark.parametrize("version, power_kw, applied_kw", [("ocpp2.1", -5.0, -5.0), ("ocpp2.0.1", -5.0, 0.0),
+                                                             ("ocpp1.6", 3.3, 3.3)])
+def test_the_slot_profile_passes_each_versions_schema_and_arrives_as_sent(version, power_kw, applied_kw):
+    from v2g_ros.graph.ocpp import mapping
+
+    async def check():
+        received = []
+        async with endpoint() as (system, _, _counters):
+            async with websockets.connect(url(system), subprotocols=[version]) as connection:
+                station = library_station(version, received)(STATION, connection)
+                listener = asyncio.ensure_future(station.start())
+                while STATION not in system.stations:
+                    await asyncio.sleep(0.01)
+                status = await system.set_profile(STATION, power_kw, 9, "42", 3600)
+                cleared = await system.clear_profile(STATION, 9)
+                listener.cancel()
+        assert status == ("Accepted", None) and cleared == ("Accepted", None)
+        profile = received[0]["cs_charging_profiles" if version == "ocpp1.6" else "charging_profile"]
+        assert mapping.profile_power_kw(version, profile) == pytest.approx(applied_kw)
+    run(check())
+
+
+def test_one_point_six_transactions_become_started_and_ended_events():
+    from ocpp import v16
+
+    async def check():
+        async with endpoint(id_tokens={"tag-ok"}) as (system, events, _):
+            async with websockets.connect(url(system), subprotocols=["ocpp1.6"]) as connection:
+                station = v16.ChargePoint(STATION, connection)
+                listener = asyncio.ensure_future(station.start())
+                refused = await station.call(v16.call.StartTransaction(connector_id=1, id_tag="tag-bad", meter_start=0,
+                                                                       timestamp=central.now_iso()))
+                started = await station.call(v16.call.StartTransaction(connector_id=1, id_tag="tag-ok", meter_start=1500,
+                                                                       timestamp=central.now_iso()))
+                await station.call(v16.call.StopTransaction(meter_stop=4500, timestamp=central.now_iso(),
+                                                            transaction_id=started.transaction_id))
+                listener.cancel()
+        assert refused.id_tag_info["status"] == "Invalid" and started.id_tag_info["status"] == "Accepted"
+        kinds = [(e.kind, e.transaction_id, e.sample.import_kwh if e.sample else None) for e in events[1:-1]]
+        assert kinds == [("started", str(started.transaction_id), 1.5), ("ended", str(started.transaction_id), 4.5)]
+    run(check())
