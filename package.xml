@@ -38,9 +38,12 @@
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
   <exec_depend>python3-rainflow-pip</exec_depend>
+  <exec_depend>python3-ocpp-pip</exec_depend>
+  <exec_depend>python3-websockets</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-trustme-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -10,7 +10,8 @@ from pathlib import Path
 from setuptools import find_packages, setup
 
 PACKAGE_NAME = "v2g_ros"
-NODE_NAMES = ("dso_grid", "eva_agent", "pos_allocator", "ev_battery", "trainer", "recorder", "player")
+NODE_NAMES = ("dso_grid", "eva_agent", "pos_allocator", "ev_battery", "trainer", "recorder", "player", "ocpp_gateway",
+              "ocpp_station_sim")
 
 
 def read_version() -> str:
@@ -55,8 +56,10 @@ setup(
         "mcap",
         "mcap-ros2-support",
         "rainflow",
+        "ocpp",
+        "websockets",
     ],
-    extras_require={"test": ["pytest", "hypothesis"]},
+    extras_require={"test": ["pytest", "hypothesis", "trustme"]},
     maintainer="v2g_ros developers",
     maintainer_email="v2g_ros@example.org",
     description="MHVCS hierarchical V2G coordination (MACPO agents, PoS allocation) on ROS 2",

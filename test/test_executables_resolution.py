@@ -14,8 +14,9 @@ from pathlib import Path
 import pytest
 
 PACKAGE = "v2g_ros"
-NODE_EXECUTABLES = ("dso_grid", "eva_agent", "pos_allocator", "ev_battery", "trainer", "recorder", "player")
-EXECUTABLES = ("v2g", *NODE_EXECUTABLES)
+NODE_EXECUTABLES = ("dso_grid", "eva_agent", "pos_allocator", "ev_battery", "trainer", "recorder", "player",
+                    "ocpp_gateway")
+EXECUTABLES = ("v2g", *NODE_EXECUTABLES, "ocpp_station_sim")  # the simulator is no ROS node: its own options only
 RUN_TIMEOUT_S = 120  # generous: the machine is shared; a hang still fails instead of blocking CI
 
 

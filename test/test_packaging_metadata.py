@@ -17,7 +17,8 @@ import pytest
 REPO_DIR = Path(__file__).resolve().parent.parent
 ROS_PACKAGE_DEPENDENCIES = {"rclpy", "ament_index_python", "v2g_interfaces"}  # from the ROS prefix, not pip
 ROSDEP_TO_PIP_ALIASES = {"yaml": "PyYAML"}  # rosdep keys whose PyPI name differs beyond the prefix
-NODE_NAMES = {"dso_grid", "eva_agent", "pos_allocator", "ev_battery", "trainer", "recorder", "player"}
+NODE_NAMES = {"dso_grid", "eva_agent", "pos_allocator", "ev_battery", "trainer", "recorder", "player", "ocpp_gateway",
+              "ocpp_station_sim"}
 REQUIRED_MESSAGE_HEADER = ("int32 timeslot", "int64 stamp_ns", "string sender")
 PRIMITIVE_TYPES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32",

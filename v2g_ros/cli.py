@@ -26,7 +26,8 @@ every EV within its limits. It runs in process (vectorised days) or as a ROS 2 g
 EPILOG = """\
 Run `v2g <subcommand> --help` for the options of one subcommand.
 The ROS 2 nodes are separate executables: `ros2 run v2g_ros <node> --help` (or `<node> --help`
-with scripts/env), nodes: dso_grid eva_agent pos_allocator ev_battery trainer recorder player."""
+with scripts/env), nodes: dso_grid eva_agent pos_allocator ev_battery trainer recorder player
+ocpp_gateway ocpp_station_sim."""
 
 
 def _module_name(subcommand: str) -> str:
