@@ -16,8 +16,9 @@ instead of applying it to a model. Per slot k of an EV:
 The EV's arrival is the slot its transaction starts in, its departure the charger's (NotifyEVChargingNeeds
 departureTime) or, without one, the day's (counted as departure_from_day); the envelope and the SOP
 model are the day's for that EV. A station that is not connected leaves its EV silent: the allocator
-marks it unavailable, and a station back in the same transaction resumes it: the slots it missed are
-closed from its registers at once, and it reports for the current slot.
+marks it unavailable; a station back in the same transaction resumes it at the next setpoint array
+without it: the slots it missed are closed (no power counted, its SoC for their end) and the EV
+reports for the boundary the allocator then collects.
 """
 
 from __future__ import annotations
@@ -30,8 +31,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from v2g_interfaces.msg import GridState
-
 from v2g_ros.core.days import DayModel
 from v2g_ros.graph import slot_steps
 from v2g_ros.graph.ev_nodes import EvBatteryNode, EvHostNode, SharedSlotData
@@ -69,6 +68,7 @@ class OcppEvNode(EvBatteryNode):
         self.pending: Pending | None = None
         self.published_slot = -1
         self.departure_given = False
+        self.resuming = False
         super().__init__(day, fleet_index, diagnostics, False, shared, **node_options)
         self.profile_id = self.ev_id + 1
 
@@ -87,6 +87,7 @@ class OcppEvNode(EvBatteryNode):
         k = self.battery.timeslot
         if not self.connected or self.pending is not None or self.published_slot != k:
             return  # silent (the allocator has it unavailable) or the slot is already on its way
+        self.resuming = False  # still in the allocator's collection: the slot goes on as usual
         self.diagnostics.count("setpoints_applied")
         if self.transaction_id is None or not self.battery.plugged()[0]:
             self.pending = Pending(k, "clock", time.monotonic())
@@ -108,6 +109,7 @@ class OcppEvNode(EvBatteryNode):
 
     def _on_connected(self, event: central.StationEvent) -> None:
         self.connected, self.version, self.pending = True, event.values["version"], None
+        self.resuming = self.published_slot >= 0  # back after a lost link
         self.diagnostics.count("stations_connected")
 
     def _on_disconnected(self, _event: central.StationEvent) -> None:
@@ -192,22 +194,30 @@ class OcppEvNode(EvBatteryNode):
             self._close_slot(sample)
             self.last_sample = sample
             self.publish_state()
-        elif self.pending is None and self.transaction_id is not None and self.published_slot < self.battery.timeslot:
-            self.last_sample = sample  # back after a lost link: report the current boundary
-            self._resume(sample)
-        else:
-            self.last_sample = sample
+            return
+        self.last_sample = sample
+        if not self.resuming:
             self.diagnostics.count("meter_reports_outside_slot")
 
-    def _resume(self, sample: mapping.MeterSample) -> None:
-        """Close the slots the EV missed while its station was away (their mean power from the
-        registers) up to the graph's current slot, then report."""
+    def on_setpoints(self, raw: bytes) -> None:
+        """The EVA's setpoint array; one without this EV while it resumes after a lost link opens
+        the allocator's collection of the next boundary: the EV reports for it."""
+        super().on_setpoints(raw)
+        if not (self.resuming and self.connected and self.last_sample is not None):
+            return
+        msg = self.shared.decode_setpoints(raw)
+        if msg.eva_id == self.eva_id and msg.power_by_ev is not None and self.ev_id not in msg.power_by_ev \
+                and msg.timeslot >= self.battery.timeslot:
+            self._catch_up(msg.timeslot + 1)
+
+    def _catch_up(self, boundary: int) -> None:
+        """Close the slots the EV missed while its station was away (no power counted; the SoC it
+        reports now stands for their end) up to `boundary`, then report."""
         battery = self.battery
-        missed = max(self.gateway.grid_slot - battery.timeslot, 0)
-        for _ in range(missed):
-            if battery.day_over:
-                break
-            battery.advance(np.array([0.0]), np.array([self._energy_kwh(sample, 0.0)]))
+        while battery.timeslot < boundary and not battery.day_over:
+            self.pending = None
+            battery.advance(np.array([0.0]), np.array([self._energy_kwh(self.last_sample, 0.0)]))
+        self.resuming = False
         self.diagnostics.count("stations_resumed")
         self.publish_state()
 
@@ -255,7 +265,6 @@ class OcppGateway:
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         self.ev_nodes: dict[str, OcppEvNode] = {}
         self.latencies_s: list[float] = []
-        self.grid_slot = 0
         self.loop = asyncio.new_event_loop()
         self.thread = threading.Thread(target=self.loop.run_forever, name="ocpp", daemon=True)
         self.central: central.CentralSystem | None = None
@@ -302,7 +311,7 @@ class OcppGateway:
 
 class OcppHostNode(EvHostNode):
     """An EVA's EV host inside the gateway process: day end, diagnostics and, for the first host,
-    the stations' event pump and the slot the graph is in (for resumed stations)."""
+    the stations' event pump."""
 
     def __init__(self, eva_id: int, diagnostics: Diagnostics, result_path: str, gateway: OcppGateway,
                  pump: bool, **node_options):
@@ -315,10 +324,6 @@ class OcppHostNode(EvHostNode):
         if self.pump:
             self.gateway.stop()
         super().destroy_node()
-
-    def on_grid(self, msg: GridState) -> None:
-        self.gateway.grid_slot = max(self.gateway.grid_slot, int(msg.timeslot))
-        super().on_grid(msg)
 
     def write_result(self) -> None:
         if self.result_path:

@@ -1,0 +1,98 @@
+"""The day through OCPP chargers (ocpp_gateway + ocpp_station_sim, the DSO on the wall clock)
+against the day through ev_battery nodes, and a station that drops its link or rejects profiles."""
+
+from __future__ import annotations
+
+import json
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("v2g_interfaces.msg", reason="v2g_interfaces not built (scripts/bootstrap)")
+
+from graph_harness import (bringup_args, by_name, day_results, running_graph, small_config, stall_report,  # noqa: E402
+                           wait_for_dso)
+from test_graph_parity import scale_free_checkpoint  # noqa: E402
+
+from v2g_ros.commands import bringup  # noqa: E402
+from v2g_ros.core.config import load_config  # noqa: E402
+from v2g_ros.graph import launch  # noqa: E402
+
+SEED = 3
+N_EVA = 4  # the scale-free checkpoint's agents
+EVA_SIZES = (2, 2, 2, 2)
+TIME_SCALE = 3600.0  # an hourly slot in 1 s
+METER_PRECISION_KWH = 1e-6
+
+
+@contextmanager
+def ocpp_graph(args, sim_options: tuple = ()):
+    """bringup's ocpp launch plan, the simulator given sim_options; always stopped."""
+    args.chargers, args.time_scale = "ocpp", TIME_SCALE
+    log_dir = Path(args.log_dir)
+    n_eva = launch.prepare(load_config(args.config), args.seed, log_dir)
+    processes = launch.graph_processes(args, n_eva, log_dir, bringup.ocpp_parameters(args))
+    by_name(processes, "ocpp_station_sim").argv += list(sim_options)
+    env = launch.graph_environment(args.domain_id)
+    try:
+        launch.start(processes, env)
+        yield processes
+    finally:
+        if by_name(processes, "dso_grid").process.poll() != 0:
+            print(stall_report(processes))
+        launch.stop(processes, args.shutdown_timeout_s)
+
+
+def gateway_counters(log_dir: Path) -> dict:
+    return json.loads((log_dir / "ev_host_0.json").read_text())
+
+
+def run_nodes_day(tmp_path, config, policy, checkpoint=None):
+    args = bringup_args(config, tmp_path / "nodes", SEED, policy=policy, checkpoint=checkpoint)
+    with running_graph(args) as processes:
+        assert wait_for_dso(processes, 240) == 0
+    return day_results(tmp_path / "nodes", N_EVA)
+
+
+def test_the_day_through_ocpp_equals_the_day_through_ev_nodes(tmp_path):
+    config = small_config(tmp_path, eva_sizes=EVA_SIZES)
+    checkpoint = scale_free_checkpoint(tmp_path / "scale_free.pt")  # actions that move, discharge included
+    nodes_dso, nodes_evas = run_nodes_day(tmp_path, config, "checkpoint", checkpoint)
+    args = bringup_args(config, tmp_path / "ocpp", SEED, policy="checkpoint", checkpoint=checkpoint)
+    with ocpp_graph(args) as processes:
+        assert wait_for_dso(processes, 240) == 0
+    dso, evas = day_results(tmp_path / "ocpp", N_EVA)
+    for ours, theirs in zip(evas, nodes_evas):
+        np.testing.assert_allclose(ours["energy_kwh"], theirs["energy_kwh"], rtol=0, atol=METER_PRECISION_KWH)
+        np.testing.assert_array_equal(ours["available"], theirs["available"])
+    for index in ("load_variance_kw2", "F1", "F2", "F3", "total_cost", "peak_load_kw"):
+        assert dso[index] == pytest.approx(nodes_dso[index], rel=5e-3), index
+    assert dso["timed_out_slots"] == [] and dso["violations"] == nodes_dso["violations"]
+    assert any(np.any(theirs["power_kw"] < 0) for theirs in nodes_evas)  # the day discharges: V2X profiles
+    counters = gateway_counters(tmp_path / "ocpp")
+    assert counters["profiles_sent"] == counters["profiles_accepted"] > 0
+    assert counters["stations_lost"] == counters["profiles_rejected"] == counters["soc_from_model"] == 0
+    opened = np.array(dso["slot_opened_after_s"])
+    assert np.all(opened >= np.arange(opened.size) * 3600.0 / TIME_SCALE - 1e-3)  # the wall clock
+
+
+def test_a_lost_station_resumes_and_a_rejected_profile_counts_what_the_ev_draws(tmp_path):
+    config = small_config(tmp_path, eva_sizes=EVA_SIZES)
+    args = bringup_args(config, tmp_path / "ocpp", SEED, policy="zero")
+    lost_ev, rejecting_ev = 1, 2  # EV 1 (EVA 0) is plugged in over slots 1-15, EV 2 (EVA 1) over 4-16
+    with ocpp_graph(args, ("--disconnect-after-slot", f"{lost_ev}:5", "--reject-profiles", str(rejecting_ev))) as procs:
+        assert wait_for_dso(procs, 240) == 0
+    dso, evas = day_results(tmp_path / "ocpp", N_EVA)
+    counters = gateway_counters(tmp_path / "ocpp")
+    assert counters["stations_lost"] == 1 and counters["stations_resumed"] == 1
+    assert counters["profiles_rejected"] >= 1
+    row = list(evas[0]["ev_ids"]).index(lost_ev)
+    available = evas[0]["available"][row]
+    assert not available.all() and available[-1]  # unavailable while away, back before the day's end
+    gateway_log = (tmp_path / "ocpp" / "ocpp_gateway.log").read_text()
+    assert "cs_0001: station disconnected at slot 6" in gateway_log
+    # The rejecting station charges at its limit: its EVA delivered what it drew, above the setpoints.
+    delivered = np.array(dso["eva_power_kw"])[1]
+    assert np.any(delivered > evas[1]["power_kw"].sum(axis=0) + 1e-6)
