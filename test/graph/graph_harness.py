@@ -82,12 +82,16 @@ def stall_report(processes) -> str:
 
 
 @contextmanager
-def running_graph(args: argparse.Namespace):
+def running_graph(args: argparse.Namespace, parameters: dict | None = None, extra_argv: dict | None = None):
     """Start the graph's processes; always stop them on the way out. When the DSO has not finished
-    its day by then (a stall, a failure), print stall_report first (pytest shows it on failure)."""
+    its day by then (a stall, a failure), print stall_report first (pytest shows it on failure).
+    parameters: ROS parameters by executable (launch.graph_processes); extra_argv: arguments
+    appended to the named processes' command lines."""
     log_dir = Path(args.log_dir)
     n_eva = launch.prepare(load_config(args.config), args.seed, log_dir)
-    processes = launch.graph_processes(args, n_eva, log_dir)
+    processes = launch.graph_processes(args, n_eva, log_dir, parameters)
+    for name, argv in (extra_argv or {}).items():
+        by_name(processes, name).argv += list(argv)
     env = launch.graph_environment(args.domain_id)
     try:
         launch.start(processes, env)

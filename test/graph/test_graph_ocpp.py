@@ -4,7 +4,6 @@ against the day through ev_battery nodes, and a station that drops its link or r
 from __future__ import annotations
 
 import json
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -12,13 +11,10 @@ import pytest
 
 pytest.importorskip("v2g_interfaces.msg", reason="v2g_interfaces not built (scripts/bootstrap)")
 
-from graph_harness import (bringup_args, by_name, day_results, running_graph, small_config, stall_report,  # noqa: E402
-                           wait_for_dso)
+from graph_harness import bringup_args, day_results, running_graph, small_config, wait_for_dso  # noqa: E402
 from test_graph_parity import scale_free_checkpoint  # noqa: E402
 
 from v2g_ros.commands import bringup  # noqa: E402
-from v2g_ros.core.config import load_config  # noqa: E402
-from v2g_ros.graph import launch  # noqa: E402
 
 SEED = 3
 N_EVA = 4  # the scale-free checkpoint's agents
@@ -27,22 +23,10 @@ TIME_SCALE = 3600.0  # an hourly slot in 1 s
 METER_PRECISION_KWH = 1e-6
 
 
-@contextmanager
 def ocpp_graph(args, sim_options: tuple = ()):
-    """bringup's ocpp launch plan, the simulator given sim_options; always stopped."""
+    """bringup's ocpp launch plan (running_graph), the simulator given sim_options."""
     args.chargers, args.time_scale = "ocpp", TIME_SCALE
-    log_dir = Path(args.log_dir)
-    n_eva = launch.prepare(load_config(args.config), args.seed, log_dir)
-    processes = launch.graph_processes(args, n_eva, log_dir, bringup.ocpp_parameters(args))
-    by_name(processes, "ocpp_station_sim").argv += list(sim_options)
-    env = launch.graph_environment(args.domain_id)
-    try:
-        launch.start(processes, env)
-        yield processes
-    finally:
-        if by_name(processes, "dso_grid").process.poll() != 0:
-            print(stall_report(processes))
-        launch.stop(processes, args.shutdown_timeout_s)
+    return running_graph(args, bringup.ocpp_parameters(args), {"ocpp_station_sim": sim_options})
 
 
 def gateway_counters(log_dir: Path) -> dict:

@@ -78,18 +78,15 @@ def _needs_values(charging_needs: dict) -> dict:
 
 
 class _BadFramesAnswered:
+    """What every version's handlers share: CALLERRORs for bad frames, boot, heartbeat, status."""
+
     async def route_message(self, raw_msg):
         """A frame that is not OCPP gets a CALLERROR (FormatViolation / ProtocolError) instead of
         the library's silent drop; everything else goes the library's way."""
         if not await _answered_bad_frame(self, raw_msg):
             await super().route_message(raw_msg)
 
-
-class _Ocpp2Handlers(_BadFramesAnswered):
-    """The calls a 2.0.1 or 2.1 charger sends (the same payloads in both versions)."""
-
-    @on("BootNotification")
-    async def on_boot_notification(self, charging_station, reason, **_):
+    def boot_accepted(self):
         return self._call_result.BootNotification(current_time=now_iso(), interval=HEARTBEAT_INTERVAL_S,
                                                   status="Accepted")
 
@@ -97,10 +94,21 @@ class _Ocpp2Handlers(_BadFramesAnswered):
     async def on_heartbeat(self, **_):
         return self._call_result.Heartbeat(current_time=now_iso())
 
-    @on("StatusNotification")
-    async def on_status_notification(self, connector_status, evse_id, **_):
+    def report_status(self, connector_status: str):
         self.gateway.emit(StationEvent(self.id, "status", values={"connector_status": connector_status}))
         return self._call_result.StatusNotification()
+
+
+class _Ocpp2Handlers(_BadFramesAnswered):
+    """The calls a 2.0.1 or 2.1 charger sends (the same payloads in both versions)."""
+
+    @on("BootNotification")
+    async def on_boot_notification(self, charging_station, reason, **_):
+        return self.boot_accepted()
+
+    @on("StatusNotification")
+    async def on_status_notification(self, connector_status, evse_id, **_):
+        return self.report_status(connector_status)
 
     @on("Authorize")
     async def on_authorize(self, id_token, **_):
@@ -137,18 +145,11 @@ class _Ocpp16Handlers(_BadFramesAnswered):
 
     @on("BootNotification")
     async def on_boot_notification(self, charge_point_vendor, charge_point_model, **_):
-        return self._call_result.BootNotification(current_time=now_iso(), interval=HEARTBEAT_INTERVAL_S,
-                                                  status="Accepted")
-
-    @on("Heartbeat")
-    async def on_heartbeat(self, **_):
-        return self._call_result.Heartbeat(current_time=now_iso())
+        return self.boot_accepted()
 
     @on("StatusNotification")
     async def on_status_notification(self, connector_id, error_code, status, **_):
-        connector_status = "Available" if status == "Available" else "Occupied"
-        self.gateway.emit(StationEvent(self.id, "status", values={"connector_status": connector_status}))
-        return self._call_result.StatusNotification()
+        return self.report_status("Available" if status == "Available" else "Occupied")
 
     @on("Authorize")
     async def on_authorize(self, id_tag, **_):
