@@ -61,7 +61,7 @@ class SimStation:
         self.charge_point = None
         self.profiles_applied = 0
         self.done = asyncio.Event()
-        self._drop_link = False
+        self.drop_link = asyncio.Event()
 
     # ---- what the station reports --------------------------------------------------------------
     def meter_value(self) -> list[dict]:
@@ -134,7 +134,7 @@ class SimStation:
         if self.battery.day_over:
             self.done.set()
         elif self.battery.timeslot - 1 == self.options.disconnect_after_slot:
-            self._drop_link = True
+            self.drop_link.set()
 
     def handlers(self):
         station = self
@@ -214,10 +214,12 @@ class SimStation:
             else:
                 await self.charge_point.call(self.charge_point._call.StatusNotification(
                     timestamp=_now_iso(), connector_status="Available", evse_id=1, connector_id=1))
-            while not self.done.is_set() and not self._drop_link and not listener.done():
-                await asyncio.sleep(0.05)
-            if self._drop_link:
-                self._drop_link = False
+            waits = [asyncio.ensure_future(self.done.wait()), asyncio.ensure_future(self.drop_link.wait()), listener]
+            await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+            for wait in waits[:2]:
+                wait.cancel()
+            if self.drop_link.is_set():
+                self.drop_link.clear()
                 self.options.disconnect_after_slot = -1
                 await connection.close()
         finally:
