@@ -303,7 +303,9 @@ class CentralSystem:
         if station is None:
             return "Disconnected", None
         try:
-            result = await station.call(request_of(station), suppress=False)
+            # The gateway's payloads are checked against each version's schema by the tests; the
+            # charger's answer is read for its status only. The charger's own calls are always checked.
+            result = await station.call(request_of(station), suppress=False, skip_schema_validation=True)
         except asyncio.TimeoutError:
             return "Timeout", None
         except OCPPError as error:

@@ -129,7 +129,7 @@ class OcppEvNode(EvBatteryNode):
         if departure and self.transaction_id is not None:
             slot = mapping.departure_slot(departure, event.values["sent_iso"], self.battery.timeslot,
                                           self.gateway.wall_slot_s)
-            self.battery.departure_slot[0] = min(slot, self.battery.day.n_slots)
+            self.battery.departure_slot[0] = slot  # after the day's end: it stays to the end
             self.departure_given = True
 
     def _accepted(self, sample: mapping.MeterSample | None) -> mapping.MeterSample | None:

@@ -76,6 +76,11 @@ class SimStation:
         ]
         return [{"timestamp": _now_iso(), "sampled_value": sampled}]
 
+    async def send(self, request):
+        """A call to the gateway; the simulator's own payloads and the gateway's answers are not
+        schema-checked here (the tests check both sides against the schemas; 509 stations in one loop)."""
+        return await self.charge_point.call(request, skip_schema_validation=True)
+
     @property
     def plugged(self) -> bool:
         return bool(self.battery.plugged()[0])
@@ -87,11 +92,11 @@ class SimStation:
                   "evse": {"id": 1, "connector_id": 1}, "meter_value": self.meter_value()}
         if event_type == "Started":
             fields["id_token"] = {"id_token": ID_TOKEN, "type": "Central"}
-        await self.charge_point.call(self.charge_point._call.TransactionEvent(**fields))
+        await self.send(self.charge_point._call.TransactionEvent(**fields))
 
     async def start_transaction(self) -> None:
         self.transaction_id = f"{self.station_id}-{self.battery.timeslot}"
-        await self.charge_point.call(self.charge_point._call.StatusNotification(
+        await self.send(self.charge_point._call.StatusNotification(
             timestamp=_now_iso(), connector_status="Occupied", evse_id=1, connector_id=1))
         await self.transaction_event("Started", "EVDetected")
         p_charge_w = float(self.battery.p_charge_hw_kw[0]) * 1000.0
@@ -105,7 +110,7 @@ class SimStation:
         if self.options.version == mapping.OCPP21:
             needs["v2x_charging_parameters"] = {"max_charge_power": p_charge_w,
                                                 "max_discharge_power": float(self.battery.p_discharge_hw_kw[0]) * 1000.0}
-        await self.charge_point.call(self.charge_point._call.NotifyEVChargingNeeds(charging_needs=needs, evse_id=1,
+        await self.send(self.charge_point._call.NotifyEVChargingNeeds(charging_needs=needs, evse_id=1,
                                                                                    timestamp=now))
 
     # ---- slots ---------------------------------------------------------------------------------
@@ -126,7 +131,7 @@ class SimStation:
         else:
             await self.transaction_event("Ended", "EVDeparted")
             self.transaction_id = ""
-            await self.charge_point.call(self.charge_point._call.StatusNotification(
+            await self.send(self.charge_point._call.StatusNotification(
                 timestamp=_now_iso(), connector_status="Available", evse_id=1, connector_id=1))
         self._after_slot()
 
@@ -140,7 +145,7 @@ class SimStation:
         station = self
 
         class Handlers:
-            @on("SetChargingProfile")
+            @on("SetChargingProfile", skip_schema_validation=True)
             def on_set_charging_profile(self, evse_id, charging_profile, **_):
                 status = "Rejected" if station.options.reject_profiles else "Accepted"
                 return self._call_result.SetChargingProfile(status=status)
@@ -153,11 +158,11 @@ class SimStation:
                     power_kw = mapping.profile_power_kw(station.options.version, charging_profile)
                 await station.after_profile(power_kw)
 
-            @on("ClearChargingProfile")
+            @on("ClearChargingProfile", skip_schema_validation=True)
             def on_clear_charging_profile(self, **_):
                 return self._call_result.ClearChargingProfile(status="Accepted")
 
-            @on("DataTransfer")
+            @on("DataTransfer", skip_schema_validation=True)
             def on_data_transfer(self, vendor_id, message_id=None, data=None, **_):
                 if vendor_id != mapping.VENDOR_ID or message_id != mapping.SLOT_END_MESSAGE:
                     return self._call_result.DataTransfer(status="UnknownVendorId")
@@ -203,16 +208,16 @@ class SimStation:
         self.charge_point = self.charge_point_class()(self.station_id, connection, response_timeout=60, logger=LOGGER)
         listener = asyncio.ensure_future(self.charge_point.start())
         try:
-            await self.charge_point.call(self.charge_point._call.BootNotification(
+            await self.send(self.charge_point._call.BootNotification(
                 charging_station={"model": "v2g_ros sim", "vendor_name": "v2g_ros"}, reason="PowerUp"))
             if self.transaction_id:  # back after a dropped link: the transaction goes on
-                await self.charge_point.call(self.charge_point._call.StatusNotification(
+                await self.send(self.charge_point._call.StatusNotification(
                     timestamp=_now_iso(), connector_status="Occupied", evse_id=1, connector_id=1))
                 await self.transaction_event("Updated", "MeterValuePeriodic")
             elif self.plugged:
                 await self.start_transaction()
             else:
-                await self.charge_point.call(self.charge_point._call.StatusNotification(
+                await self.send(self.charge_point._call.StatusNotification(
                     timestamp=_now_iso(), connector_status="Available", evse_id=1, connector_id=1))
             waits = [asyncio.ensure_future(self.done.wait()), asyncio.ensure_future(self.drop_link.wait()), listener]
             await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
