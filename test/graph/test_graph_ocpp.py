@@ -70,7 +70,7 @@ def test_a_lost_station_resumes_and_a_rejected_profile_counts_what_the_ev_draws(
         assert wait_for_dso(procs, 240) == 0
     dso, evas = day_results(tmp_path / "ocpp", N_EVA)
     counters = gateway_counters(tmp_path / "ocpp")
-    assert counters["stations_lost"] == 1 and counters["stations_resumed"] == 1
+    assert counters["stations_lost"] == 1 and counters["stations_resumed"] >= 1
     assert counters["profiles_rejected"] >= 1
     row = list(evas[0]["ev_ids"]).index(lost_ev)
     available = evas[0]["available"][row]

@@ -16,9 +16,10 @@ instead of applying it to a model. Per slot k of an EV:
 The EV's arrival is the slot its transaction starts in, its departure the charger's (NotifyEVChargingNeeds
 departureTime) or, without one, the day's (counted as departure_from_day); the envelope and the SOP
 model are the day's for that EV. A station that is not connected leaves its EV silent: the allocator
-marks it unavailable; a station back in the same transaction resumes it at the next setpoint array
-without it: the slots it missed are closed (no power counted, its SoC for their end) and the EV
-reports for the boundary the allocator then collects.
+marks it unavailable. An EV the allocator left out (its link was lost, or it answered late) whose
+station is connected catches up at the next setpoint array without it: the slots it missed run
+through the slot clock (no profile, no power) and it reports for the boundary the allocator then
+collects.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ class OcppEvNode(EvBatteryNode):
         self.pending: Pending | None = None
         self.published_slot = -1
         self.departure_given = False
-        self.resuming = False
+        self.catch_up_to = -1  # the boundary a lost EV catches up to (-1: none)
         super().__init__(day, fleet_index, diagnostics, False, shared, **node_options)
         self.profile_id = self.ev_id + 1
 
@@ -87,7 +88,6 @@ class OcppEvNode(EvBatteryNode):
         k = self.battery.timeslot
         if not self.connected or self.pending is not None or self.published_slot != k:
             return  # silent (the allocator has it unavailable) or the slot is already on its way
-        self.resuming = False  # still in the allocator's collection: the slot goes on as usual
         self.diagnostics.count("setpoints_applied")
         if self.transaction_id is None or not self.battery.plugged()[0]:
             self.pending = Pending(k, "clock", time.monotonic())
@@ -109,7 +109,6 @@ class OcppEvNode(EvBatteryNode):
 
     def _on_connected(self, event: central.StationEvent) -> None:
         self.connected, self.version, self.pending = True, event.values["version"], None
-        self.resuming = self.published_slot >= 0  # back after a lost link
         self.diagnostics.count("stations_connected")
 
     def _on_disconnected(self, _event: central.StationEvent) -> None:
@@ -173,7 +172,7 @@ class OcppEvNode(EvBatteryNode):
             battery.advance(np.zeros(1), np.array([energy]))
         else:
             battery.observe(np.array([energy]))
-        self.publish_state()
+        self._slot_done()
 
     def _close_slot(self, sample: mapping.MeterSample) -> None:
         start = self.pending.start or self.last_sample
@@ -196,30 +195,39 @@ class OcppEvNode(EvBatteryNode):
             self.publish_state()
             return
         self.last_sample = sample
-        if not self.resuming:
-            self.diagnostics.count("meter_reports_outside_slot")
+        self.diagnostics.count("meter_reports_outside_slot")
 
     def on_setpoints(self, raw: bytes) -> None:
-        """The EVA's setpoint array; one without this EV while it resumes after a lost link opens
-        the allocator's collection of the next boundary: the EV reports for it."""
+        """The EVA's setpoint array; one without this EV (the allocator has it unavailable: its link
+        was lost, or it answered late) while its station is here opens the allocator's collection
+        of the next boundary: the EV catches up to it and reports."""
         super().on_setpoints(raw)
-        if not (self.resuming and self.connected and self.last_sample is not None):
+        if not self.connected or self.pending is not None or self.battery.day_over:
             return
         msg = self.shared.decode_setpoints(raw)
         if msg.eva_id == self.eva_id and msg.power_by_ev is not None and self.ev_id not in msg.power_by_ev \
-                and msg.timeslot >= self.battery.timeslot:
-            self._catch_up(msg.timeslot + 1)
+                and msg.timeslot >= self.battery.timeslot and self.published_slot == self.battery.timeslot:
+            self.catch_up_to = msg.timeslot + 1
+            self._catch_up()
 
-    def _catch_up(self, boundary: int) -> None:
-        """Close the slots the EV missed while its station was away (no power counted; the SoC it
-        reports now stands for their end) up to `boundary`, then report."""
-        battery = self.battery
-        while battery.timeslot < boundary and not battery.day_over:
-            self.pending = None
-            battery.advance(np.array([0.0]), np.array([self._energy_kwh(self.last_sample, 0.0)]))
-        self.resuming = False
+    def _catch_up(self) -> None:
+        """Close the next slot the EV missed through the station's slot clock (no profile: no power
+        counted); at the boundary the allocator collects, report."""
+        if self.battery.timeslot < self.catch_up_to and not self.battery.day_over:
+            k = self.battery.timeslot
+            self.pending = Pending(k, "clock", time.monotonic())
+            self.gateway.submit(self, self.gateway.central.slot_end(self.station_id, k), "clock")
+            return
+        self.catch_up_to = -1
         self.diagnostics.count("stations_resumed")
         self.publish_state()
+
+    def _slot_done(self) -> None:
+        """A slot closed: go on catching up, or report."""
+        if self.catch_up_to >= 0:
+            self._catch_up()
+        else:
+            self.publish_state()
 
     def _on_ended(self, event: central.StationEvent) -> None:
         sample = self._accepted(event.sample)
@@ -228,12 +236,15 @@ class OcppEvNode(EvBatteryNode):
             self.diagnostics.count("departure_from_day")
         if sample is not None and self.pending is not None and self.pending.kind == "profile":
             self._close_slot(sample)
+        elif self.pending is not None and self.pending.kind == "clock":  # it left in a slot without a profile
+            self.pending = None
+            self.battery.advance(np.zeros(1), np.array([self._energy_kwh(sample or self.last_sample, 0.0)]))
         self.last_sample = sample or self.last_sample
         self.transaction_id, self.departure_given = None, False
         self.battery.departure_slot[0] = self.battery.timeslot
         self.battery.observe(self.battery.energy_kwh)
         self.gateway.submit(self, self.gateway.central.clear_profile(self.station_id, self.profile_id), "clear")
-        self.publish_state()
+        self._slot_done()
 
     def on_answer(self, kind: str, status: str, data, latency_s: float) -> None:
         """The station's answer to the gateway's call of `kind` (profile, clock, clear)."""
@@ -246,10 +257,11 @@ class OcppEvNode(EvBatteryNode):
                                                     "it draws")
         elif kind == "clock" and self.pending is not None and self.pending.kind == "clock":
             plugs_in = status == "Accepted" and isinstance(data, dict) and bool(data.get("plugged"))
-            if not plugs_in:  # no EV (or a charger without the slot clock): the idle slot is over
+            leaves = self.transaction_id is not None and self.battery.departure_slot[0] == self.battery.timeslot + 1
+            if not plugs_in and not leaves:  # the idle slot is over (a charger without the slot clock: at once)
                 self.pending = None
                 self.battery.advance(np.zeros(1), self.battery.energy_kwh)
-                self.publish_state()
+                self._slot_done()
 
 
 class OcppGateway:

@@ -129,11 +129,14 @@ class SimStation:
         if self.plugged:
             await self.transaction_event("Updated", "ChargingRateChanged")
         else:
-            await self.transaction_event("Ended", "EVDeparted")
-            self.transaction_id = ""
-            await self.send(self.charge_point._call.StatusNotification(
-                timestamp=_now_iso(), connector_status="Available", evse_id=1, connector_id=1))
+            await self.end_transaction()
         self._after_slot()
+
+    async def end_transaction(self) -> None:
+        await self.transaction_event("Ended", "EVDeparted")
+        self.transaction_id = ""
+        await self.send(self.charge_point._call.StatusNotification(
+            timestamp=_now_iso(), connector_status="Available", evse_id=1, connector_id=1))
 
     def _after_slot(self) -> None:
         if self.battery.day_over:
@@ -166,16 +169,21 @@ class SimStation:
             def on_data_transfer(self, vendor_id, message_id=None, data=None, **_):
                 if vendor_id != mapping.VENDOR_ID or message_id != mapping.SLOT_END_MESSAGE:
                     return self._call_result.DataTransfer(status="UnknownVendorId")
-                if station.battery.day_over or station.plugged:  # out of step: its EV is charging
+                if station.battery.day_over:
                     return self._call_result.DataTransfer(status="Rejected")
-                station.step(0.0)
-                starts = station.plugged
+                was_plugged = station.plugged
+                station.step(0.0)  # a slot without a profile: the EV idles (its charger's safe default)
+                starts = station.plugged and not was_plugged
                 return self._call_result.DataTransfer(status="Accepted", data=json.dumps({"plugged": starts}))
 
             @after("DataTransfer")
             async def after_data_transfer(self, vendor_id, message_id=None, data=None, **_):
-                if vendor_id == mapping.VENDOR_ID and station.plugged and not station.transaction_id:
+                if vendor_id != mapping.VENDOR_ID:
+                    return
+                if station.plugged and not station.transaction_id:
                     await station.start_transaction()
+                elif station.transaction_id and not station.plugged:
+                    await station.end_transaction()
                 station._after_slot()
 
         return Handlers
