@@ -4,7 +4,7 @@ DSO on the wall clock (`v2g bringup --chargers ocpp`, per-EV nodes, PoS rounds o
 uncontrolled policy).
 
 Figures: whether the day completed, stations dropped (links lost, EV timeouts at the allocators),
-the setpoint-to-profile latency (from the EV node taking its setpoint to the charger's answer to
+the share of profiles answered within one slot, the setpoint-to-profile latency (from the EV node taking its setpoint to the charger's answer to
 the SetChargingProfile: p50, p95, max) against the slot's wall-clock length, and the peak RSS of
 the gateway and simulator processes (VmHWM).
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -54,6 +55,7 @@ def run_day(time_scale: float) -> dict:
     watched = {p.name: p for p in processes if p.name in ("ocpp_gateway", "ocpp_station_sim")}
     env = launch.graph_environment(None)
     rss = {name: 0.0 for name in watched}
+    loads = []
     started = time.monotonic()
     try:
         launch.start(processes, env)
@@ -61,11 +63,13 @@ def run_day(time_scale: float) -> dict:
         while time.monotonic() < deadline and processes[0].process.poll() is None:
             for name, process in watched.items():
                 rss[name] = max(rss[name], peak_rss_mb(process.process.pid))
+            loads.append(os.getloadavg()[0])
             time.sleep(0.5)
         error = None if processes[0].process.poll() == 0 else "the day did not complete"
     finally:
         launch.stop(processes, 10.0)
-    result = {"error": error, "logs": str(log_dir), "rss_mb": rss, "wall_s": time.monotonic() - started}
+    result = {"error": error, "logs": str(log_dir), "rss_mb": rss, "wall_s": time.monotonic() - started,
+              "load_average": float(np.mean(loads)) if loads else float("nan")}
     if error is None:
         dso = json.loads((log_dir / "dso_result.json").read_text())
         gateway = json.loads((log_dir / "ev_host_0.json").read_text())
@@ -81,7 +85,7 @@ def run_day(time_scale: float) -> dict:
 def run(time_scale: float = TIME_SCALE) -> list[dict]:
     result = run_day(time_scale)
     command = COMMAND if time_scale == TIME_SCALE else f"{COMMAND} --time-scale {time_scale:g}"
-    name = "ocpp gateway, 509 stations"
+    name = f"ocpp gateway, 509 stations (load average {result['load_average']:.0f} on {os.cpu_count()} cores)"
 
     def row(figure: str, value: float, unit: str) -> dict:
         return {"benchmark": name, "figure": figure, "value": value, "unit": unit, "command": command}
@@ -104,6 +108,7 @@ def run(time_scale: float = TIME_SCALE) -> list[dict]:
         row("setpoint-to-profile p95", float(np.percentile(latency, 95)) * 1000.0, "ms"),
         row("setpoint-to-profile max", float(latency.max()) * 1000.0, "ms"),
         row("slot wall-clock length", slot_s * 1000.0, "ms"),
+        row("profiles answered within one slot", float(np.mean(latency < slot_s)) * 100.0, "%"),
         row("gateway peak RSS", result["rss_mb"]["ocpp_gateway"], "MB"),
         row("simulator peak RSS", result["rss_mb"]["ocpp_station_sim"], "MB"),
         row("day wall time", result["wall_s"], "s"),

@@ -186,3 +186,46 @@ def test_one_point_six_transactions_become_started_and_ended_events():
         kinds = [(e.kind, e.transaction_id, e.sample.import_kwh if e.sample else None) for e in events[1:-1]]
         assert kinds == [("started", str(started.transaction_id), 1.5), ("ended", str(started.transaction_id), 4.5)]
     run(check())
+
+
+@pytest.mark.parametrize("version, expected_kw", [("ocpp2.1", -3.0), ("ocpp2.0.1", 0.0)])
+def test_a_simulated_station_discharges_on_2_1_and_only_charges_on_2_0_1(version, expected_kw):
+    """The simulator against the endpoint: a discharging slot's profile is a V2X setpoint on 2.1 (the
+    EV discharges), clipped to 0 kW on 2.0.1; the slot's report carries the registers and SoC."""
+    import numpy as np
+
+    from v2g_ros.core.config import load_config
+    from v2g_ros.core.days import build_day
+    from v2g_ros.graph.ocpp.station_sim import SimStation, StationOptions
+
+    day = build_day(load_config(), 3)
+    fleet = day.scenario.fleet
+    # An EV plugged in at slot 0 with room to discharge 3 kW for a slot.
+    room_kwh = day.arrival_energy_kwh - fleet.soc_min * fleet.capacity_kwh
+    index = int(np.flatnonzero((fleet.arrival_slot == 0) & (room_kwh > 4.0))[0])
+    station_id = f"cs_{int(fleet.ev_id[index]):04d}"
+
+    async def check():
+        events = []
+        system = central.CentralSystem({station_id}, events.append, lambda _name: None, "ocpp")
+        await system.start("127.0.0.1", 0)
+        station = SimStation(day, index, station_id, StationOptions(version, 3600.0))
+        runner = asyncio.ensure_future(station.run(f"ws://127.0.0.1:{system.port}/ocpp", None, None))
+        try:
+            while not any(e.kind == "started" for e in events):
+                await asyncio.sleep(0.01)
+            started = next(e for e in events if e.kind == "started")
+            status = await system.set_profile(station_id, -3.0, 1, started.transaction_id, 1)
+            while not any(e.kind in ("meter", "ended") for e in events):
+                await asyncio.sleep(0.01)
+        finally:
+            runner.cancel()
+            await system.close()
+        report = next(e for e in events if e.kind in ("meter", "ended"))
+        return status, started.sample, report.sample
+
+    status, start, end = run(check())
+    assert status == ("Accepted", None)
+    assert end.power_kw == pytest.approx(expected_kw)
+    assert end.export_kwh - start.export_kwh == pytest.approx(max(-expected_kw, 0.0) * day.dt_h)
+    assert end.soc_pct <= start.soc_pct

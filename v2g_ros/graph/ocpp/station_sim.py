@@ -110,8 +110,8 @@ class SimStation:
         if self.options.version == mapping.OCPP21:
             needs["v2x_charging_parameters"] = {"max_charge_power": p_charge_w,
                                                 "max_discharge_power": float(self.battery.p_discharge_hw_kw[0]) * 1000.0}
-        await self.send(self.charge_point._call.NotifyEVChargingNeeds(charging_needs=needs, evse_id=1,
-                                                                                   timestamp=now))
+        stamped = {"timestamp": now} if self.options.version == mapping.OCPP21 else {}  # 2.0.1 has no timestamp
+        await self.send(self.charge_point._call.NotifyEVChargingNeeds(charging_needs=needs, evse_id=1, **stamped))
 
     # ---- slots ---------------------------------------------------------------------------------
     def step(self, power_kw: float) -> None:
