@@ -4,9 +4,10 @@ DSO on the wall clock (`v2g bringup --chargers ocpp`, per-EV nodes, PoS rounds o
 uncontrolled policy).
 
 Figures: whether the day completed, stations dropped (links lost, EV timeouts at the allocators),
-the share of profiles answered within one slot, the setpoint-to-profile latency (from the EV node taking its setpoint to the charger's answer to
-the SetChargingProfile: p50, p95, max) against the slot's wall-clock length, and the peak RSS of
-the gateway and simulator processes (VmHWM).
+the share of profiles answered within one slot, the setpoint-to-profile latency (from the EV node
+taking its setpoint to the charger's answer to the SetChargingProfile: p50, p95, max) against the
+slot's wall-clock length, the CPU seconds per slot and peak RSS (VmHWM) of the gateway and
+simulator processes.
 
 Run: scripts/env python bench/bench_ocpp.py [--time-scale 600]
 """
@@ -43,6 +44,7 @@ def run_day(time_scale: float) -> dict:
     from v2g_ros.commands import bringup
     from v2g_ros.core.config import load_config
     from v2g_ros.graph import launch
+    from v2g_ros.graph.run import cpu_seconds
 
     log_dir = Path(tempfile.mkdtemp(prefix="bench_ocpp_"))
     parser = argparse.ArgumentParser()
@@ -55,6 +57,7 @@ def run_day(time_scale: float) -> dict:
     watched = {p.name: p for p in processes if p.name in ("ocpp_gateway", "ocpp_station_sim")}
     env = launch.graph_environment(None)
     rss = {name: 0.0 for name in watched}
+    cpu_s = {name: 0.0 for name in watched}
     loads = []
     started = time.monotonic()
     try:
@@ -63,12 +66,16 @@ def run_day(time_scale: float) -> dict:
         while time.monotonic() < deadline and processes[0].process.poll() is None:
             for name, process in watched.items():
                 rss[name] = max(rss[name], peak_rss_mb(process.process.pid))
+                try:
+                    cpu_s[name] = cpu_seconds(Path(f"/proc/{process.process.pid}/stat"))
+                except OSError:
+                    pass
             loads.append(os.getloadavg()[0])
             time.sleep(0.5)
         error = None if processes[0].process.poll() == 0 else "the day did not complete"
     finally:
         launch.stop(processes, 10.0)
-    result = {"error": error, "logs": str(log_dir), "rss_mb": rss, "wall_s": time.monotonic() - started,
+    result = {"error": error, "logs": str(log_dir), "rss_mb": rss, "cpu_s": cpu_s, "n_slots": config.time.n_slots, "wall_s": time.monotonic() - started,
               "load_average": float(np.mean(loads)) if loads else float("nan")}
     if error is None:
         dso = json.loads((log_dir / "dso_result.json").read_text())
@@ -109,6 +116,8 @@ def run(time_scale: float = TIME_SCALE) -> list[dict]:
         row("setpoint-to-profile max", float(latency.max()) * 1000.0, "ms"),
         row("slot wall-clock length", slot_s * 1000.0, "ms"),
         row("profiles answered within one slot", float(np.mean(latency < slot_s)) * 100.0, "%"),
+        row("gateway CPU per slot", result["cpu_s"]["ocpp_gateway"] / result["n_slots"] * 1000.0, "ms"),
+        row("simulator CPU per slot", result["cpu_s"]["ocpp_station_sim"] / result["n_slots"] * 1000.0, "ms"),
         row("gateway peak RSS", result["rss_mb"]["ocpp_gateway"], "MB"),
         row("simulator peak RSS", result["rss_mb"]["ocpp_station_sim"], "MB"),
         row("day wall time", result["wall_s"], "s"),
