@@ -75,7 +75,8 @@ def run_day(time_scale: float) -> dict:
         error = None if processes[0].process.poll() == 0 else "the day did not complete"
     finally:
         launch.stop(processes, 10.0)
-    result = {"error": error, "logs": str(log_dir), "rss_mb": rss, "cpu_s": cpu_s, "n_slots": config.time.n_slots, "wall_s": time.monotonic() - started,
+    result = {"error": error, "logs": str(log_dir), "rss_mb": rss, "cpu_s": cpu_s, "n_slots": config.time.n_slots,
+              "wall_s": time.monotonic() - started,
               "load_average": float(np.mean(loads)) if loads else float("nan")}
     if error is None:
         dso = json.loads((log_dir / "dso_result.json").read_text())
