@@ -113,7 +113,7 @@ def run(time_scale: float = TIME_SCALE) -> list[dict]:
         row("profiles sent", gateway["profiles_sent"], "profiles"),
         row("profiles rejected", gateway["profiles_rejected"], "profiles"),
         row("setpoint-to-profile p50", float(np.percentile(latency, 50)) * 1000.0, "ms"),
-        row("setpoint-to-profile p95", float(np.percentile(latency, 95)) * 1000.0, "ms"),
+        row("setpoint-to-profile p95 (target < 1 s)", float(np.percentile(latency, 95)) * 1000.0, "ms"),
         row("setpoint-to-profile max", float(latency.max()) * 1000.0, "ms"),
         row("slot wall-clock length", slot_s * 1000.0, "ms"),
         row("profiles answered within one slot", float(np.mean(latency < slot_s)) * 100.0, "%"),
