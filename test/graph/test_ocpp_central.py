@@ -229,3 +229,15 @@ def test_a_simulated_station_discharges_on_2_1_and_only_charges_on_2_0_1(version
     assert end.power_kw == pytest.approx(expected_kw)
     assert end.export_kwh - start.export_kwh == pytest.approx(max(-expected_kw, 0.0) * day.dt_h)
     assert end.soc_pct <= start.soc_pct
+
+
+def test_credentials_and_id_tokens_come_from_files_and_a_bad_line_names_file_and_line(tmp_path):
+    path = tmp_path / "credentials.txt"
+    path.write_text(f"# station password\n{STATION} {PASSWORD}\n\ncs_0002 other  # comment\n")
+    assert central.read_credentials(str(path)) == {STATION: PASSWORD, "cs_0002": "other"}
+    path.write_text(f"{STATION}\n")
+    with pytest.raises(ValueError, match=r"credentials.txt:1: expected `station_id password`, got 1 fields"):
+        central.read_credentials(str(path))
+    tokens = tmp_path / "tokens.txt"
+    tokens.write_text("tag-a\n# no\n tag-b \n")
+    assert central.read_lines_file(str(tokens)) == ["tag-a", "tag-b"]
