@@ -15,6 +15,7 @@ from graph_harness import bringup_args, day_results, running_graph, small_config
 from test_graph_parity import scale_free_checkpoint  # noqa: E402
 
 from v2g_ros.commands import bringup  # noqa: E402
+from v2g_ros.core.days import load_day  # noqa: E402
 
 SEED = 3
 N_EVA = 4  # the scale-free checkpoint's agents
@@ -62,11 +63,14 @@ def test_the_day_through_ocpp_equals_the_day_through_ev_nodes(tmp_path):
     assert np.all(opened >= np.arange(opened.size) * 3600.0 / TIME_SCALE - 1e-3)  # the wall clock
 
 
-def test_a_lost_station_resumes_and_a_rejected_profile_counts_what_the_ev_draws(tmp_path):
+def test_a_lost_station_resumes_a_rejected_profile_counts_what_the_ev_draws_and_wrong_readings_are_skipped(tmp_path):
     config = small_config(tmp_path, eva_sizes=EVA_SIZES)
     args = bringup_args(config, tmp_path / "ocpp", SEED, policy="zero")
     lost_ev, rejecting_ev = 1, 2  # EV 1 (EVA 0) is plugged in over slots 1-15, EV 2 (EVA 1) over 4-16
-    with ocpp_graph(args, ("--disconnect-after-slot", f"{lost_ev}:5", "--reject-profiles", str(rejecting_ev))) as procs:
+    wrong_ev = 6  # EVA 3, plugged in over slots 1-14: three readings that make no sense in slot 6
+    sim_options = ("--disconnect-after-slot", f"{lost_ev}:5", "--reject-profiles", str(rejecting_ev),
+                   "--wrong-readings", f"{wrong_ev}:6")
+    with ocpp_graph(args, sim_options) as procs:
         assert wait_for_dso(procs, 240) == 0
     dso, evas = day_results(tmp_path / "ocpp", N_EVA)
     counters = gateway_counters(tmp_path / "ocpp")
@@ -77,6 +81,14 @@ def test_a_lost_station_resumes_and_a_rejected_profile_counts_what_the_ev_draws(
     assert not available.all() and available[-1]  # unavailable while away, back before the day's end
     gateway_log = (tmp_path / "ocpp" / "ocpp_gateway.log").read_text()
     assert "cs_0001: station disconnected at slot 6" in gateway_log
+    # The wrong readings are rejected by name and logged; the EV's slot closes with its true report.
+    assert counters["meter_soc_out_of_range"] == counters["meter_register_backwards"] == 1
+    assert counters["meter_power_above_limit"] == 1
+    assert "meter_soc_out_of_range" in gateway_log
+    row = list(evas[3]["ev_ids"]).index(wrong_ev)
+    energy = evas[3]["energy_kwh"][row]
+    capacity_kwh = load_day(tmp_path / "ocpp" / "day.npz").scenario.fleet.capacity_kwh[wrong_ev]
+    assert evas[3]["available"][row].all() and np.all((energy >= 0) & (energy <= capacity_kwh))  # never SoC 150 %
     # The rejecting station charges at its limit: its EVA delivered what it drew, above the setpoints.
     delivered = np.array(dso["eva_power_kw"])[1]
     assert np.any(delivered > evas[1]["power_kw"].sum(axis=0) + 1e-6)

@@ -24,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="EV ids whose stations reject profiles and charge at their limit (fault tests)")
     parser.add_argument("--disconnect-after-slot", type=str, nargs="*", default=[], metavar="EV:SLOT",
                         help="drop EV's link after this slot's report, then reconnect (fault tests)")
+    parser.add_argument("--wrong-readings", type=str, nargs="*", default=[], metavar="EV:SLOT",
+                        help="EV's station sends readings that make no sense in this slot (fault tests)")
 
 
 async def run(args: argparse.Namespace) -> int:
@@ -45,13 +47,16 @@ async def run(args: argparse.Namespace) -> int:
     index = np.flatnonzero(np.isin(fleet.eva_index, args.eva_ids)) if args.eva_ids else np.arange(fleet.ev_id.size)
     credentials = read_credentials(args.credentials_file) if args.credentials_file else {}
     ssl_context = ssl.create_default_context(cafile=args.ca_file) if args.ca_file else None
-    disconnect = {int(item.split(":")[0]): int(item.split(":")[1]) for item in args.disconnect_after_slot}
+    def ev_slots(items: list[str]) -> dict[int, int]:
+        return {int(item.split(":")[0]): int(item.split(":")[1]) for item in items}
+
+    disconnect, wrong = ev_slots(args.disconnect_after_slot), ev_slots(args.wrong_readings)
     stations = []
     for n in index:
         ev_id = int(fleet.ev_id[n])
         station_id = station_id_of(args.station_prefix, ev_id)
         options = StationOptions(args.version, args.time_scale, ev_id in args.reject_profiles,
-                                 disconnect.get(ev_id, -1))
+                                 disconnect.get(ev_id, -1), wrong.get(ev_id, -1))
         stations.append((SimStation(day, int(n), station_id, options), credentials.get(station_id)))
     print(f"ocpp_station_sim: {len(stations)} stations ({args.version}) to {args.url}", flush=True)
     tasks = [asyncio.ensure_future(s.run(args.url, ssl_context, password)) for s, password in stations]

@@ -45,6 +45,7 @@ class StationOptions:
     time_scale: float = 1.0  # simulated seconds per wall-clock second (the departure times it reports)
     reject_profiles: bool = False
     disconnect_after_slot: int = -1  # drop the link after this slot's report, then reconnect (fault tests)
+    wrong_readings_in_slot: int = -1  # send readings that make no sense in this slot, before its report (fault tests)
 
 
 class SimStation:
@@ -64,17 +65,24 @@ class SimStation:
         self.drop_link = asyncio.Event()
 
     # ---- what the station reports --------------------------------------------------------------
-    def meter_value(self) -> list[dict]:
+    def meter_value(self, wrong: dict | None = None) -> list[dict]:
+        """The station's reading; `wrong`: measurand -> value, a reading that makes no sense (fault tests)."""
         applied_w = float(self.battery.applied_power_kw[0]) * 1000.0
-        soc_pct = float(self.battery.energy_kwh[0] / self.battery.capacity_kwh[0]) * 100.0
-        sampled = [
-            {"value": self.import_kwh * 1000.0, "measurand": mapping.IMPORT_REGISTER, "unit_of_measure": {"unit": "Wh"}},
-            {"value": self.export_kwh * 1000.0, "measurand": mapping.EXPORT_REGISTER, "unit_of_measure": {"unit": "Wh"}},
-            {"value": max(applied_w, 0.0), "measurand": mapping.POWER_IMPORT, "unit_of_measure": {"unit": "W"}},
-            {"value": max(-applied_w, 0.0), "measurand": mapping.POWER_EXPORT, "unit_of_measure": {"unit": "W"}},
-            {"value": soc_pct, "measurand": mapping.SOC, "unit_of_measure": {"unit": "Percent"}},
-        ]
+        values = {mapping.IMPORT_REGISTER: (self.import_kwh * 1000.0, "Wh"),
+                  mapping.EXPORT_REGISTER: (self.export_kwh * 1000.0, "Wh"),
+                  mapping.POWER_IMPORT: (max(applied_w, 0.0), "W"), mapping.POWER_EXPORT: (max(-applied_w, 0.0), "W"),
+                  mapping.SOC: (float(self.battery.energy_kwh[0] / self.battery.capacity_kwh[0]) * 100.0, "Percent")}
+        for measurand, value in (wrong or {}).items():
+            values[measurand] = (value, values[measurand][1])
+        sampled = [{"value": value, "measurand": measurand, "unit_of_measure": {"unit": unit}}
+                   for measurand, (value, unit) in values.items()]
         return [{"timestamp": _now_iso(), "sampled_value": sampled}]
+
+    def wrong_readings(self) -> list[dict]:
+        """Readings a broken meter might send: SoC above 100 %, the import register going back, a
+        power ten times the charger's limit."""
+        return [{mapping.SOC: 150.0}, {mapping.IMPORT_REGISTER: self.import_kwh * 1000.0 - 1000.0},
+                {mapping.POWER_IMPORT: float(self.battery.p_charge_hw_kw[0]) * 10_000.0}]
 
     async def send(self, request):
         """A call to the gateway; the simulator's own payloads and the gateway's answers are not
@@ -85,11 +93,11 @@ class SimStation:
     def plugged(self) -> bool:
         return bool(self.battery.plugged()[0])
 
-    async def transaction_event(self, event_type: str, trigger_reason: str) -> None:
+    async def transaction_event(self, event_type: str, trigger_reason: str, wrong: dict | None = None) -> None:
         self.seq_no += 1
         fields = {"event_type": event_type, "timestamp": _now_iso(), "trigger_reason": trigger_reason,
                   "seq_no": self.seq_no, "transaction_info": {"transaction_id": self.transaction_id},
-                  "evse": {"id": 1, "connector_id": 1}, "meter_value": self.meter_value()}
+                  "evse": {"id": 1, "connector_id": 1}, "meter_value": self.meter_value(wrong)}
         if event_type == "Started":
             fields["id_token"] = {"id_token": ID_TOKEN, "type": "Central"}
         await self.send(self.charge_point._call.TransactionEvent(**fields))
@@ -126,6 +134,9 @@ class SimStation:
     async def after_profile(self, power_kw: float) -> None:
         self.step(power_kw)
         self.profiles_applied += 1
+        if self.battery.timeslot - 1 == self.options.wrong_readings_in_slot:
+            for wrong in self.wrong_readings():  # before the slot's true report: the gateway must skip them
+                await self.transaction_event("Updated", "MeterValuePeriodic", wrong)
         if self.plugged:
             await self.transaction_event("Updated", "ChargingRateChanged")
         else:
