@@ -38,6 +38,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="agent policy: the MACPO checkpoint, the flat-load rule, or a documented fallback")
     parser.add_argument("--checkpoint", default="", help="MACPO checkpoint (default: checkpoints/macpo_default.pt)")
     parser.add_argument("--batched", action="store_true", help="EV hosts use the batched array messages")
+    parser.add_argument("--chargers", default="nodes", choices=["nodes", "ocpp"],
+                        help="the EVs: ev_battery nodes, or simulated OCPP stations behind the ocpp_gateway "
+                             "(wall clock, --time-scale; docs/chargers.md)")
+    parser.add_argument("--time-scale", type=float, default=1800.0,
+                        help="with --chargers ocpp: simulated seconds per wall-clock second (1800: a 1 h slot in 2 s)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a random free-looking one)")
     parser.add_argument("--log-dir", default="", help="directory for one log per node and the results "
                         "(default: a new temporary directory)")
@@ -77,6 +82,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default="", help="with --plan: start this host's share of the graph")
 
 
+def ocpp_parameters(args: argparse.Namespace) -> dict:
+    """With --chargers ocpp: the DSO on the wall clock, the gateway on a free port, both on one time scale."""
+    if getattr(args, "chargers", "nodes") != "ocpp":
+        return {}
+    import socket
+
+    with socket.socket() as probe:  # a free port now; the gateway binds it a moment later
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    return {"dso_grid": {"clock": "wall", "time_scale": args.time_scale},
+            "ocpp_gateway": {"port": port, "time_scale": args.time_scale}}
+
+
 def run(args: argparse.Namespace) -> int:
     from v2g_ros.core.config import load_config
 
@@ -92,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     log_dir = Path(args.log_dir) if args.log_dir else Path(tempfile.mkdtemp(prefix="v2g_bringup_"))
     n_eva = launch.prepare(config, args.seed if args.seed >= 0 else config.seed, log_dir, args.keys)
     try:
-        share = deployment.host_share(args, launch.graph_processes(args, n_eva, log_dir), log_dir)
+        share = deployment.host_share(args, launch.graph_processes(args, n_eva, log_dir, ocpp_parameters(args)), log_dir)
     except ConfigError as error:
         print(f"v2g bringup: {error}", file=sys.stderr)
         return 1

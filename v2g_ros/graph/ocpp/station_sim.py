@@ -1,0 +1,254 @@
+"""Simulated charge points (the ocpp library's client role over websockets, no ROS): one station
+per EV of a day, the project's battery model behind each (graph/ev_logic.EvBatteries, the core
+models ev_battery runs), plugged in and away as the day's sessions say.
+
+A station boots, reports its connector (Occupied while its EV is there), starts a transaction
+(TransactionEvent Started with the energy registers and SoC) and tells its EV's needs
+(NotifyEVChargingNeeds: departure, energy, V2X limits). Per slot it gets either a SetChargingProfile
+(its EV charging): it applies the period's power for the slot to its battery, clipped as the EV's
+own limits clip it, and reports the slot's meter values (TransactionEvent Updated, or Ended when
+its EV leaves at the slot's end); or the gateway's slot clock (DataTransfer SlotEnd, no EV): it
+steps the idle slot and answers whether its EV plugs in now. A station told to reject profiles
+charges at its charger's limit instead (its own default), and reports what it really drew.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import datetime
+import json
+import logging
+import ssl
+from dataclasses import dataclass
+
+import numpy as np
+import websockets
+from ocpp.routing import after, on
+
+from v2g_ros.core.days import DayModel
+from v2g_ros.graph.ev_logic import EvBatteries
+from v2g_ros.graph.ocpp import mapping
+
+LOGGER = logging.getLogger("v2g_ros.ocpp_sim")
+ID_TOKEN = "v2g_ros_sim"
+RECONNECT_WAIT_S = 1.0
+
+
+def _now_iso() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat()
+
+
+@dataclass
+class StationOptions:
+    version: str = mapping.OCPP21
+    time_scale: float = 1.0  # simulated seconds per wall-clock second (the departure times it reports)
+    reject_profiles: bool = False
+    disconnect_after_slot: int = -1  # drop the link after this slot's report, then reconnect (fault tests)
+    wrong_readings_in_slot: int = -1  # send readings that make no sense in this slot, before its report (fault tests)
+
+
+class SimStation:
+    """One simulated charge point and its EV."""
+
+    def __init__(self, day: DayModel, fleet_index: int, station_id: str, options: StationOptions):
+        self.day, self.station_id, self.options = day, station_id, options
+        self.battery = EvBatteries(day, np.array([fleet_index]))
+        self.wall_slot_s = day.dt_h * 3600.0 / options.time_scale
+        self.import_kwh = 0.0
+        self.export_kwh = 0.0
+        self.transaction_id = ""
+        self.seq_no = 0
+        self.charge_point = None
+        self.profiles_applied = 0
+        self.done = asyncio.Event()
+        self.drop_link = asyncio.Event()
+
+    # ---- what the station reports --------------------------------------------------------------
+    def meter_value(self, wrong: dict | None = None) -> list[dict]:
+        """The station's reading; `wrong`: measurand -> value, a reading that makes no sense (fault tests)."""
+        applied_w = float(self.battery.applied_power_kw[0]) * 1000.0
+        values = {mapping.IMPORT_REGISTER: (self.import_kwh * 1000.0, "Wh"),
+                  mapping.EXPORT_REGISTER: (self.export_kwh * 1000.0, "Wh"),
+                  mapping.POWER_IMPORT: (max(applied_w, 0.0), "W"), mapping.POWER_EXPORT: (max(-applied_w, 0.0), "W"),
+                  mapping.SOC: (float(self.battery.energy_kwh[0] / self.battery.capacity_kwh[0]) * 100.0, "Percent")}
+        for measurand, value in (wrong or {}).items():
+            values[measurand] = (value, values[measurand][1])
+        sampled = [{"value": value, "measurand": measurand, "unit_of_measure": {"unit": unit}}
+                   for measurand, (value, unit) in values.items()]
+        return [{"timestamp": _now_iso(), "sampled_value": sampled}]
+
+    def wrong_readings(self) -> list[dict]:
+        """Readings a broken meter might send: SoC above 100 %, the import register going back, a
+        power ten times the charger's limit."""
+        return [{mapping.SOC: 150.0}, {mapping.IMPORT_REGISTER: self.import_kwh * 1000.0 - 1000.0},
+                {mapping.POWER_IMPORT: float(self.battery.p_charge_hw_kw[0]) * 10_000.0}]
+
+    async def send(self, request):
+        """A call to the gateway; the simulator's own payloads and the gateway's answers are not
+        schema-checked here (the tests check both sides against the schemas; 509 stations in one loop)."""
+        return await self.charge_point.call(request, skip_schema_validation=True)
+
+    @property
+    def plugged(self) -> bool:
+        return bool(self.battery.plugged()[0])
+
+    async def transaction_event(self, event_type: str, trigger_reason: str, wrong: dict | None = None) -> None:
+        self.seq_no += 1
+        fields = {"event_type": event_type, "timestamp": _now_iso(), "trigger_reason": trigger_reason,
+                  "seq_no": self.seq_no, "transaction_info": {"transaction_id": self.transaction_id},
+                  "evse": {"id": 1, "connector_id": 1}, "meter_value": self.meter_value(wrong)}
+        if event_type == "Started":
+            fields["id_token"] = {"id_token": ID_TOKEN, "type": "Central"}
+        await self.send(self.charge_point._call.TransactionEvent(**fields))
+
+    async def start_transaction(self) -> None:
+        self.transaction_id = f"{self.station_id}-{self.battery.timeslot}"
+        await self.send(self.charge_point._call.StatusNotification(
+            timestamp=_now_iso(), connector_status="Occupied", evse_id=1, connector_id=1))
+        await self.transaction_event("Started", "EVDetected")
+        p_charge_w = float(self.battery.p_charge_hw_kw[0]) * 1000.0
+        now = _now_iso()
+        needs = {"requested_energy_transfer": "AC_BPT" if self.options.version == mapping.OCPP21 else "AC_single_phase",
+                 "departure_time": mapping.departure_iso(int(self.battery.departure_slot[0]), now,
+                                                         self.battery.timeslot, self.wall_slot_s),
+                 "ac_charging_parameters": {"energy_amount": max(float(self.battery.e_max_kwh[0, -1]
+                                                                       - self.battery.energy_kwh[0]), 0.0) * 1000.0,
+                                            "ev_min_current": 0, "ev_max_current": 32, "ev_max_voltage": 400}}
+        if self.options.version == mapping.OCPP21:
+            needs["v2x_charging_parameters"] = {"max_charge_power": p_charge_w,
+                                                "max_discharge_power": float(self.battery.p_discharge_hw_kw[0]) * 1000.0}
+        stamped = {"timestamp": now} if self.options.version == mapping.OCPP21 else {}  # 2.0.1 has no timestamp
+        await self.send(self.charge_point._call.NotifyEVChargingNeeds(charging_needs=needs, evse_id=1, **stamped))
+
+    # ---- slots ---------------------------------------------------------------------------------
+    def step(self, power_kw: float) -> None:
+        """Apply the slot's power to the battery (clipped by the EV's own limits) and count it."""
+        applied = float(self.battery.apply(np.array([power_kw]))[0])
+        energy_kwh = applied * self.day.dt_h
+        if applied >= 0:
+            self.import_kwh += energy_kwh
+        else:
+            self.export_kwh -= energy_kwh
+
+    async def after_profile(self, power_kw: float) -> None:
+        self.step(power_kw)
+        self.profiles_applied += 1
+        if self.battery.timeslot - 1 == self.options.wrong_readings_in_slot:
+            for wrong in self.wrong_readings():  # before the slot's true report: the gateway must skip them
+                await self.transaction_event("Updated", "MeterValuePeriodic", wrong)
+        if self.plugged:
+            await self.transaction_event("Updated", "ChargingRateChanged")
+        else:
+            await self.end_transaction()
+        self._after_slot()
+
+    async def end_transaction(self) -> None:
+        await self.transaction_event("Ended", "EVDeparted")
+        self.transaction_id = ""
+        await self.send(self.charge_point._call.StatusNotification(
+            timestamp=_now_iso(), connector_status="Available", evse_id=1, connector_id=1))
+
+    def _after_slot(self) -> None:
+        if self.battery.day_over:
+            self.done.set()
+        elif self.battery.timeslot - 1 == self.options.disconnect_after_slot:
+            self.drop_link.set()
+
+    def handlers(self):
+        station = self
+
+        class Handlers:
+            @on("SetChargingProfile", skip_schema_validation=True)
+            def on_set_charging_profile(self, evse_id, charging_profile, **_):
+                status = "Rejected" if station.options.reject_profiles else "Accepted"
+                return self._call_result.SetChargingProfile(status=status)
+
+            @after("SetChargingProfile")
+            async def after_set_charging_profile(self, evse_id, charging_profile, **_):
+                if station.options.reject_profiles:  # its own default: charge at the charger's limit
+                    power_kw = float(station.battery.p_charge_hw_kw[0])
+                else:
+                    power_kw = mapping.profile_power_kw(station.options.version, charging_profile)
+                await station.after_profile(power_kw)
+
+            @on("ClearChargingProfile", skip_schema_validation=True)
+            def on_clear_charging_profile(self, **_):
+                return self._call_result.ClearChargingProfile(status="Accepted")
+
+            @on("DataTransfer", skip_schema_validation=True)
+            def on_data_transfer(self, vendor_id, message_id=None, data=None, **_):
+                if vendor_id != mapping.VENDOR_ID or message_id != mapping.SLOT_END_MESSAGE:
+                    return self._call_result.DataTransfer(status="UnknownVendorId")
+                if station.battery.day_over:
+                    return self._call_result.DataTransfer(status="Rejected")
+                was_plugged = station.plugged
+                station.step(0.0)  # a slot without a profile: the EV idles (its charger's safe default)
+                starts = station.plugged and not was_plugged
+                return self._call_result.DataTransfer(status="Accepted", data=json.dumps({"plugged": starts}))
+
+            @after("DataTransfer")
+            async def after_data_transfer(self, vendor_id, message_id=None, data=None, **_):
+                if vendor_id != mapping.VENDOR_ID:
+                    return
+                if station.plugged and not station.transaction_id:
+                    await station.start_transaction()
+                elif station.transaction_id and not station.plugged:
+                    await station.end_transaction()
+                station._after_slot()
+
+        return Handlers
+
+    def charge_point_class(self):
+        if self.options.version == mapping.OCPP201:
+            from ocpp.v201 import ChargePoint
+        else:
+            from ocpp.v21 import ChargePoint
+        return type("SimStation", (self.handlers(), ChargePoint), {})
+
+    async def run(self, url: str, ssl_context: ssl.SSLContext | None, password: str | None) -> None:
+        """Connect (again after a dropped link) until the day is over."""
+        while not self.done.is_set():
+            headers = {}
+            if password is not None:
+                token = base64.b64encode(f"{self.station_id}:{password}".encode()).decode()
+                headers["Authorization"] = f"Basic {token}"
+            try:
+                async with websockets.connect(f"{url.rstrip('/')}/{self.station_id}", ssl=ssl_context,
+                                              subprotocols=[self.options.version], additional_headers=headers,
+                                              open_timeout=30, max_queue=None) as connection:
+                    await self._session(connection)
+            except (OSError, websockets.exceptions.WebSocketException) as error:
+                LOGGER.warning("%s: link lost (%s); reconnecting", self.station_id, type(error).__name__)
+            if not self.done.is_set():
+                await asyncio.sleep(RECONNECT_WAIT_S)
+
+    async def _session(self, connection) -> None:
+        self.charge_point = self.charge_point_class()(self.station_id, connection, response_timeout=60, logger=LOGGER)
+        listener = asyncio.ensure_future(self.charge_point.start())
+        try:
+            await self.send(self.charge_point._call.BootNotification(
+                charging_station={"model": "v2g_ros sim", "vendor_name": "v2g_ros"}, reason="PowerUp"))
+            if self.transaction_id:  # back after a dropped link: the transaction goes on
+                await self.send(self.charge_point._call.StatusNotification(
+                    timestamp=_now_iso(), connector_status="Occupied", evse_id=1, connector_id=1))
+                await self.transaction_event("Updated", "MeterValuePeriodic")
+            elif self.plugged:
+                await self.start_transaction()
+            else:
+                await self.send(self.charge_point._call.StatusNotification(
+                    timestamp=_now_iso(), connector_status="Available", evse_id=1, connector_id=1))
+            waits = [asyncio.ensure_future(self.done.wait()), asyncio.ensure_future(self.drop_link.wait()), listener]
+            await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+            for wait in waits[:2]:
+                wait.cancel()
+            if self.drop_link.is_set():
+                self.drop_link.clear()
+                self.options.disconnect_after_slot = -1
+                await connection.close()
+        finally:
+            listener.cancel()
+
+
+def station_id_of(prefix: str, ev_id: int) -> str:
+    return f"{prefix}{ev_id:04d}"
