@@ -18,7 +18,8 @@ Faults (docs/graph.md, "Faults"): the EVs a ledger marks unavailable, and every 
 ledger is missing, are counted at their worst case (graph/feeder_meter.py): reserved out of the
 projection's headroom and added to the slot's grid load. An EVA whose reports missed a phase's
 timeout is lost: later phases close without waiting for it (its interval is [0, 0], its missing
-setpoint no violation) until its ledger for the current slot comes again.
+setpoint no violation) until an authentic ledger of it comes again (of any slot: a lagging
+allocator catching up is waited for again).
 """
 
 from __future__ import annotations
@@ -115,12 +116,15 @@ class DsoGridNode(Node):
         rejection = (Rejection.WRONG_EVA if msg.eva_id != eva_id else
                      Rejection.UNKNOWN_SENDER if msg.sender != topics.allocator_name(eva_id) else None)
         rejection = rejection or self.trust.check(msg, msg.sender, self.diagnostics)
+        if rejection is None:
+            # An authentic ledger, also of a slot already closed: the allocator is back (a link that
+            # came up again) and catching up, so it is waited for again and the timeouts decide.
+            self.lost_evas.discard(msg.eva_id)
         rejection = rejection or self.ledgers.offer(msg.eva_id, msg.timeslot, msg)
         if rejection is not None:
             self.reject(rejection, msg)
             return
         self.latest_ledger[msg.eva_id] = ledger_arrays(msg)
-        self.lost_evas.discard(msg.eva_id)  # its ledger of the current slot: waited for again
         self.try_close()
 
     def on_eva_state(self, msg: EvaState, eva_id: int) -> None:
