@@ -40,6 +40,7 @@ FAST_TIMEOUTS = dict(slot_timeout_s=6.0, ev_timeout_s=2.0, agent_timeout_s=2.0, 
 CUT_EVA = 1
 CUT_AT_SLOT = 4
 CUT_SLOTS = 3
+WALL_TIME_SCALE = 2400.0  # an hourly slot in 1.5 s
 
 
 @pytest.fixture
@@ -120,7 +121,9 @@ def test_namespaced_day_equals_in_process_day(tmp_path, lab, kind):
 def test_site_link_down_for_slots_then_back(tmp_path, lab):
     config = small_config(tmp_path)
     plan_path, domain_id = write_plan(lab, tmp_path, transport.NETWORK)
-    params = write_params(tmp_path, "fast.yaml", FAST_TIMEOUTS)
+    # The DSO on the wall clock (a slot every 1.5 s): a lost EVA is not waited for, so in lockstep the
+    # other EVAs would finish the day before the link comes back.
+    params = write_params(tmp_path, "fast.yaml", dict(FAST_TIMEOUTS, clock="wall", time_scale=WALL_TIME_SCALE))
     control = lab.addresses["control"]
     setting = transport.Transport(transport.NETWORK, control, tuple(lab.addresses.values()))
     cut_host = f"site_{CUT_EVA}"
