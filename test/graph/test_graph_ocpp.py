@@ -4,6 +4,7 @@ against the day through ev_battery nodes, and a station that drops its link or r
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -76,12 +77,19 @@ def test_a_lost_station_resumes_a_rejected_profile_counts_what_the_ev_draws_and_
         assert wait_for_dso(procs, 240) == 0
     dso, evas = day_results(tmp_path / "ocpp", N_EVA)
     counters = gateway_counters(tmp_path / "ocpp")
-    assert counters["stations_lost"] == 1 and counters["stations_resumed"] >= 1
+    gateway_log = (tmp_path / "ocpp" / "ocpp_gateway.log").read_text()
+    # Only the station told to drop its link lost it during the day; in the last slot the simulator may
+    # close its links as its own day ends before the gateway's, and those count as lost too.
+    last_slot = len(dso["grid_load_kw"]) - 1
+    lost = re.findall(r"(cs_\d+): station disconnected at slot (\d+)", gateway_log)
+    assert [station for station, slot in lost if int(slot) < last_slot] == ["cs_0001"]
+    assert counters["stations_lost"] == len(lost) and counters["stations_resumed"] >= 1
     assert counters["profiles_rejected"] >= 1
     row = list(evas[0]["ev_ids"]).index(lost_ev)
     available = evas[0]["available"][row]
-    assert not available.all() and available[-1]  # unavailable while away, back before the day's end
-    gateway_log = (tmp_path / "ocpp" / "ocpp_gateway.log").read_text()
+    # unavailable while away, then back before the day's last boundary (where the links may close)
+    away = np.flatnonzero(~available)
+    assert away.size > 0 and available[away[0]:-1].any()
     assert "cs_0001: station disconnected at slot 6" in gateway_log
     # The wrong readings are rejected by name and logged; the EV's slot closes with its true report.
     assert counters["meter_soc_out_of_range"] == counters["meter_register_backwards"] == 1
