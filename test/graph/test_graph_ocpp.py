@@ -52,9 +52,7 @@ def test_the_day_through_ocpp_equals_the_day_through_ev_nodes(tmp_path):
     dso, evas = day_results(tmp_path / "ocpp", N_EVA)
     for ours, theirs in zip(evas, nodes_evas):
         np.testing.assert_allclose(ours["energy_kwh"], theirs["energy_kwh"], rtol=0, atol=METER_PRECISION_KWH)
-        # Every boundary but the day's last: a station whose EV departs at the last boundary may end its
-        # transaction before the gateway's final report (docs/chargers.md, "Known limits").
-        np.testing.assert_array_equal(ours["available"][:, :-1], theirs["available"][:, :-1])
+        np.testing.assert_array_equal(ours["available"], theirs["available"])
     for index in ("load_variance_kw2", "F1", "F2", "F3", "total_cost", "peak_load_kw"):
         assert dso[index] == pytest.approx(nodes_dso[index], rel=5e-3), index
     assert dso["timed_out_slots"] == [] and dso["violations"] == nodes_dso["violations"]
@@ -78,12 +76,9 @@ def test_a_lost_station_resumes_a_rejected_profile_counts_what_the_ev_draws_and_
     dso, evas = day_results(tmp_path / "ocpp", N_EVA)
     counters = gateway_counters(tmp_path / "ocpp")
     gateway_log = (tmp_path / "ocpp" / "ocpp_gateway.log").read_text()
-    # Only the station told to drop its link lost it during the day; in the last slot the simulator may
-    # close its links as its own day ends before the gateway's, and those count as lost too.
-    last_slot = len(dso["grid_load_kw"]) - 1
-    lost = re.findall(r"(cs_\d+): station disconnected at slot (\d+)", gateway_log)
-    assert [station for station, slot in lost if int(slot) < last_slot] == ["cs_0001"]
-    assert counters["stations_lost"] == len(lost) and counters["stations_resumed"] >= 1
+    # Only the station told to drop its link lost it (the others keep theirs up past their last slot).
+    lost = re.findall(r"(cs_\d+): station disconnected at slot \d+", gateway_log)
+    assert lost == ["cs_0001"] and counters["stations_lost"] == 1 and counters["stations_resumed"] >= 1
     assert counters["profiles_rejected"] >= 1
     row = list(evas[0]["ev_ids"]).index(lost_ev)
     available = evas[0]["available"][row]

@@ -33,6 +33,7 @@ from v2g_ros.graph.ocpp import mapping
 LOGGER = logging.getLogger("v2g_ros.ocpp_sim")
 ID_TOKEN = "v2g_ros_sim"
 RECONNECT_WAIT_S = 1.0
+DAY_END_LINGER_S = 30.0  # after the last slot: the link stays up until the gateway closes it, at most this long
 
 
 def _now_iso() -> str:
@@ -246,6 +247,10 @@ class SimStation:
                 self.drop_link.clear()
                 self.options.disconnect_after_slot = -1
                 await connection.close()
+            elif self.done.is_set():
+                # The station's day is over, but the gateway reports the EV's state at the day's last
+                # boundary only while the link is up: keep it until the gateway closes it (its day end).
+                await asyncio.wait([listener], timeout=DAY_END_LINGER_S)
         finally:
             listener.cancel()
 
