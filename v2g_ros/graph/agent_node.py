@@ -27,6 +27,7 @@ from v2g_interfaces.msg import EvaSetpoint, EvStateArray, GridState
 
 from v2g_ros.core import observation as observation_module
 from v2g_ros.core.days import DayModel
+from v2g_ros.core.evaluation import FlatLoadRule
 from v2g_ros.graph import slot_steps, topics
 from v2g_ros.graph.lockstep import Diagnostics
 from v2g_ros.graph.messages import ledger_arrays, now_ns
@@ -60,8 +61,10 @@ class GraphPolicy:
         self.observation_kind, self.action_range, self.action_reference = "paper", "sop", "none"
         if policy in FALLBACK_ACTIONS:
             return
-        if policy in RULE_POLICIES:  # acts as FlatLoadRule does in the env: action 0 on its reference
-            self.observation_kind, self.action_range, self.action_reference = "scale_free", "feasible", policy
+        if policy in RULE_POLICIES:  # FlatLoadRule's settings, as the in-process FLAT strategy: action 0 on its reference
+            rule = FlatLoadRule()
+            self.observation_kind, self.action_range, self.action_reference = (rule.observation_kind, rule.action_range,
+                                                                               rule.action_reference)
             self.day_context = slot_steps.day_context(day)
             return
         if policy != "checkpoint":
