@@ -30,7 +30,8 @@ def test_wall_clock_opens_slots_on_schedule_and_computes_the_lockstep_day(tmp_pa
     opened = np.array(wall["slot_opened_after_s"])
     assert opened.size == 20
     assert np.all(opened >= np.arange(20) * slot_s - 1e-3)  # never before its time
-    assert np.all(np.diff(np.array(lockstep["slot_opened_after_s"])) < slot_s)  # lockstep: as fast as it answers
+    assert lockstep["slot_waited_for_clock_s"] == [0.0] * 20  # lockstep: as soon as the graph answers
+    assert max(wall["slot_waited_for_clock_s"]) > 0.0  # the graph answers faster than the clock
     np.testing.assert_allclose(wall["eva_power_kw"], lockstep["eva_power_kw"], rtol=0, atol=1e-9)
     assert wall["total_cost"] == pytest.approx(lockstep["total_cost"], abs=1e-9)
     assert wall["timed_out_slots"] == [] == lockstep["timed_out_slots"]

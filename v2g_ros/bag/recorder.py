@@ -230,8 +230,12 @@ class BagRecorder:
         self.node.get_logger().info(f"recording {topic} [{type_name}]")
 
     def check_matched(self) -> None:
-        """Log RECORDER_MATCHED once every planned topic has matched a publisher."""
-        self._unmatched = [t for t in self._unmatched if self._subscriptions[t].get_publisher_count() == 0]
+        """Log RECORDER_MATCHED once every planned topic has matched a publisher. A topic whose message
+        arrived has matched one, also when its publisher has gone since (a short day under load ends
+        before the graph cache shows every publisher)."""
+        per_topic = self.stats.per_topic
+        self._unmatched = [t for t in self._unmatched
+                           if per_topic[t] == 0 and self._subscriptions[t].get_publisher_count() == 0]
         if not self._unmatched:
             self._match_timer.cancel()
             self.node.get_logger().info(f"{RECORDER_MATCHED} ({len(self.settings.planned)} topics)")

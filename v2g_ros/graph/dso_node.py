@@ -59,6 +59,7 @@ class DsoGridNode(Node):
         self.wall_slot_s = day.dt_h * 3600.0 / time_scale if clock == "wall" else 0.0
         self.day_opened_at: float | None = None
         self.opened_after_s: list[float] = []  # each slot's opening, s after slot 0's (the day's result)
+        self.waited_for_clock_s: list[float] = []  # each slot's wait for the wall clock (0 in lockstep)
         # Pacing only (0: as fast as the graph answers): a slot opens no sooner than this after the
         # previous opening, as a DSO on the clock would; what happens in a slot never depends on it.
         self.slot_period_s = slot_period_s
@@ -164,8 +165,11 @@ class DsoGridNode(Node):
             self.end_day()
             return
         wait_s = 0.0 if self.last_opened_at is None else self.last_opened_at + self.slot_period_s - time.monotonic()
+        clock_wait_s = 0.0
         if self.day_opened_at is not None and self.wall_slot_s:
-            wait_s = max(wait_s, self.day_opened_at + k * self.wall_slot_s - time.monotonic())
+            clock_wait_s = max(0.0, self.day_opened_at + k * self.wall_slot_s - time.monotonic())
+        self.waited_for_clock_s.append(clock_wait_s)
+        wait_s = max(wait_s, clock_wait_s)
         if wait_s > 0.0:
             self.phase = "pace"
             self.timer.cancel()
@@ -349,6 +353,7 @@ class DsoGridNode(Node):
             "eva_degradation_cost": list(msg.eva_degradation_cost), "eva_energy_kwh": list(msg.eva_energy_kwh),
             "eva_violations": list(msg.eva_violations), "timed_out_slots": self.timed_out_slots,
             "eva_unavailable_evs": self.unavailable, "slot_opened_after_s": self.opened_after_s,
+            "slot_waited_for_clock_s": self.waited_for_clock_s,
             # The uncertainty of the feeder count (graph/feeder_meter.py): lost EVs at their worst case.
             "lost_ev_slots": self.meter.lost_ev_slots, "unmetered_energy_kwh": self.meter.unmetered_energy_kwh,
             "unmetered_kw": unmetered_kw.tolist(), "lost_eva_slots": self.lost_eva_slots,
