@@ -24,6 +24,7 @@ BENCH_EPISODES = 12
 WARMUP_EPISODES = 2
 PAPER_EPISODES = 3500
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "checkpoints" / "macpo_default.pt"
+DEADLINE_CHECKPOINT = SHIPPED_CHECKPOINT.with_name("macpo_deadline.pt")  # corrects the deadline_flat rule
 DAYS_CHECKPOINT = SHIPPED_CHECKPOINT.with_name("macpo_days.pt")  # trained on the day distribution (docs/training.md)
 
 
@@ -82,17 +83,19 @@ def _inference_us_per_decision(repeats: int = 2000) -> tuple[float, str]:
     return 1e6 * (time.perf_counter() - start) / repeats, source
 
 
-def _scale_free_decision_us(repeats: int = 500) -> float | None:
-    """One eva_agent decision with the distribution checkpoint: the scale-free observation from the
-    EVA's ledger (graph slot_steps.scale_free_agent_observation) plus the policy call, per EVA."""
+def _scale_free_decision_us(checkpoint: Path, repeats: int = 500) -> float | None:
+    """One eva_agent decision with a scale-free checkpoint: the observation from the EVA's ledger
+    (graph slot_steps.scale_free_agent_observation), the policy call and, for a checkpoint that
+    corrects a rule, the rule's action (its deadline inputs from the ledger), per EVA."""
+    from v2g_ros.core import observation
     from v2g_ros.core.config import load_config
     from v2g_ros.core.days import build_day
     from v2g_ros.graph import slot_steps
     from v2g_ros.rl.checkpoint import load_policy
 
-    if not DAYS_CHECKPOINT.is_file():
+    if not checkpoint.is_file():
         return None
-    policy = load_policy(DAYS_CHECKPOINT)
+    policy = load_policy(checkpoint)
     day = build_day(load_config(), 0)
     context = slot_steps.day_context(day)
     fleet = day.scenario.fleet
@@ -103,13 +106,19 @@ def _scale_free_decision_us(repeats: int = 500) -> float | None:
               "e_max_kwh": day.e_max_kwh[index, k + 1], "p_charge_max_kw": fleet.p_charge_max_kw[index],
               "p_discharge_max_kw": fleet.p_discharge_max_kw[index],
               "plugged_in": (fleet.arrival_slot[index] <= k) & (k < fleet.departure_slot[index]),
-              "available": np.ones(index.size, dtype=bool)}
+              "available": np.ones(index.size, dtype=bool), "departure_slot": fleet.departure_slot[index]}
     window = np.full(24, 2000.0)
+    tilt = observation.tariff_tilt(context)[0]
 
     def decide() -> float:
         aggregate = slot_steps.eva_aggregate(day, ledger)
         obs = slot_steps.scale_free_agent_observation(day, context, 0, k, window, ledger, aggregate, 10.0)
-        return float(policy(np.tile(obs, (day.n_eva, 1)))[0])
+        action = float(policy(np.tile(obs, (day.n_eva, 1)))[0])
+        if policy.action_reference == "none":
+            return action
+        deadline = (slot_steps.agent_deadline_inputs(day, tilt, k, ledger)
+                    if policy.action_reference == "deadline_flat" else None)
+        return action + float(observation.reference_action(obs, policy.action_reference, policy.action_range, deadline))
 
     decide()
     start = time.perf_counter()
@@ -136,10 +145,14 @@ def run() -> list[dict]:
         ]
     inference_us, source = _inference_us_per_decision()
     rows.append(_row(f"load_policy inference ({source})", "per decision (4 EVAs, one call)", inference_us, "us"))
-    decision_us = _scale_free_decision_us()
+    decision_us = _scale_free_decision_us(DAYS_CHECKPOINT)
     if decision_us is not None:
         rows.append(_row("eva_agent decision (macpo_days.pt: scale-free observation from a 128-EV ledger + policy)",
                          "per decision", decision_us, "us"))
+    decision_us = _scale_free_decision_us(DEADLINE_CHECKPOINT)
+    if decision_us is not None:
+        rows.append(_row("eva_agent decision (macpo_deadline.pt: observation, deadline inputs and rule from a 128-EV "
+                         "ledger + policy)", "per decision", decision_us, "us"))
     rows.append(_row("train benchmark process", "peak RSS",
                      resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, "MB"))
     return rows

@@ -216,22 +216,25 @@ def test_feasible_action_range_maps_onto_the_safety_interval(config):
         V2GVecEnv(config, action_range="box")
 
 
-def test_flat_load_reference_makes_an_action_a_correction_to_the_rule(config):
-    from v2g_ros.core.observation import flat_load_power
+@pytest.mark.parametrize("reference", ["flat_load", "deadline_flat"])
+def test_a_reference_makes_an_action_a_correction_to_the_rule(config, reference):
+    from v2g_ros.core.observation import deadline_flat_power, flat_load_power
 
     env = V2GVecEnv(config, scenarios=days(config, [3, 4]), observation_kind="scale_free", action_range="feasible",
-                    action_reference="flat_load")
+                    action_reference=reference)
     obs = env.reset()
     for _ in range(6):  # into the evening, EVs plugged in
         obs, *_ = env.step(np.zeros((2, env.n_agents)))
     # action 0 asks for the rule's power, within the feasible interval (the observation is float32)
-    rule_kw = np.clip(flat_load_power(obs) * config.grid.transformer_limit_kw, env.eva_low_kw, env.eva_high_kw)
+    rule = (flat_load_power(obs) if reference == "flat_load" else
+            deadline_flat_power(obs, env._deadline_inputs()))
+    rule_kw = np.clip(rule * config.grid.transformer_limit_kw, env.eva_low_kw, env.eva_high_kw)
     np.testing.assert_allclose(env.action_to_power_kw(np.zeros((2, env.n_agents))), rule_kw, rtol=1e-5, atol=1e-3)
     # a correction moves it along the interval; beyond the ends it saturates
     np.testing.assert_allclose(env.action_to_power_kw(np.full((2, env.n_agents), 2.0)), env.eva_high_kw)
     np.testing.assert_allclose(env.action_to_power_kw(np.full((2, env.n_agents), -2.0)), env.eva_low_kw)
-    with pytest.raises(EnvError, match="action_reference = 'flat_load' reads the scale-free observation"):
-        V2GVecEnv(config, action_reference="flat_load")
+    with pytest.raises(EnvError, match=f"action_reference = '{reference}' reads the scale-free observation"):
+        V2GVecEnv(config, action_reference=reference)
 
 
 def test_zero_day_reward_scale_makes_doing_nothing_return_minus_one(config):

@@ -49,7 +49,7 @@ def test_zero_mpc_and_flat_print_the_dso_cost_and_energy_without_solver_output(t
     data["fleet"].update(n_ev=12, eva_sizes=[3, 3, 3, 3])
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(data))
     rows = {}
-    for name in ("zero", "MPC", "FLAT"):
+    for name in ("zero", "MPC", "FLAT", "FLAT_DEADLINE"):
         assert simulate.main(["--config", str(tmp_path / "c.yaml"), "--strategy", name]) == 0
         out = capsys.readouterr().out
         lines = out.splitlines()
@@ -61,6 +61,6 @@ def test_zero_mpc_and_flat_print_the_dso_cost_and_energy_without_solver_output(t
     dso = "DSO cost (charging + degradation + load fluctuation)"
     # all bring every EV to its target: the same fleet needs about the same energy, MPC and the
     # flat-load rule at a lower cost
-    for name in ("MPC", "FLAT"):
+    for name in ("MPC", "FLAT", "FLAT_DEADLINE"):
         assert float(rows[name][delivered]) >= float(rows["zero"][delivered]) - 1e-3
         assert float(rows[name][dso]) < float(rows["zero"][dso])

@@ -123,6 +123,54 @@ def test_flat_load_reference_levels_the_slots_left():
         obs_module.reference_action(o, "valley", "sop")
 
 
+def test_deadline_inputs_sum_each_boundary_ahead():
+    # slot 1: EV 0 leaves at boundary 2 (entry 0), EV 1 at 5 (entry 3), EV 2 past the forecast (last
+    # entry); EV 3 (group 1) is not plugged in
+    need = np.array([[10.0, 20.0, 5.0, 0.0]])
+    groups = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 1.0]])
+    inputs = obs_module.deadline_inputs(need, np.array([[True, True, True, False]]), np.array([[2, 5, 30, 40]]), 1,
+                                        groups, 100.0, np.array([0.08]))
+    assert inputs.needs_by.shape == (1, 2, FORECAST_SLOTS)
+    np.testing.assert_allclose(inputs.needs_by[0, 0, :5], [0.1, 0.1, 0.1, 0.3, 0.3])
+    np.testing.assert_allclose(inputs.needs_by[0, 1, :-1], 0.0)
+    assert inputs.needs_by[0, 1, -1] == pytest.approx(0.05)
+    # the last plugged EV of group 0 leaves in 4 slots, of group 1 in 29 (EV 3 does not count)
+    np.testing.assert_array_equal(inputs.horizon_slots, [[4, 29]])
+    np.testing.assert_allclose(inputs.tariff_tilt, [[0.08, 0.08]])
+
+
+def test_deadline_flat_rule_leans_with_the_tariff_and_meets_early_departures():
+    # tilt = K dt spread / (2 alpha P_lim) = 4 * 0.4 / (2 * 0.01 * 1000) = 0.08
+    assert obs_module.tariff_tilt(day())[0] == pytest.approx(0.08)
+    # slot 0 of the falling forecast (0.8, 0.6, 0.4, 0.2); tariff positions (0, 0.5, 1, 0), mean 0.375; half
+    # the lean, 0.04 (position - 0.375): x~ = (0.785, 0.605, 0.425, 0.185), flat at (2.0 + 0.06) / 4 = 0.515
+    falling = scale_free_observation(day(exogenous=(800.0, 600.0, 400.0, 200.0)), 0, np.full((1, 24), 500.0),
+                                     group(sop_low_kw=-200.0))
+
+    def inputs(needs_by, horizon=4):
+        return obs_module.DeadlineInputs(needs_by=needs_by, horizon_slots=np.array([[horizon]]),
+                                         tariff_tilt=np.array([[0.08]]))
+
+    at_day_end = np.full((1, 1, FORECAST_SLOTS), 0.03)  # the 30 kWh need only by the day's end
+    at_day_end[..., :3] = 0.0
+    assert obs_module.deadline_flat_power(falling, inputs(at_day_end))[0, 0] == pytest.approx(0.5 * (0.515 - 0.785))
+    # all of it by the next boundary: the level must fill slot 0 with 0.06 (0.845): 0.5 * 0.06, the need itself
+    by_next = np.full((1, 1, FORECAST_SLOTS), 0.03)
+    assert obs_module.deadline_flat_power(falling, inputs(by_next))[0, 0] == pytest.approx(0.03)
+    # by boundary 2: (0.785, 0.605) filled from below with 0.06 stands at 0.665, above 0.515
+    by_second = by_next.copy()
+    by_second[..., 0] = 0.0
+    assert obs_module.deadline_flat_power(falling, inputs(by_second))[0, 0] == pytest.approx(0.5 * (0.665 - 0.785))
+    # every plugged EV gone after 2 slots: positions (0, 0.5), mean 0.25, x~ = (0.79, 0.61), flat at
+    # (1.4 + 0.06) / 2 = 0.73
+    assert obs_module.deadline_flat_power(falling, inputs(at_day_end, horizon=2))[0, 0] == pytest.approx(
+        0.5 * (0.73 - 0.79))
+    # in eq. (7)'s [-200, 300] kW: 30 kW lands at a = 2 * 230 / 500 - 1 = -0.08
+    assert obs_module.reference_action(falling, "deadline_flat", "sop", inputs(by_next))[0, 0] == pytest.approx(-0.08)
+    with pytest.raises(ValueError, match="needs its DeadlineInputs"):
+        obs_module.reference_action(falling, "deadline_flat", "sop")
+
+
 def test_paper_observation_layout():
     window = np.arange(24.0)[None, :]
     o = paper_observation(window, np.array([0.7]), np.array([[10.0, 20.0]]), np.array([[-3.0, 4.0]]))

@@ -159,7 +159,7 @@ def test_policy_parameter_is_checked_and_fallbacks_are_explicit(day):
     with pytest.raises(FileNotFoundError, match="policy:=zero|uncontrolled"):
         GraphPolicy(day, 0, "checkpoint", "/nonexistent/macpo.pt")
     zero, uncontrolled = GraphPolicy(day, 0, "zero", ""), GraphPolicy(day, 0, "uncontrolled", "")
-    assert (zero.action(lambda: None), uncontrolled.action(lambda: None)) == (0.0, 1.0)
+    assert (zero.action(lambda: None, lambda: None), uncontrolled.action(lambda: None, lambda: None)) == (0.0, 1.0)
     assert zero.version == 0
 
 

@@ -19,8 +19,7 @@ from v2g_ros.core.observation import observation_dim  # noqa: E402
 from v2g_ros.rl.checkpoint import load_policy, save_policy_checkpoint  # noqa: E402
 from v2g_ros.rl.normalizer import RunningNormalizer  # noqa: E402
 from v2g_ros.core.scenario import sample_scenario  # noqa: E402
-from v2g_ros.core.evaluation import FlatLoadRule  # noqa: E402
-from v2g_ros.graph.agent_node import FALLBACK_ACTIONS  # noqa: E402
+from v2g_ros.graph.agent_node import FALLBACK_ACTIONS, RULE_POLICIES  # noqa: E402
 from graph_harness import small_config  # noqa: E402
 
 SEED = 3
@@ -31,8 +30,8 @@ def in_process_day(config_path, policy: str, checkpoint: Path | None = None):
     scenario = sample_scenario(config, SEED)
     if checkpoint is not None:
         return scenario, run_policy_day(scenario, load_policy(checkpoint), config)
-    if policy == "flat_load":  # the rule: FLAT in the evaluation, policy:=flat_load in the graph
-        return scenario, run_policy_day(scenario, FlatLoadRule(), config)
+    if policy in RULE_POLICIES:  # the rules: FLAT / FLAT_DEADLINE in the evaluation, policy:=flat_load / flat_deadline
+        return scenario, run_policy_day(scenario, RULE_POLICIES[policy](), config)
     action = FALLBACK_ACTIONS[policy]
     return scenario, run_policy_day(scenario, lambda obs: np.full(obs.shape[0], action), config)
 
@@ -55,9 +54,11 @@ def scale_free_checkpoint(path: Path, action_reference: str = "none") -> Path:
 
 
 @pytest.mark.parametrize("policy, batched", [("uncontrolled", False), ("zero", True), ("flat_load", True),
-                                             ("checkpoint:none", True), ("checkpoint:flat_load", True)],
+                                             ("flat_deadline", True), ("checkpoint:none", True),
+                                             ("checkpoint:flat_load", True), ("checkpoint:deadline_flat", True)],
                          ids=["per-ev-pos-rounds-uncontrolled", "batched-zero", "batched-flat-load-rule",
-                              "batched-scale-free-checkpoint", "batched-flat-load-reference-checkpoint"])
+                              "batched-flat-deadline-rule", "batched-scale-free-checkpoint",
+                              "batched-flat-load-reference-checkpoint", "batched-deadline-flat-reference-checkpoint"])
 def test_graph_day_equals_in_process_day(tmp_path, policy, batched):
     config_path = small_config(tmp_path)
     checkpoint = (scale_free_checkpoint(tmp_path / "scale_free.pt", action_reference=policy.partition(":")[2])
@@ -69,7 +70,7 @@ def test_graph_day_equals_in_process_day(tmp_path, policy, batched):
     assert error is None, error
     dso, evas = day_results(tmp_path / "logs")
     scenario, expected = in_process_day(config_path, policy, checkpoint)
-    if checkpoint is not None or policy == "flat_load":  # the policy's actions vary with what it observes
+    if checkpoint is not None or policy in RULE_POLICIES:  # the policy's actions vary with what it observes
         assert np.ptp(expected.eva_power_kw) > 1.0
     fleet = scenario.fleet
 

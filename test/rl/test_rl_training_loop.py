@@ -321,3 +321,5 @@ def test_action_reference_is_checked_against_the_observation():
     with pytest.raises(TrainConfigError, match=r"key 'action_reference' = 'valley'.*must be one of"):
         train_config_from_dict({"observation": "scale_free", "action_reference": "valley"})
     assert load_train_config(Path(__file__).resolve().parents[2] / "config" / "train_flat.yaml").action_reference == "flat_load"
+    assert (load_train_config(Path(__file__).resolve().parents[2] / "config" / "train_deadline.yaml").action_reference
+            == "deadline_flat")

@@ -34,8 +34,9 @@ from v2g_ros.graph import deployment, launch, supervision
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default="", help="scenario YAML (default: config/scenario_default.yaml)")
     parser.add_argument("--seed", type=int, default=-1, help="day seed (default: the config's seed)")
-    parser.add_argument("--policy", default="checkpoint", choices=["checkpoint", "flat_load", "zero", "uncontrolled"],
-                        help="agent policy: the MACPO checkpoint, the flat-load rule, or a documented fallback")
+    parser.add_argument("--policy", default="checkpoint",
+                        choices=["checkpoint", "flat_load", "flat_deadline", "zero", "uncontrolled"],
+                        help="agent policy: the MACPO checkpoint, a flat-load rule, or a documented fallback")
     parser.add_argument("--checkpoint", default="", help="MACPO checkpoint (default: checkpoints/macpo_default.pt)")
     parser.add_argument("--batched", action="store_true", help="EV hosts use the batched array messages")
     parser.add_argument("--chargers", default="nodes", choices=["nodes", "ocpp"],

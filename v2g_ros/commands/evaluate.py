@@ -1,7 +1,7 @@
 """Compare strategies on the paper's indices: Tables I and II, extra indices, Figs. 4 and 7-10.
 
 Runs zero (every EVA asks 0 kW), BL1-BL4 and the perfect-foresight optimum (OPT), plus MHVCS (MACPO)
-and BL5 (PPO) when their policy checkpoints exist, and MPC and FLAT when asked for (--strategies), over the
+and BL5 (PPO) when their policy checkpoints exist, and MPC and the FLAT rules when asked for (--strategies), over the
 same sampled days (one-year SOH over --days days; the one-day
 indices on the first day, seed --seed), prints the tables beside the paper's numbers, J = F1 + F2 + F3,
 its ratio to OPT and the share of the gap closed G (when zero and OPT run), and writes CSV, Markdown
@@ -18,16 +18,16 @@ import time
 from pathlib import Path
 
 LEARNED_CHECKPOINT_GLOBS = {"MHVCS": "macpo*.pt", "BL5": "ppo*.pt"}
-# MPC re-solves every slot (tens of seconds per day at 509 EVs); FLAT is a reference rule, not a
-# column of the paper's tables: both run on request only.
-ON_REQUEST = ("MPC", "FLAT")
+# MPC re-solves every slot (tens of seconds per day at 509 EVs); FLAT and FLAT_DEADLINE are reference
+# rules, not columns of the paper's tables: they run on request only.
+ON_REQUEST = ("MPC", "FLAT", "FLAT_DEADLINE")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, help="scenario YAML (default: config/scenario_default.yaml)")
     parser.add_argument("--strategies", default=None,
-                        help="comma-separated subset of MHVCS,BL5 and the registry's zero,BL1,BL2,BL3,BL4,OPT,MPC,FLAT "
-                             "(uncontrolled = BL1; default: all available but MPC and FLAT)")
+                        help="comma-separated subset of MHVCS,BL5 and the registry's zero,BL1,BL2,BL3,BL4,OPT,MPC,FLAT,"
+                             "FLAT_DEADLINE (uncontrolled = BL1; default: all available but MPC and the FLAT rules)")
     parser.add_argument("--days", type=int, default=365, help="days of the one-year SOH loop (default 365)")
     parser.add_argument("--seed", type=int, default=None, help="seed of day 1; day d uses seed + d (default: config seed)")
     parser.add_argument("--out", default="results", help="output directory for CSV, Markdown and PNG (default results/)")

@@ -8,6 +8,7 @@ Strategies (the registry of v2g_ros.core.evaluation, shared with `v2g evaluate`)
   BL2 BL3 BL4 OPT  the optimisation baselines of v2g_ros.core.baselines
   MPC           online re-planning every slot (v2g_ros.core.baselines.mpc)
   FLAT          the flat-load rule online through the environment (v2g_ros.core.evaluation.FlatLoadRule)
+  FLAT_DEADLINE that rule leaning with the tariff and meeting each EV's departure (DeadlineFlatRule)
 and for this command only:
   random        the environment with uniform random actions in [-1, 1] (seeded by --seed)
   policy        a trained checkpoint (--policy PATH), run online through the environment

@@ -196,6 +196,7 @@ class V2GVecEnv:
             exogenous_kw=self.exogenous_kw, tariff_per_kwh=self.tariff,
             transformer_limit_kw=self.grid.transformer_limit_kw, alpha_per_kw2=self.costs.alpha_per_kw2,
             start_hour=first.time.start_hour, slot_hours=self.dt_h, fleet_size=np.full(self.n_days, n_ev))
+        self._tariff_tilt = observation.tariff_tilt(self.day_context)
         self.enrolled_count = np.broadcast_to(self.eva_one_hot.sum(axis=0), (self.n_days, self.n_agents))
         arrival_energy = soc_arrival * self.capacity_kwh
         self.energy_kwh = arrival_energy.copy()
@@ -276,7 +277,8 @@ class V2GVecEnv:
             tariff = self.tariff[:, min(self._k, self.n_slots - 1)]
             return observation.paper_observation(window, tariff, self._eva_energy_kwh(), self.eva_energy_moved_kwh)
         obs = observation.scale_free_observation(self.day_context, self._k, window, self._group_state())
-        self._reference_action = observation.reference_action(obs, self.action_reference, self.action_range)
+        deadline = self._deadline_inputs() if self.action_reference == "deadline_flat" else None
+        self._reference_action = observation.reference_action(obs, self.action_reference, self.action_range, deadline)
         return obs
 
     def _group_state(self) -> observation.GroupState:
@@ -290,6 +292,13 @@ class V2GVecEnv:
             energy_kwh=self._eva_energy_kwh(), plugged_capacity_kwh=(self.capacity_kwh * present) @ self.eva_one_hot,
             energy_needed_kwh=self._energy_needed_kwh(present), energy_moved_kwh=self.eva_energy_moved_kwh,
             plugged_count=present.astype(float) @ self.eva_one_hot, enrolled_count=self.enrolled_count)
+
+    def _deadline_inputs(self) -> observation.DeadlineInputs:
+        """Each EVA's plugged EVs' needs by departure and horizon, and the day's tariff tilt (observation.deadline_inputs)."""
+        present = self.plugged if self._k < self.n_slots else np.zeros_like(self.energy_kwh, dtype=bool)
+        need = np.maximum(self.target_kwh - self.energy_kwh, 0.0) * present
+        return observation.deadline_inputs(need, present, self.departure_slot, self._k, self.eva_one_hot,
+                                           self.grid.transformer_limit_kw * self.dt_h, self._tariff_tilt)
 
     def _energy_needed_kwh(self, present: np.ndarray) -> np.ndarray:
         """(B, G) battery energy the present EVs still need for their departure targets (kWh)."""

@@ -304,6 +304,13 @@ class FlatLoadRule:
         return np.zeros(np.shape(obs)[-2])
 
 
+class DeadlineFlatRule(FlatLoadRule):
+    """The deadline-aware flat-load rule as a policy: the flat level raised so the EVs leaving before
+    the day's end get their need before they leave (observation.deadline_flat_power)."""
+
+    action_reference = "deadline_flat"
+
+
 # A gap J_zero - J_OPT below this fraction of the costs is solver noise: nothing to close.
 GAP_TOLERANCE_FRACTION = 1e-6
 

@@ -57,13 +57,18 @@ import numpy as np
 from v2g_ros.core.time_axis import HISTORY_SLOTS
 
 OBSERVATION_KINDS = ("paper", "scale_free")
-ACTION_REFERENCES = ("none", "flat_load")  # what an action of 0 means (module docstring)
+ACTION_REFERENCES = ("none", "flat_load", "deadline_flat")  # what an action of 0 means (module docstring)
 PAPER_OBS_DIM = HISTORY_SLOTS + 4
 FORECAST_SLOTS = 24
 # (c_max - c_min) / (alpha P_lim 1 h) on the paper's day: 0.8 CNY/kWh / (0.01 * 3200) = 0.025.
 PRICE_WEIGHT_SCALE = 40.0
 MAX_SLOTS_TO_NEED = 24.0  # a need that takes longer at P_max than 24 slots reads as 24
 VALLEY_ACTION_CLIP = 2.0  # the valley-fill power in action coordinates: beyond +-2 only "far outside"
+# The share of the cost-optimal tariff lean (tariff_tilt) the deadline_flat rule takes. That lean
+# ignores the fleet's power limits, conversion losses and battery ageing, so all of it overshoots:
+# on the 30 validation days (train split, seeds 0-29) shares 0.3 / 0.5 / 0.7 / 1 gave median G
+# 0.915 / 0.928 / 0.933 / 0.921 and minimum 0.79 / 0.81 / 0.63 / 0.14.
+TARIFF_LEAN_SHARE = 0.5
 
 COMMON_FEATURES = ("slot_fraction", "slots_left", "hour_sin", "hour_cos", "exogenous_now", "window_mean",
                    "window_std") + tuple(
@@ -81,6 +86,7 @@ _EXTENSIVE = slice(_COMMON, _COMMON + len(EXTENSIVE_FEATURES))
 _FEATURE = {name: index for index, name in enumerate(FEATURES)}
 _SLOTS_LEFT = COMMON_FEATURES.index("slots_left")
 _FORECAST = slice(COMMON_FEATURES.index("exogenous_forecast_0"), COMMON_FEATURES.index("exogenous_forecast_0") + FORECAST_SLOTS)
+_TARIFF_FORECAST = slice(COMMON_FEATURES.index("tariff_forecast_0"), COMMON_FEATURES.index("tariff_forecast_0") + FORECAST_SLOTS)
 
 
 def observation_dim(kind: str) -> int:
@@ -264,16 +270,91 @@ def flat_load_power(obs: np.ndarray) -> np.ndarray:
     return enrolled * (level - forecast[..., 0])
 
 
-def reference_action(obs: np.ndarray, action_reference: str, action_range: str) -> np.ndarray:
+@dataclass(frozen=True)
+class DeadlineInputs:
+    """What the deadline_flat rule reads beside the observation (deadline_inputs)."""
+
+    needs_by: np.ndarray  # (..., FORECAST_SLOTS) energy the group's EVs need by each boundary ahead, P_lim * dt
+    horizon_slots: np.ndarray  # (...,) slots until the group's last plugged EV leaves (0: none plugged)
+    tariff_tilt: np.ndarray  # (...,) tariff_tilt of the day
+
+
+def deadline_inputs(need_kwh: np.ndarray, plugged: np.ndarray, departure_slot: np.ndarray, k: int,
+                    group_one_hot: np.ndarray, slot_energy_kwh: float, tariff_tilt: np.ndarray) -> DeadlineInputs:
+    """(B, G) DeadlineInputs from the EVs' need_kwh (B, N; 0 for an EV not plugged in), plugged mask
+    and departure slots (B, N) at slot k, their groups (N, G) and P_lim * dt. Entry j of needs_by sums
+    the need of the EVs that leave at boundary k + 1 + j or earlier (the last entry: every EV, also
+    one leaving past the forecast)."""
+    departure = np.asarray(departure_slot)
+    offset = np.clip(departure - k - 1, 0, FORECAST_SLOTS - 1)
+    by_offset = np.asarray(need_kwh, dtype=float)[..., None] * (offset[..., None] == np.arange(FORECAST_SLOTS))
+    needs_by = np.cumsum(np.einsum("bnj,ng->bgj", by_offset, group_one_hot), axis=-1) / slot_energy_kwh
+    slots_to_departure = np.where(plugged, departure - k, 0)
+    horizon = np.max(np.where(np.asarray(group_one_hot).T[None, :, :] > 0, slots_to_departure[:, None, :], 0), axis=-1)
+    return DeadlineInputs(needs_by=needs_by, horizon_slots=horizon,
+                          tariff_tilt=np.broadcast_to(np.asarray(tariff_tilt, dtype=float)[:, None], horizon.shape))
+
+
+def tariff_tilt(day: DayContext) -> np.ndarray:
+    """(B,) how far the cost-optimal load leans away from flat per unit of tariff position, in P_lim.
+
+    Minimising alpha sigma^2 + sum_k c_k p_k dt over the day's loads y_k = x_k + p_k, with the
+    energy fixed (so the mean load is), gives y_k = L - K dt (c_k - c_mean) / (2 alpha): the load is
+    flat where the tariff is, lower where it is dear. With c = c_min + spread * position the lean is
+    tilt * (position_k - its mean), tilt = K dt spread / (2 alpha P_lim)."""
+    spread = day.tariff_per_kwh.max(axis=1) - day.tariff_per_kwh.min(axis=1)
+    return day.n_slots * day.slot_hours * spread / (2.0 * day.alpha_per_kw2 * day.transformer_limit_kw)
+
+
+def deadline_flat_power(obs: np.ndarray, deadline: DeadlineInputs) -> np.ndarray:
+    """(...,) the deadline-aware, tariff-leaning flat-load rule's power (in P_lim).
+
+    The horizon is the slots left until the group's last plugged EV leaves (the day's end when none
+    is plugged): what its EVs move must be moved by then. Over it, the target is the forecast x leaned
+    by the tariff, x~_j = x_j + s tilt (position_j - mean over the horizon), s = TARIFF_LEAN_SHARE of
+    the lean tariff_tilt finds cost-optimal. The level L fills the horizon's x~ with the group's need
+    scaled to the fleet by the enrolled share e (flat_load_power's level), raised where EVs leave
+    sooner: for every boundary j + 1 ahead by which the group's EVs need D_j, L must fill the first
+    j + 1 slots of x~ from below with D_j / e: L = max(L, max_j valley_level(x~[:j + 1], D_j / e)).
+    The power is e (L - x~_k); discharge where x~ lies above L comes from the EVs that stay."""
+    obs = np.asarray(obs, dtype=np.float64)
+    slots_left = np.clip(np.rint(obs[..., _SLOTS_LEFT] * FORECAST_SLOTS), 1, FORECAST_SLOTS)
+    horizon = np.asarray(deadline.horizon_slots)
+    slots_left = np.where(horizon > 0, np.minimum(slots_left, horizon), slots_left)
+    inside = np.arange(FORECAST_SLOTS) < slots_left[..., None]
+    tariff_position = obs[..., _TARIFF_FORECAST]
+    position_mean = np.where(inside, tariff_position, 0.0).sum(axis=-1) / slots_left
+    lean = (TARIFF_LEAN_SHARE * np.asarray(deadline.tariff_tilt, dtype=np.float64)[..., None]
+            * (tariff_position - position_mean[..., None]))
+    forecast = np.where(inside, obs[..., _FORECAST] + lean, 0.0)
+    enrolled = obs[..., _FEATURE["enrolled_count"]]
+    need = _ratio(obs[..., _FEATURE["energy_needed"]], enrolled)
+    flat_level = (forecast.sum(axis=-1) + need) / slots_left
+    prefix = np.arange(1, FORECAST_SLOTS + 1)
+    prefix_left = np.minimum(prefix, slots_left[..., None])
+    needs = np.asarray(deadline.needs_by, dtype=np.float64)
+    prefix_levels = valley_level(np.broadcast_to(forecast[..., None, :], forecast.shape[:-1] + (FORECAST_SLOTS,) * 2),
+                                 prefix_left, _ratio(needs, enrolled[..., None]))
+    binding = (needs > 0.0) & (prefix <= slots_left[..., None])
+    level = np.maximum(flat_level, np.where(binding, prefix_levels, -np.inf).max(axis=-1))
+    return enrolled * (level - forecast[..., 0])
+
+
+def reference_action(obs: np.ndarray, action_reference: str, action_range: str,
+                     deadline: DeadlineInputs | None = None) -> np.ndarray:
     """(...,) a_ref: where the reference's power lands in the action coordinates of `action_range`
-    (eq. 7's SOP limits or the feasible interval), clipped to [-1, 1]; 0 for the reference ``none``."""
+    (eq. 7's SOP limits or the feasible interval), clipped to [-1, 1]; 0 for the reference ``none``.
+    ``deadline_flat`` reads its DeadlineInputs beside the observation."""
     if action_reference not in ACTION_REFERENCES:
         raise ValueError(f"action_reference = {action_reference!r}: must be one of {', '.join(ACTION_REFERENCES)}")
     obs = np.asarray(obs, dtype=np.float64)
     if action_reference == "none":
         return np.zeros(obs.shape[:-1])
+    if action_reference == "deadline_flat" and deadline is None:
+        raise ValueError("action_reference = 'deadline_flat' needs its DeadlineInputs (observation.deadline_inputs)")
+    power = flat_load_power(obs) if action_reference == "flat_load" else deadline_flat_power(obs, deadline)
     low, high = ("sop_low", "sop_high") if action_range == "sop" else ("feasible_low", "feasible_high")
-    return np.clip(_action(flat_load_power(obs), obs[..., _FEATURE[low]], obs[..., _FEATURE[high]]), -1.0, 1.0)
+    return np.clip(_action(power, obs[..., _FEATURE[low]], obs[..., _FEATURE[high]]), -1.0, 1.0)
 
 
 def scale_free_observation(day: DayContext, k: int, window_kw: np.ndarray, group: GroupState) -> np.ndarray:

@@ -6,7 +6,9 @@
   MPC      online re-planning every slot with expected arrivals (v2g_ros.core.baselines.mpc);
   FLAT     the flat-load rule online through the environment: each EVA asks for its share of the
            power that makes the rest of the day's forecast load flat (evaluation.FlatLoadRule), the
-           reference a flat_load policy corrects.
+           reference a flat_load policy corrects;
+  FLAT_DEADLINE  that rule leaning with the tariff and raised so EVs leaving early get their need
+           first (evaluation.DeadlineFlatRule), the reference a deadline_flat policy corrects.
 Learned policies (MHVCS, BL5) come from checkpoints: v2g_ros.rl.strategies.learned_strategy.
 """
 
@@ -15,9 +17,9 @@ from __future__ import annotations
 from v2g_ros.core import battery
 from v2g_ros.core.baselines import BASELINE_SCHEDULES
 from v2g_ros.core.baselines.mpc import MpcStrategy
-from v2g_ros.core.evaluation import BaselineStrategy, FlatLoadRule, Strategy, ZeroStrategy, policy_strategy
+from v2g_ros.core.evaluation import BaselineStrategy, DeadlineFlatRule, FlatLoadRule, Strategy, ZeroStrategy, policy_strategy
 
-STRATEGY_NAMES = ("zero", "BL1", "BL2", "BL3", "BL4", "OPT", "MPC", "FLAT")
+STRATEGY_NAMES = ("zero", "BL1", "BL2", "BL3", "BL4", "OPT", "MPC", "FLAT", "FLAT_DEADLINE")
 STRATEGY_ALIASES = {"uncontrolled": "BL1"}
 
 
@@ -35,6 +37,8 @@ def strategy_by_name(name: str, config, battery_params: battery.BatteryParams) -
         return MpcStrategy(config, battery_params)
     if name == "FLAT":
         return policy_strategy(FlatLoadRule(), config)
+    if name == "FLAT_DEADLINE":
+        return policy_strategy(DeadlineFlatRule(), config)
     if name in BASELINE_SCHEDULES:
         return BaselineStrategy(name, battery_params)
     raise KeyError(f"unknown strategy {name!r}; known: {', '.join(STRATEGY_NAMES)}")

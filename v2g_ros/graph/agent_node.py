@@ -5,8 +5,9 @@ Policy (ROS parameter `policy`): `checkpoint` (default) loads the MACPO checkpoi
 feeds it the observation the checkpoint was trained on (core observation.py, as the in-process env
 computes it), applying its action reference as the env does; `zero` (action 0, the middle of the
 SOP range), `uncontrolled` (action +1, charge at the SOP maximum, the safety projection keeps every
-EV in its envelope) and `flat_load` (the flat-load rule of core observation.py on the scale-free
-observation, the strategy FLAT of the in-process evaluation) need no checkpoint. The choice is logged and reported in
+EV in its envelope), `flat_load` and `flat_deadline` (the flat-load rules of core observation.py on
+the scale-free observation, the strategies FLAT and FLAT_DEADLINE of the in-process evaluation) need
+no checkpoint. The choice is logged and reported in
 policy_version (0 for the fallbacks), never taken silently.
 
 Training over topics sits in the layer above (v2g_ros.training.session): the eva_agent executable
@@ -27,7 +28,7 @@ from v2g_interfaces.msg import EvaSetpoint, EvStateArray, GridState
 
 from v2g_ros.core import observation as observation_module
 from v2g_ros.core.days import DayModel
-from v2g_ros.core.evaluation import FlatLoadRule
+from v2g_ros.core.evaluation import DeadlineFlatRule, FlatLoadRule
 from v2g_ros.graph import slot_steps, topics
 from v2g_ros.graph.lockstep import Diagnostics
 from v2g_ros.graph.messages import ledger_arrays, now_ns
@@ -35,7 +36,7 @@ from v2g_ros.graph.signing import Trust
 from v2g_ros.graph.validation import Rejection, validate_grid_state
 
 FALLBACK_ACTIONS = {"zero": 0.0, "uncontrolled": 1.0}
-RULE_POLICIES = ("flat_load",)
+RULE_POLICIES = {"flat_load": FlatLoadRule, "flat_deadline": DeadlineFlatRule}  # the in-process FLAT, FLAT_DEADLINE
 
 
 def default_checkpoint_path() -> Path:
@@ -61,11 +62,12 @@ class GraphPolicy:
         self.observation_kind, self.action_range, self.action_reference = "paper", "sop", "none"
         if policy in FALLBACK_ACTIONS:
             return
-        if policy in RULE_POLICIES:  # FlatLoadRule's settings, as the in-process FLAT strategy: action 0 on its reference
-            rule = FlatLoadRule()
+        if policy in RULE_POLICIES:  # the rule's settings, as its in-process strategy: action 0 on its reference
+            rule = RULE_POLICIES[policy]()
             self.observation_kind, self.action_range, self.action_reference = (rule.observation_kind, rule.action_range,
                                                                                rule.action_reference)
             self.day_context = slot_steps.day_context(day)
+            self.tariff_tilt = observation_module.tariff_tilt(self.day_context)[0]
             return
         if policy != "checkpoint":
             raise ValueError(f"eva_agent parameter policy = {policy!r}: must be one of "
@@ -75,16 +77,23 @@ class GraphPolicy:
         path = Path(checkpoint) if checkpoint else default_checkpoint_path()
         if not path.is_file():
             raise FileNotFoundError(f"eva_agent parameter checkpoint = {str(path)!r}: no such file; "
-                                    "train one (v2g train) or run with policy:=flat_load|zero|uncontrolled")
+                                    "train one (v2g train) or run with policy:=flat_deadline|flat_load|zero|uncontrolled")
         self._policy = load_policy(str(path))
         self.version = int(getattr(self._policy, "version", 1))
         self.observation_kind, self.action_range = self._policy.observation_kind, self._policy.action_range
         self.action_reference = self._policy.action_reference
         self.day_context = slot_steps.day_context(day)
+        self.tariff_tilt = observation_module.tariff_tilt(self.day_context)[0]
 
-    def action(self, observation: Callable[[], np.ndarray]) -> float:
+    def reference(self, own: np.ndarray, deadline: Callable[[], Any]) -> float:
+        """a_ref of this agent's observation (observation.reference_action, as the env applies it)."""
+        inputs = deadline() if self.action_reference == "deadline_flat" else None
+        return float(observation_module.reference_action(own, self.action_reference, self.action_range, inputs))
+
+    def action(self, observation: Callable[[], np.ndarray], deadline: Callable[[], Any]) -> float:
+        """The action for this slot; deadline gives slot_steps.agent_deadline_inputs when the reference reads them."""
         if self.kind in RULE_POLICIES:
-            return float(observation_module.reference_action(observation(), self.action_reference, self.action_range))
+            return self.reference(observation(), deadline)
         if self._policy is None:
             return FALLBACK_ACTIONS[self.kind]
         # The checkpoint maps (n_agents, obs_dim) -> (n_agents,), each agent's row by its own network;
@@ -95,8 +104,7 @@ class GraphPolicy:
         if self.action_reference == "none":
             return action
         # the policy corrects its reference rule, as in the env (observation.reference_action)
-        reference = float(observation_module.reference_action(own, self.action_reference, self.action_range))
-        return float(np.clip(reference + action, -1.0, 1.0))
+        return float(np.clip(self.reference(own, deadline) + action, -1.0, 1.0))
 
 
 class EvaAgentNode(Node):
@@ -184,7 +192,9 @@ class EvaAgentNode(Node):
                                              moved_kwh)
 
         if self.training is None:
-            action, version = float(np.clip(self.policy.action(observation), -1.0, 1.0)), self.policy.version
+            action = self.policy.action(
+                observation, lambda: slot_steps.agent_deadline_inputs(self.day, self.policy.tariff_tilt, k, columns))
+            action, version = float(np.clip(action, -1.0, 1.0)), self.policy.version
         else:
             action, version = self.training.act(k, observation())
         msg = EvaSetpoint()

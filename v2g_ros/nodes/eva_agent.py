@@ -17,7 +17,8 @@ def main(argv=None) -> int:
 
     parameters = (
         NodeParameter("eva_id", 0, "index of the EVA this agent controls", minimum=0),
-        NodeParameter("policy", "checkpoint", "checkpoint (MACPO), flat_load (the rule), or the fallbacks zero | uncontrolled"),
+        NodeParameter("policy", "checkpoint",
+                      "checkpoint (MACPO), flat_load | flat_deadline (the rules), or the fallbacks zero | uncontrolled"),
         NodeParameter("checkpoint", "", "MACPO checkpoint (empty: the shipped checkpoints/macpo_default.pt)"),
     ) + TRAINING_PARAMETERS  # listed in --help; the training session declares and reads them itself
 

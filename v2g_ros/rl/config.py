@@ -14,13 +14,13 @@ from pathlib import Path
 from typing import Any
 
 from v2g_ros.core.config import load_yaml_file
+from v2g_ros.core.observation import ACTION_REFERENCES, OBSERVATION_KINDS
 
 DEFAULT_TRAIN_CONFIG_NAME = "train_default.yaml"
 ALGORITHMS = ("macpo", "ppo")
-OBSERVATIONS = ("paper", "scale_free")  # core/observation.py
+OBSERVATIONS = OBSERVATION_KINDS
 TRAINING_DAYS = ("scenario", "distribution", "user")
 ACTION_RANGES = ("sop", "feasible")  # core/env.py
-ACTION_REFERENCES = ("none", "flat_load")  # core/observation.py
 REWARD_NORMALIZATIONS = ("fixed", "zero_day")  # core/env.py
 
 

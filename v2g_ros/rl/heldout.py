@@ -208,7 +208,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", action="append", default=[], metavar="NAME=PATH",
                         help="a checkpoint to evaluate under a name (repeatable)")
     parser.add_argument("--strategies", default="zero,OPT",
-                        help="comma-separated strategies of `v2g evaluate` (zero, BL1-BL4, OPT, MPC; default zero,OPT)")
+                        help="comma-separated strategies of `v2g evaluate` (zero, BL1-BL4, OPT, MPC, FLAT, "
+                             "FLAT_DEADLINE; default zero,OPT)")
     parser.add_argument("--source", choices=("distribution", "scenario", "user"), default="distribution",
                         help="held-out days of the day distribution (default), the scenario's sessions or the user's data")
     parser.add_argument("--sessions", default=None, help="--source user: sessions CSV spanning many days")
@@ -281,7 +282,8 @@ def run(args: argparse.Namespace) -> int:
                                                "days": {label: dict(s.profiles.source) for label, s in days}},
                                               indent=1, default=str))
     if args.figure:
-        learned = [item.partition("=")[0] for item in args.policy] + [n for n in strategies if n in ("MPC", "FLAT")]
+        online = [n for n in strategies if n in ("MPC", "FLAT", "FLAT_DEADLINE")]
+        learned = [item.partition("=")[0] for item in args.policy] + online
         if learned and ZERO in strategies and OPTIMUM in strategies:
             plot_gap(table, Path(args.figure), learned)
     return 0
