@@ -241,3 +241,102 @@ def test_credentials_and_id_tokens_come_from_files_and_a_bad_line_names_file_and
     tokens = tmp_path / "tokens.txt"
     tokens.write_text("tag-a\n# no\n tag-b \n")
     assert central.read_lines_file(str(tokens)) == ["tag-a", "tag-b"]
+
+
+def _charger_calls() -> list[tuple[str, str, dict]]:
+    """(version, action, a valid camelCase payload) for every call the gateway handles."""
+    now = "2026-12-20T02:00:00.123456+00:00"
+    sampled = [{"value": 1500.0, "measurand": "Energy.Active.Import.Register", "unitOfMeasure": {"unit": "Wh"}},
+               {"value": 7000, "measurand": "Power.Active.Import", "unitOfMeasure": {"unit": "W", "multiplier": 0}},
+               {"value": 55.5, "measurand": "SoC", "unitOfMeasure": {"unit": "Percent"}}]
+    meter = [{"timestamp": now, "sampledValue": sampled}]
+    needs = {"departureTime": now, "requestedEnergyTransfer": "AC_three_phase",
+             "acChargingParameters": {"energyAmount": 20000, "evMinCurrent": 6, "evMaxCurrent": 32, "evMaxVoltage": 400}}
+    transaction = {"eventType": "Updated", "timestamp": now, "triggerReason": "ChargingRateChanged", "seqNo": 3,
+                   "transactionInfo": {"transactionId": "cs_0001-3"}, "evse": {"id": 1, "connectorId": 1},
+                   "meterValue": meter, "idToken": {"idToken": "v2g_ros_sim", "type": "Central"}}
+    calls = []
+    for version in ("2.1", "2.0.1"):
+        calls += [(version, "BootNotification", {"chargingStation": {"model": "m", "vendorName": "v"}, "reason": "PowerUp"}),
+                  (version, "Heartbeat", {}),
+                  (version, "StatusNotification", {"timestamp": now, "connectorStatus": "Occupied", "evseId": 1,
+                                                   "connectorId": 1}),
+                  (version, "Authorize", {"idToken": {"idToken": "tag", "type": "Central"}}),
+                  (version, "NotifyEVChargingNeeds", {"chargingNeeds": needs, "evseId": 1}),
+                  (version, "MeterValues", {"evseId": 1, "meterValue": meter}),
+                  (version, "TransactionEvent", transaction)]
+    meter16 = [{"timestamp": now, "sampledValue": [{"value": "1500", "measurand": "Energy.Active.Import.Register",
+                                                    "unit": "Wh"}]}]
+    calls += [("1.6", "BootNotification", {"chargePointVendor": "v", "chargePointModel": "m"}),
+              ("1.6", "Heartbeat", {}),
+              ("1.6", "StatusNotification", {"connectorId": 1, "errorCode": "NoError", "status": "Charging"}),
+              ("1.6", "Authorize", {"idTag": "tag"}),
+              ("1.6", "StartTransaction", {"connectorId": 1, "idTag": "tag", "meterStart": 1500, "timestamp": now}),
+              ("1.6", "MeterValues", {"connectorId": 1, "transactionId": 7, "meterValue": meter16}),
+              ("1.6", "StopTransaction", {"meterStop": 4500, "timestamp": now, "transactionId": 7,
+                                          "transactionData": meter16})]
+    return calls
+
+
+def _mutations(payload):
+    """The payload broken in every place: each value replaced by values of other types (a float with
+    no fraction where an integer belongs, an overlong string), an unknown key added to each object,
+    each key dropped."""
+    import copy
+
+    def at(root, path):
+        for part in path:
+            root = root[part]
+        return root
+
+    def paths(node, path=()):
+        yield path
+        children = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+        for key, child in children:
+            yield from paths(child, (*path, key))
+
+    for path in paths(payload):
+        node = at(payload, path)
+        for replacement in ("x" * 2000, 3.0, 3.5, -1, True, None, [], {}) if path else ():
+            mutated = copy.deepcopy(payload)
+            at(mutated, path[:-1])[path[-1]] = replacement
+            yield mutated
+        if isinstance(node, dict):
+            mutated = copy.deepcopy(payload)
+            at(mutated, path)["unknownField"] = 1
+            yield mutated
+            for key in node:
+                mutated = copy.deepcopy(payload)
+                del at(mutated, path)[key]
+                yield mutated
+
+
+def test_the_compiled_schema_check_agrees_with_the_librarys_on_valid_and_broken_calls():
+    """passes_call_schema is the gateway's check of every charger call; it must accept exactly what
+    the library's validator accepts (a call it refuses goes to the library for its error)."""
+    from ocpp.messages import MessageType, get_validator
+
+    checked = 0
+    for version, action, payload in _charger_calls():
+        library = get_validator(MessageType.Call, action, version)
+        assert library.is_valid(payload) and central.passes_call_schema(action, payload, version), (version, action)
+        for broken in _mutations(payload):
+            assert central.passes_call_schema(action, broken, version) == library.is_valid(broken), \
+                (version, action, broken)
+            checked += 1
+    assert checked > 1000
+
+
+def test_a_call_against_its_schema_gets_the_librarys_callerror_and_a_valid_one_its_answer():
+    async def check():
+        async with endpoint() as (system, _, _counters):
+            async with websockets.connect(url(system), subprotocols=["ocpp2.1"]) as connection:
+                answers = []
+                status = {"timestamp": central.now_iso(), "connectorStatus": "Occupied", "evseId": 1, "connectorId": 1}
+                for payload in (status, status | {"evseId": 1.0}, status | {"evseId": "1"}, status | {"extra": 1}):
+                    await connection.send(json.dumps([2, "id", "StatusNotification", payload]))
+                    answers.append(json.loads(await connection.recv()))
+        assert answers[0] == [3, "id", {}]
+        assert [answer[2] for answer in answers[1:]] == ["TypeConstraintViolation", "TypeConstraintViolation",
+                                                         "FormatViolation"]
+    run(check())

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import datetime
+import functools
 import http
 import json
 import logging
@@ -21,8 +22,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import fastjsonschema
 from ocpp.exceptions import OCPPError
-from ocpp.messages import MessageType, unpack
+from ocpp.messages import MessageType, get_validator, unpack, validate_payload
 from ocpp.routing import on
 from websockets.asyncio.server import ServerConnection, basic_auth, serve
 
@@ -30,6 +32,7 @@ from v2g_ros.graph.ocpp import mapping
 
 LOGGER = logging.getLogger("v2g_ros.ocpp")
 HEARTBEAT_INTERVAL_S = 60
+DRAFT4_SCHEMA = "http://json-schema.org/draft-04/schema#"  # how the library reads every version's schemas
 
 
 def now_iso() -> str:
@@ -77,8 +80,33 @@ def _needs_values(charging_needs: dict) -> dict:
     return values
 
 
+@functools.cache
+def _compiled_call_schema(action: str, ocpp_version: str):
+    """The library's schema of a charger's call compiled to Python (fastjsonschema), read as the
+    library reads it: Draft 4, no format checks; it never fills in defaults."""
+    schema = get_validator(MessageType.Call, action, ocpp_version).schema
+    return fastjsonschema.compile(schema | {"$schema": DRAFT4_SCHEMA}, use_formats=False, use_default=False)
+
+
+def passes_call_schema(action: str, payload: dict, ocpp_version: str) -> bool:
+    """Whether a charger's call payload passes its schema (the compiled one: ~1 ms less per call
+    than the library's validator, which a 509-station gateway pays on every meter report)."""
+    try:
+        _compiled_call_schema(action, ocpp_version)(payload)
+    except fastjsonschema.JsonSchemaException:
+        return False
+    return True
+
+
+def on_call(action: str):
+    """@on for a charger's call: its schema is checked in _handle_call (compiled), so the library's
+    own check is off."""
+    return on(action, skip_schema_validation=True)
+
+
 class _BadFramesAnswered:
-    """What every version's handlers share: CALLERRORs for bad frames, boot, heartbeat, status."""
+    """What every version's handlers share: CALLERRORs for bad frames, the schema check of every
+    call, boot, heartbeat, status."""
 
     async def route_message(self, raw_msg):
         """A frame that is not OCPP gets a CALLERROR (FormatViolation / ProtocolError) instead of
@@ -86,11 +114,19 @@ class _BadFramesAnswered:
         if not await _answered_bad_frame(self, raw_msg):
             await super().route_message(raw_msg)
 
+    async def _handle_call(self, msg):
+        """A call the compiled schema does not pass gets the library's validation, whose error
+        (FormatViolation, ProtocolError, TypeConstraintViolation) is the CALLERROR; actions without
+        a handler are the library's (NotImplemented / NotSupported)."""
+        if msg.action in self.route_map and not passes_call_schema(msg.action, msg.payload, self._ocpp_version):
+            await validate_payload(msg, self._ocpp_version)
+        return await super()._handle_call(msg)
+
     def boot_accepted(self):
         return self._call_result.BootNotification(current_time=now_iso(), interval=HEARTBEAT_INTERVAL_S,
                                                   status="Accepted")
 
-    @on("Heartbeat")
+    @on_call("Heartbeat")
     async def on_heartbeat(self, **_):
         return self._call_result.Heartbeat(current_time=now_iso())
 
@@ -102,34 +138,34 @@ class _BadFramesAnswered:
 class _Ocpp2Handlers(_BadFramesAnswered):
     """The calls a 2.0.1 or 2.1 charger sends (the same payloads in both versions)."""
 
-    @on("BootNotification")
+    @on_call("BootNotification")
     async def on_boot_notification(self, charging_station, reason, **_):
         return self.boot_accepted()
 
-    @on("StatusNotification")
+    @on_call("StatusNotification")
     async def on_status_notification(self, connector_status, evse_id, **_):
         return self.report_status(connector_status)
 
-    @on("Authorize")
+    @on_call("Authorize")
     async def on_authorize(self, id_token, **_):
         status = "Accepted" if self.gateway.token_allowed(id_token.get("id_token", "")) else "Invalid"
         return self._call_result.Authorize(id_token_info={"status": status})
 
-    @on("NotifyEVChargingNeeds")
+    @on_call("NotifyEVChargingNeeds")
     async def on_notify_ev_charging_needs(self, charging_needs, evse_id, timestamp=None, **_):
         # the departure counts from the charger's own timestamp: the gateway may read the message later
         values = _needs_values(charging_needs) | {"sent_iso": timestamp or now_iso()}
         self.gateway.emit(StationEvent(self.id, "needs", values=values))
         return self._call_result.NotifyEVChargingNeeds(status="Accepted")
 
-    @on("MeterValues")
+    @on_call("MeterValues")
     async def on_meter_values(self, evse_id, meter_value, **_):
         sample = mapping.meter_sample(meter_value)
         if sample is not None:
             self.gateway.emit(StationEvent(self.id, "meter", sample=sample))
         return self._call_result.MeterValues()
 
-    @on("TransactionEvent")
+    @on_call("TransactionEvent")
     async def on_transaction_event(self, event_type, transaction_info, meter_value=None, id_token=None, **_):
         transaction_id = str(transaction_info["transaction_id"])
         kind = {"Started": "started", "Updated": "meter", "Ended": "ended"}[event_type]
@@ -143,22 +179,22 @@ class _Ocpp2Handlers(_BadFramesAnswered):
 class _Ocpp16Handlers(_BadFramesAnswered):
     """The calls a 1.6J charger sends; 1.6 transaction ids are the gateway's (integers)."""
 
-    @on("BootNotification")
+    @on_call("BootNotification")
     async def on_boot_notification(self, charge_point_vendor, charge_point_model, **_):
         return self.boot_accepted()
 
-    @on("StatusNotification")
+    @on_call("StatusNotification")
     async def on_status_notification(self, connector_id, error_code, status, **_):
         return self.report_status("Available" if status == "Available" else "Occupied")
 
-    @on("Authorize")
+    @on_call("Authorize")
     async def on_authorize(self, id_tag, **_):
         return self._call_result.Authorize(id_tag_info={"status": self._tag_status(id_tag)})
 
     def _tag_status(self, id_tag: str) -> str:
         return "Accepted" if self.gateway.token_allowed(id_tag) else "Invalid"
 
-    @on("StartTransaction")
+    @on_call("StartTransaction")
     async def on_start_transaction(self, connector_id, id_tag, meter_start, timestamp, **_):
         status = self._tag_status(id_tag)
         transaction_id = self.gateway.next_transaction_id()
@@ -167,14 +203,14 @@ class _Ocpp16Handlers(_BadFramesAnswered):
             self.gateway.emit(StationEvent(self.id, "started", str(transaction_id), sample))
         return self._call_result.StartTransaction(transaction_id=transaction_id, id_tag_info={"status": status})
 
-    @on("MeterValues")
+    @on_call("MeterValues")
     async def on_meter_values(self, connector_id, meter_value, transaction_id=None, **_):
         sample = mapping.meter_sample(meter_value)
         if sample is not None:
             self.gateway.emit(StationEvent(self.id, "meter", str(transaction_id or ""), sample))
         return self._call_result.MeterValues()
 
-    @on("StopTransaction")
+    @on_call("StopTransaction")
     async def on_stop_transaction(self, meter_stop, timestamp, transaction_id, transaction_data=None, **_):
         sample = mapping.merged(mapping.meter_sample(transaction_data),
                                 mapping.MeterSample(import_kwh=float(meter_stop) / 1000.0))
