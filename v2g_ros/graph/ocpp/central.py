@@ -7,7 +7,9 @@ profile 1: HTTP basic auth; 2: the same over TLS) the user name must be the stat
 password the file's. Every call the charger sends becomes a StationEvent for the gateway node
 (on_event, called in the asyncio thread); the node's calls (profiles, the slot clock, clearing) run
 as coroutines on this loop. Frames that are not OCPP get the protocol's CALLERROR (the library
-answers unknown actions itself: NotImplemented / NotSupported).
+answers unknown actions itself: NotImplemented / NotSupported). Every call a charger sends is
+checked against its version's schema (the library's schema files, compiled: passes_call_schema);
+one that fails gets the library's own CALLERROR.
 """
 
 from __future__ import annotations
