@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+
+import pytest
 
 from v2g_ros.commands import evaluate
 
@@ -81,3 +84,23 @@ def test_evaluate_reports_the_gap_closed_and_the_ratio_to_opt(tmp_path, capsys):
     j = table.loc["J = F1 + F2 + F3 (DSO cost)"]
     assert table.loc["J / J_OPT", "BL1"] == j["BL1"] / j["OPT"]
     assert g["BL1"] == (j["zero"] - j["BL1"]) / (j["zero"] - j["OPT"])
+
+
+def test_the_default_mhvcs_and_bl5_columns_are_the_paper_day_checkpoints(tmp_path):
+    import pandas as pd
+
+    from v2g_ros.core.config import load_config
+    from v2g_ros.core.env import run_policy_day
+    from v2g_ros.core.scenario import sample_scenario
+    from v2g_ros.rl.checkpoint import load_policy
+
+    config_path = _small_config_file(tmp_path, 16, [4, 4, 4, 4])
+    out = tmp_path / "out"
+    assert evaluate.run(_args(config=str(config_path), strategies="MHVCS,BL5", days=1, workers=1, out=str(out))) == 0
+    variance = pd.read_csv(out / "table_i.csv", index_col=0).loc["one-day load variance (kW^2)"]
+    config = load_config(config_path)
+    scenario = sample_scenario(config, config.seed)
+    checkpoints = Path(__file__).resolve().parents[1] / "checkpoints"
+    for column, name in (("MHVCS", "macpo_default.pt"), ("BL5", "ppo_bl5_default.pt")):
+        day = run_policy_day(scenario, load_policy(str(checkpoints / name)), config)
+        assert variance[column] == pytest.approx(day.indices["load_variance_kw2"], rel=1e-9)

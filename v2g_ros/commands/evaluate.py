@@ -17,7 +17,8 @@ import sys
 import time
 from pathlib import Path
 
-LEARNED_CHECKPOINT_GLOBS = {"MHVCS": "macpo*.pt", "BL5": "ppo*.pt"}
+# The paper-day checkpoints of Tables I-II (docs/results.md); others by --mhvcs-checkpoint / --bl5-checkpoint.
+LEARNED_CHECKPOINTS = {"MHVCS": "macpo_default.pt", "BL5": "ppo_bl5_default.pt"}
 # MPC re-solves every slot (tens of seconds per day at 509 EVs); FLAT and FLAT_DEADLINE are reference
 # rules, not columns of the paper's tables: they run on request only.
 ON_REQUEST = ("MPC", "FLAT", "FLAT_DEADLINE")
@@ -34,18 +35,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=None,
                         help="processes planning the days in parallel (default: one per usable CPU core, "
                              "2 on the lab machine; 1 = no process pool). The results do not depend on it")
-    parser.add_argument("--mhvcs-checkpoint", default=None, help="MACPO policy file (default: checkpoints/macpo*.pt)")
-    parser.add_argument("--bl5-checkpoint", default=None, help="PPO policy file (default: checkpoints/ppo*.pt)")
+    parser.add_argument("--mhvcs-checkpoint", default=None,
+                        help="MACPO policy file (default: checkpoints/macpo_default.pt)")
+    parser.add_argument("--bl5-checkpoint", default=None, help="PPO policy file (default: checkpoints/ppo_bl5_default.pt)")
     parser.add_argument("--figure-strategy", default=None,
                         help="strategy shown in Figs. 9 and 10 (default: MHVCS if present, else OPT)")
     parser.add_argument("--figure-ev", type=int, default=None,
                         help="EV index for Fig. 10 (default: the EV that discharges most under that strategy)")
 
 
-def _repo_checkpoint(pattern: str) -> Path | None:
-    directory = Path(__file__).resolve().parents[2] / "checkpoints"
-    matches = sorted(directory.glob(pattern)) if directory.is_dir() else []
-    return matches[0] if matches else None
+def _repo_checkpoint(name: str) -> Path:
+    return Path(__file__).resolve().parents[2] / "checkpoints" / name
 
 
 def run(args: argparse.Namespace) -> int:
@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     battery_params = battery.BatteryParams.from_dict(dict(config.battery), source=f"{config.path}: battery")
     seed = config.seed if args.seed is None else args.seed
     wanted = None if args.strategies is None else [s.strip() for s in args.strategies.split(",") if s.strip()]
-    known = set(STRATEGY_NAMES) | set(STRATEGY_ALIASES) | set(LEARNED_CHECKPOINT_GLOBS)
+    known = set(STRATEGY_NAMES) | set(STRATEGY_ALIASES) | set(LEARNED_CHECKPOINTS)
     if wanted is not None and (unknown := sorted(set(wanted) - known)):
         console.print(f"[red]error:[/red] --strategies: unknown {unknown}; known: {sorted(known)}")
         return 2
@@ -87,12 +87,12 @@ def run(args: argparse.Namespace) -> int:
     strategies = {}
     notes = []
     paths = {"MHVCS": args.mhvcs_checkpoint, "BL5": args.bl5_checkpoint}
-    for name, pattern in LEARNED_CHECKPOINT_GLOBS.items():
+    for name, file_name in LEARNED_CHECKPOINTS.items():
         if wanted is not None and name not in wanted:
             continue
-        path = Path(paths[name]) if paths[name] else _repo_checkpoint(pattern)
-        if path is None or not path.is_file():
-            notes.append(f"{name}: no policy checkpoint (looked for {paths[name] or 'checkpoints/' + pattern}); column absent")
+        path = Path(paths[name]) if paths[name] else _repo_checkpoint(file_name)
+        if not path.is_file():
+            notes.append(f"{name}: no policy checkpoint (looked for {path}); column absent")
             continue
         try:
             strategies[name] = learned_strategy(path, config)
