@@ -273,3 +273,39 @@ def test_v2g_train_on_the_users_days(user_days, tmp_path):
                       user_profiles_csv=str(tmp_path / "series.csv"))
     result = train(cfg, tmp_path / "run", progress=False, make_figures=False)
     assert result.episodes == 2 and result.policy_path.is_file()
+
+
+def test_evaluate_runs_the_strategies_on_the_users_days(tmp_path):
+    """`v2g evaluate --sessions --profiles`: per day and strategy J and G, a summary, no paper columns."""
+    import argparse
+
+    from v2g_ros.commands import evaluate
+
+    config = _config(tmp_path, 4, [1, 1, 1, 1])
+    series, _ = _series(tmp_path)
+    parser = argparse.ArgumentParser()
+    evaluate.add_arguments(parser)
+    out = tmp_path / "out"
+    args = parser.parse_args(["--config", str(config.path), "--sessions", str(_sessions(tmp_path)), "--profiles",
+                              str(series), "--strategies", "zero,uncontrolled,OPT", "--workers", "1", "--out", str(out)])
+    assert evaluate.run(args) == 0
+    rows = pd.read_csv(out / "user_days.csv")
+    assert sorted(set(rows["date"])) == ["2024-03-04", "2024-03-05", "2024-03-06"]
+    assert sorted(set(rows["strategy"])) == ["BL1", "OPT", "zero"]
+    by = rows.set_index(["strategy", "date"])
+    for date in ("2024-03-04", "2024-03-05", "2024-03-06"):
+        zero, optimum, uncontrolled = (by.loc[(name, date), "dso_cost"] for name in ("zero", "OPT", "BL1"))
+        assert by.loc[("OPT", date), "gap_closed"] == 1.0 and by.loc[("zero", date), "gap_closed"] == 0.0
+        assert by.loc[("BL1", date), "gap_closed"] == pytest.approx((zero - uncontrolled) / (zero - optimum))
+    summary = pd.read_csv(out / "user_days_summary.csv", index_col=0)
+    assert summary.loc["days"].tolist() == [3, 3, 3]
+    assert summary.loc["median G", "OPT"] == 1.0
+    assert not any(name.startswith(("table_", "fig")) for name in (p.name for p in out.iterdir()))
+    # three days split by date: 15 % of 3 rounds to no test day, so all three are train days
+    args.split, args.out = "train", str(tmp_path / "train_split")
+    assert evaluate.run(args) == 0
+    assert len(pd.read_csv(tmp_path / "train_split" / "user_days.csv")) == 9
+    args.split = "test"
+    assert evaluate.run(args) == 2
+    args.split, args.profiles = "all", None
+    assert evaluate.run(args) == 2

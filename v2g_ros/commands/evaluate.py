@@ -8,6 +8,12 @@ its ratio to OPT and the share of the gap closed G (when zero and OPT run), and 
 and PNG files into --out. Strategy names are those of `v2g simulate` (v2g_ros.core.evaluation).
 The days are planned by --workers processes (default one per
 usable core); the SOH chain is applied in day order afterwards, so the tables do not depend on it.
+
+With --sessions and --profiles (the user's own multi-day data, docs/days.md) the strategies run on
+the user's days instead (all of them, or one chronological split with --split), each from the
+initial ageing state: per day J, its parts, G and J / J_OPT, and a summary per strategy
+(user_days.csv, user_days_summary.csv / .md); no paper columns, no one-year SOH (--days and --seed
+do not apply).
 """
 
 from __future__ import annotations
@@ -40,6 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bl5-checkpoint", default=None, help="PPO policy file (default: checkpoints/ppo_bl5_default.pt)")
     parser.add_argument("--figure-strategy", default=None,
                         help="strategy shown in Figs. 9 and 10 (default: MHVCS if present, else OPT)")
+    parser.add_argument("--sessions", default=None, help="the user's sessions CSV spanning many days (with --profiles)")
+    parser.add_argument("--profiles", default=None, help="the user's profiles time series (with --sessions)")
+    parser.add_argument("--split", choices=("all", "train", "validation", "test"), default="all",
+                        help="with --sessions: all the user's days (default) or one chronological split")
     parser.add_argument("--figure-ev", type=int, default=None,
                         help="EV index for Fig. 10 (default: the EV that discharges most under that strategy)")
 
@@ -104,6 +114,8 @@ def run(args: argparse.Namespace) -> int:
         if (wanted is None and name not in ON_REQUEST) or (wanted is not None and name in wanted):
             strategies[name] = strategy_by_name(name, config, battery_params)
 
+    if args.sessions or args.profiles:
+        return _run_user_days(args, console, config, strategies, battery_params, workers, notes)
     started = time.perf_counter()
     with console.status("evaluating") as status:
         def progress(day: int) -> None:
@@ -168,6 +180,65 @@ def run(args: argparse.Namespace) -> int:
             table.add_row(str(index), *[_format(v, str(index)) for v in row])
         console.print(table)
     console.print(f"{len(strategies)} strategies x {args.days} day(s), seed {seed}, {workers} worker(s): {elapsed:.1f} s")
+    for note in notes:
+        console.print(f"[yellow]note:[/yellow] {note}")
+    console.print(f"wrote {len(written)} files to {out_dir}/")
+    return 0
+
+
+USER_DAY_COLUMNS = ("dso_cost", "charging_cost", "degradation_cost", "load_fluctuation_cost", "gap_closed",
+                    "ratio_to_opt", "violations", "departures_short", "ev_energy_delivered_kwh")
+USER_SUMMARY_ROWS = {"days": "days", "dso_cost_mean": "mean J ($/day)", "gap_median": "median G",
+                     "gap_p5": "5th percentile G", "gap_min": "min G", "days_worse_than_zero": "days G < 0",
+                     "ratio_to_opt_median": "median J / J_OPT", "violations_total": "violations",
+                     "departures_short_total": "EVs short"}
+
+
+def _run_user_days(args, console, config, strategies: dict, battery_params, workers: int, notes: list[str]) -> int:
+    """The strategies on the user's own days (module docstring)."""
+    from rich.table import Table
+
+    from v2g_ros.core import report
+    from v2g_ros.core.config import ConfigError
+    from v2g_ros.core.user_days import load_user_days, user_split
+    from v2g_ros.rl import heldout
+
+    if not (args.sessions and args.profiles):
+        console.print("[red]error:[/red] the user's days need both --sessions CSV and --profiles CSV")
+        return 2
+    try:
+        days = (load_user_days(args.sessions, args.profiles, config) if args.split == "all" else
+                user_split(args.sessions, args.profiles, config, args.split))
+    except (ConfigError, OSError, ValueError) as error:
+        console.print(f"[red]error:[/red] {error}")
+        return 2
+    if not days:
+        console.print(f"[red]error:[/red] --split {args.split}: no day of the user's data falls in it")
+        return 2
+    started = time.perf_counter()
+    with console.status(f"evaluating {len(days)} user day(s)"):
+        results = heldout.evaluate_days([(str(date), scenario) for date, scenario in days], strategies, battery_params,
+                                        workers)
+    table = heldout.per_day_table(results)
+    rows = [{"date": label, "strategy": name, **{key: values.get(key, float("nan")) for key in USER_DAY_COLUMNS}}
+            for name, by_day in table.items() for label, values in by_day.items()]
+    summary = report.pd.DataFrame({name: {title: heldout.summarize(table[name], exclude=()).get(key, float("nan"))
+                                          for key, title in USER_SUMMARY_ROWS.items()} for name in table})
+    out_dir = Path(args.out)
+    written = report.write_tables({"user_days_summary": summary}, out_dir)
+    report.pd.DataFrame(rows).to_csv(out_dir / "user_days.csv", index=False)
+    written.append(out_dir / "user_days.csv")
+    if not {"zero", "OPT"} <= set(strategies):
+        notes.append("G and the ratio to OPT need zero and OPT among the strategies: not reported")
+    shown = Table(title=f"The user's days ({args.split}: {days[0][0]} .. {days[-1][0]}, {len(days)} days)")
+    shown.add_column("")
+    for column in summary.columns:
+        shown.add_column(str(column), justify="right")
+    for index, row in zip(summary.index, summary.values):
+        shown.add_row(str(index), *[_format(v, str(index)) for v in row])
+    console.print(shown)
+    console.print(f"{len(strategies)} strategies x {len(days)} user day(s), {workers} worker(s): "
+                  f"{time.perf_counter() - started:.1f} s")
     for note in notes:
         console.print(f"[yellow]note:[/yellow] {note}")
     console.print(f"wrote {len(written)} files to {out_dir}/")
