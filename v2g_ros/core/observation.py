@@ -41,6 +41,10 @@ the level L = (sum_{j < n} x_j + need / e) / n that the remaining n slots' exoge
 P_lim) plus the group's need, scaled to the fleet by its enrolled share e, would make flat, and the
 group's share of the fleet power that level asks for now, e (L - x_k). Unlike the valley fill it asks
 for discharge (V2G) where the forecast lies above L; the safety layer keeps it within the limits.
+``deadline_flat`` (deadline_flat_power) reads, beside the observation, what it lacks
+(DeadlineInputs, from the group's plugged EVs and the day's tariff): it levels only the slots until
+the group's last plugged EV leaves, leans the forecast with the tariff (tariff_tilt) and raises the
+level so the EVs leaving sooner get their need by their departure.
 
 `scale_free_observation` is the one function computing it; the in-process environment
 (core/env.py) and the graph's eva_agent both call it with their own inputs, so the graph equals
