@@ -20,4 +20,10 @@ bool plugged_in                # true while the EV is connected (arrival_slot <=
 bool available                 # false when the EV does not take part this slot (fault, opt-out)
 int32 departure_slot           # first slot the EV is no longer plugged in (its target energy is due then)
 float64 stake_kwh              # energy the EV has locked as PoS stake, kWh
+uint8 defaults_used            # what the sender took from the day's configuration for want of a measured or
+                               # announced value (a charger gateway's EVs; 0 from the battery model): bits below
+uint8 DEFAULT_DEPARTURE = 1    # departure_slot is the day's (the charger gave no departure time)
+uint8 DEFAULT_SOC = 2          # energy_kwh is the battery model's step (the charger's reading had no SoC)
+uint8 DEFAULT_TARGET = 4       # the envelope's departure target is the day's (no energy amount given)
+uint8 DEFAULT_POWER_LIMITS = 8 # the charger's limits are the day's (no V2X max charge / discharge power)
 uint8[] signature              # Ed25519 signature of the sender (docs/security.md): every other field, the type and the day

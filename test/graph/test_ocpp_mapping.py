@@ -100,3 +100,28 @@ def test_departure_time_and_slot_are_inverse_on_the_scaled_clock():
     assert iso == "2026-01-01T12:00:28+00:00"
     assert mapping.departure_slot(iso, now, 3, 2.0) == 17
     assert mapping.departure_slot(now, now, 3, 2.0) == 4  # a departure now still takes the current slot
+
+
+DAY_CONTRACT = mapping.EvContract(departure_slot=18, target_kwh=48.0, p_charge_kw=11.0, p_discharge_kw=11.0,
+                                  floor_kwh=12.0, ceiling_kwh=54.0)
+
+
+def test_the_chargers_needs_narrow_the_days_contract_and_its_energy_amount_sets_the_target():
+    needs = {"departure_slot": 15, "energy_kwh": 12.0, "max_charge_kw": 7.0, "max_discharge_kw": 5.0,
+             "min_energy_kwh": -10.0, "max_energy_kwh": 20.0}
+    contract = mapping.needs_contract(DAY_CONTRACT, needs, energy_kwh=30.0, resolution_kwh=1e-6, dt_h=1.0)
+    # target 30 + 12; floor max(12, 30 - 10); ceiling min(54, 30 + 20)
+    assert contract == mapping.EvContract(15, 42.0, 7.0, 5.0, 20.0, 50.0)
+
+
+def test_limits_above_the_days_and_what_the_charger_left_out_are_the_days():
+    needs = {"max_charge_kw": 22.0, "max_energy_kwh": 40.0}  # 22 kW > the day's 11 kW; ceiling 30 + 40 > 54
+    assert mapping.needs_contract(DAY_CONTRACT, needs, 30.0, 1e-6, 1.0) == DAY_CONTRACT
+    assert mapping.needs_contract(DAY_CONTRACT, {}, 30.0, 1e-6, 1.0) == DAY_CONTRACT
+
+
+def test_a_need_within_the_meters_resolution_of_the_days_is_the_days_and_the_target_stays_in_range():
+    near_day = {"energy_kwh": 18.0 + 4e-7, "max_charge_kw": 11.0 - 5e-7}  # Wh and W round trips
+    assert mapping.needs_contract(DAY_CONTRACT, near_day, 30.0, 1e-6, 1.0) == DAY_CONTRACT
+    too_much = mapping.needs_contract(DAY_CONTRACT, {"energy_kwh": 40.0}, 30.0, 1e-6, 1.0)
+    assert too_much.target_kwh == DAY_CONTRACT.ceiling_kwh  # 70 kWh asked, 54 kWh the most it may hold

@@ -42,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--chargers", default="nodes", choices=["nodes", "ocpp"],
                         help="the EVs: ev_battery nodes, or simulated OCPP stations behind the ocpp_gateway "
                              "(wall clock, --time-scale; docs/chargers.md)")
+    parser.add_argument("--ocpp-evas", default="", metavar="IDS",
+                        help="with --chargers ocpp: only these EVAs' EVs behind OCPP, e.g. 0,2; the others on "
+                             "ev_battery nodes (default: every EVA)")
     parser.add_argument("--time-scale", type=float, default=1800.0,
                         help="with --chargers ocpp: simulated seconds per wall-clock second (1800: a 1 h slot in 2 s)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a random free-looking one)")

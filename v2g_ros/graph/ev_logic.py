@@ -107,6 +107,9 @@ class EvBatteries:
             plugged = self.plugged()
             if plugged.any():
                 charge, discharge = slot_steps.slot_power_limits_kw(self.day, self.index, self.energy_kwh)
+                # capped by p_charge_hw_kw / p_discharge_hw_kw too: the day's charger limits, or lower ones
+                # a charger announced for its EV (the OCPP gateway's); for the day's the cap changes nothing
+                charge, discharge = np.minimum(charge, self.p_charge_hw_kw), np.minimum(discharge, self.p_discharge_hw_kw)
                 self._limits = np.where(plugged, charge, 0.0), np.where(plugged, discharge, 0.0)
             else:  # nobody plugged in (most single-EV nodes most of the day): no SOP to evaluate
                 self._limits = np.zeros(self.n_ev), np.zeros(self.n_ev)

@@ -237,8 +237,12 @@ class EvBatteryNode(Node):
     def finished(self) -> bool:
         return self.battery.day_over
 
+    def state_message(self) -> EvState:
+        """The EvState of the current boundary, unsigned."""
+        return ev_state_messages(self.battery.report(), self.name)[0]
+
     def publish_state(self) -> None:
-        msg = ev_state_messages(self.battery.report(), self.name)[0]
+        msg = self.state_message()
         self.trust.sign(msg, mac_peer=self.allocator)
         self.state_pub.publish(msg)
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from v2g_ros.core.errors import ConfigError
 from v2g_ros.graph import signing, transport
 
 DAY_FILE = "day.npz"  # the day built once by prepare, read by every node (no config or field-library imports there)
@@ -62,20 +63,35 @@ class PlannedNode:
 
 
 def graph_nodes(n_eva: int, batched: bool = False, policy: str = "checkpoint", checkpoint: str = "",
-                chargers: str = "nodes") -> list[PlannedNode]:
+                chargers: str = "nodes", ocpp_evas: list[int] | None = None) -> list[PlannedNode]:
     """The graph's node processes, dso_grid first, then per EVA its EV host, allocator and agent.
     checkpoint: the agents' MACPO checkpoint (empty: their default). chargers "ocpp": one
-    ocpp_gateway process hosts every EVA's EVs instead of the EV hosts (docs/chargers.md)."""
+    ocpp_gateway process hosts the EVs of the EVAs ocpp_evas (None: every EVA) instead of their EV
+    hosts (docs/chargers.md); the other EVAs keep theirs."""
     nodes = [PlannedNode("dso_grid", "dso_grid", {})]
-    if chargers == "ocpp":
-        nodes.append(PlannedNode("ocpp_gateway", "ocpp_gateway", {}))
+    behind_ocpp = set(range(n_eva) if ocpp_evas is None else ocpp_evas) if chargers == "ocpp" else set()
+    if behind_ocpp:
+        nodes.append(PlannedNode("ocpp_gateway", "ocpp_gateway", {"eva_ids": sorted(behind_ocpp)}))
     for g in range(n_eva):
-        if chargers != "ocpp":
+        if g not in behind_ocpp:
             nodes.append(PlannedNode(f"ev_host_{g}", "ev_battery", {"eva_id": g, "batched": batched}))
         nodes.append(PlannedNode(f"pos_allocator_{g}", "pos_allocator", {"eva_id": g, "batched": batched}))
         agent = {"eva_id": g, "policy": policy} | ({"checkpoint": checkpoint} if checkpoint else {})
         nodes.append(PlannedNode(f"eva_agent_{g}", "eva_agent", agent))
     return nodes
+
+
+def ocpp_eva_ids(text: str, n_eva: int) -> list[int] | None:
+    """--ocpp-evas "0,2" as EVA ids (empty: None, every EVA); ConfigError naming a bad id."""
+    if not text.strip():
+        return None
+    try:
+        ids = sorted({int(item) for item in text.split(",")})
+    except ValueError:
+        raise ConfigError(f"--ocpp-evas {text!r}: expected EVA ids separated by commas, e.g. 0,2") from None
+    if ids[0] < 0 or ids[-1] >= n_eva:
+        raise ConfigError(f"--ocpp-evas {text!r}: EVA ids must be in 0..{n_eva - 1}")
+    return ids
 
 
 def result_path(node: PlannedNode, log_dir: Path) -> Path:
@@ -109,7 +125,10 @@ def graph_processes(args: argparse.Namespace, n_eva: int, log_dir: Path,
     checkpoint = str(Path(args.checkpoint).resolve()) if args.checkpoint else ""
     processes = []
     chargers = getattr(args, "chargers", "nodes")
-    for planned in graph_nodes(n_eva, bool(args.batched), args.policy, checkpoint, chargers):
+    ocpp_evas = ocpp_eva_ids(getattr(args, "ocpp_evas", ""), n_eva)
+    if ocpp_evas is not None and chargers != "ocpp":
+        raise ConfigError("--ocpp-evas: only with --chargers ocpp")
+    for planned in graph_nodes(n_eva, bool(args.batched), args.policy, checkpoint, chargers, ocpp_evas):
         own = dict(planned.parameters)
         if planned.executable == "ocpp_gateway":
             own["result_dir"] = log_dir  # ev_host_<g>.json, as the EV hosts write them
@@ -123,7 +142,8 @@ def graph_processes(args: argparse.Namespace, n_eva: int, log_dir: Path,
         gateway = parameters.get("ocpp_gateway", {})
         processes.append(helper_process("ocpp_station_sim", f"{NODES_MODULE}.ocpp_station_sim", [
             "--day-file", str(log_dir / DAY_FILE), "--url", f"ws://127.0.0.1:{gateway['port']}/ocpp",
-            "--time-scale", str(gateway.get("time_scale", 1.0))], log_dir))
+            "--time-scale", str(gateway.get("time_scale", 1.0)),
+            *(["--eva-ids", *map(str, ocpp_evas)] if ocpp_evas is not None else [])], log_dir))
     return processes
 
 

@@ -45,7 +45,7 @@ def now_iso() -> str:
 class StationEvent:
     """What a charger told the gateway. kind: connected, disconnected, status (connector_status),
     started, meter, ended (transaction_id, sample), needs (departure_iso, energy_kwh, max_charge_kw,
-    max_discharge_kw)."""
+    max_discharge_kw, min_energy_kwh, max_energy_kwh, sent_iso)."""
 
     station_id: str
     kind: str
@@ -64,21 +64,25 @@ def station_from_path(path: str, prefix: str) -> str:
 
 
 def _needs_values(charging_needs: dict) -> dict:
-    """NotifyEVChargingNeeds' chargingNeeds (snake_case) -> departure (ISO), energy (kWh) and the V2X
-    power limits (kW); only what the charger gave."""
+    """NotifyEVChargingNeeds' chargingNeeds (snake_case) -> departure (ISO), the energy the EV asks
+    for until then (kWh), and on 2.1 the V2X power limits (kW) and the energy to its minimum and
+    maximum SoC (kWh, from now); only what the charger gave."""
     values: dict[str, Any] = {}
     if charging_needs.get("departure_time"):
         values["departure_iso"] = charging_needs["departure_time"]
     ac = charging_needs.get("ac_charging_parameters") or {}
     dc = charging_needs.get("dc_charging_parameters") or {}
     v2x = charging_needs.get("v2x_charging_parameters") or {}
-    energy_wh = ac.get("energy_amount", dc.get("energy_amount", v2x.get("target_energy_request")))
+    energy_wh = ac.get("energy_amount", dc.get("energy_amount", v2x.get("ev_target_energy_request")))
     if energy_wh is not None:
         values["energy_kwh"] = float(energy_wh) / 1000.0
     if v2x.get("max_charge_power") is not None:
         values["max_charge_kw"] = float(v2x["max_charge_power"]) / 1000.0
     if v2x.get("max_discharge_power") is not None:
         values["max_discharge_kw"] = abs(float(v2x["max_discharge_power"])) / 1000.0
+    for name, key in (("min_energy_kwh", "ev_min_energy_request"), ("max_energy_kwh", "ev_max_energy_request")):
+        if v2x.get(key) is not None:
+            values[name] = float(v2x[key]) / 1000.0
     return values
 
 

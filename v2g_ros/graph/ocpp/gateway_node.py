@@ -14,12 +14,15 @@ instead of applying it to a model. Per slot k of an EV:
   SlotEnd, the simulator's clock) and closes the slot at its answer, or at the transaction that
   starts with it.
 The EV's arrival is the slot its transaction starts in, its departure the charger's (NotifyEVChargingNeeds
-departureTime) or, without one, the day's (counted as departure_from_day); the envelope and the SOP
-model are the day's for that EV. A station that is not connected leaves its EV silent: the allocator
-marks it unavailable. An EV the allocator left out (its link was lost, or it answered late) whose
-station is connected catches up at the next setpoint array without it: the slots it missed run
-through the slot clock (no profile, no power) and it reports for the boundary the allocator then
-collects.
+departureTime) or, without one, the day's (counted as departure_from_day). Its contract (mapping.needs_contract)
+is the day's for that EV, narrowed by what the charger's NotifyEVChargingNeeds told: its energy amount
+sets the departure target, on 2.1 its V2X limits cap the SOP limits and its min / max energy the
+envelope; the envelope is core envelopes' on those values plus the day's grid-aware raise of its lower
+bound. What the EV state took from the day for want of the charger's word is in its defaults_used bits.
+A station that is not connected leaves its EV silent: the allocator marks it unavailable. An EV the
+allocator left out (its link was lost, or it answered late) whose station is connected catches up at
+the next setpoint array without it: the slots it missed run through the slot clock (no profile, no
+power) and it reports for the boundary the allocator then collects.
 """
 
 from __future__ import annotations
@@ -29,10 +32,14 @@ import math
 import queue
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from types import SimpleNamespace
 
 import numpy as np
+from v2g_interfaces.msg import EvState
+
 from v2g_ros.core.days import DayModel
+from v2g_ros.core.envelopes import energy_envelopes_kwh
 from v2g_ros.graph import slot_steps
 from v2g_ros.graph.ev_nodes import EvBatteryNode, EvHostNode, SharedSlotData
 from v2g_ros.graph.signing import Trust
@@ -70,9 +77,13 @@ class OcppEvNode(EvBatteryNode):
         self.pending: Pending | None = None
         self.published_slot = -1
         self.departure_given = False
+        self.needs: dict = {}  # the charger's last NotifyEVChargingNeeds in this transaction (central._needs_values)
+        self.energy_from_model = False  # the current boundary's energy is the battery model's (no SoC read)
+        self.plug_in_energy_kwh = 0.0
         self.catch_up_to = -1  # the boundary a lost EV catches up to (-1: none)
         super().__init__(day, fleet_index, diagnostics, False, shared, trust=trust, **node_options)
         self.profile_id = self.ev_id + 1
+        self.day_envelope_kwh = (self.battery.e_min_kwh[0].copy(), self.battery.e_max_kwh[0].copy())
 
     def log_first(self, counter: str, text: str) -> None:
         if self.diagnostics.count(counter):
@@ -84,6 +95,17 @@ class OcppEvNode(EvBatteryNode):
         if self.connected and self.published_slot != self.battery.timeslot:
             self.published_slot = self.battery.timeslot
             super().publish_state()
+
+    def state_message(self) -> EvState:
+        msg = super().state_message()
+        if self.transaction_id is not None and msg.plugged_in:
+            given = self.needs
+            msg.defaults_used = ((0 if self.departure_given else EvState.DEFAULT_DEPARTURE)
+                                 | (EvState.DEFAULT_SOC if self.energy_from_model else 0)
+                                 | (0 if "energy_kwh" in given else EvState.DEFAULT_TARGET)
+                                 | (0 if {"max_charge_kw", "max_discharge_kw"} <= set(given)
+                                    else EvState.DEFAULT_POWER_LIMITS))
+        return msg
 
     def apply_setpoint(self, power_kw: float) -> None:
         k = self.battery.timeslot
@@ -125,12 +147,61 @@ class OcppEvNode(EvBatteryNode):
             self.publish_state()
 
     def _on_needs(self, event: central.StationEvent) -> None:
-        departure = event.values.get("departure_iso")
-        if departure and self.transaction_id is not None:
-            slot = mapping.departure_slot(departure, event.values["sent_iso"], self.battery.timeslot,
-                                          self.gateway.wall_slot_s)
-            self.battery.departure_slot[0] = slot  # after the day's end: it stays to the end
-            self.departure_given = True
+        """The charger's needs become the EV's contract at once: the slot under way is clipped to
+        it, the allocator sees it in the next state."""
+        if self.transaction_id is None:
+            return
+        needs = dict(event.values)
+        departure = needs.get("departure_iso")
+        if departure:
+            needs["departure_slot"] = mapping.departure_slot(departure, event.values["sent_iso"], self.battery.timeslot,
+                                                             self.gateway.wall_slot_s)
+            self.departure_given = True  # after the day's end: it stays to the end
+        self.needs = needs
+        battery = self.battery
+        configured = self.day_contract()
+        contract = mapping.needs_contract(configured, needs, float(battery.energy_kwh[0]),
+                                          self.gateway.energy_resolution_kwh, battery.day.dt_h)
+        battery.departure_slot[0] = contract.departure_slot
+        battery.p_charge_hw_kw[0], battery.p_discharge_hw_kw[0] = contract.p_charge_kw, contract.p_discharge_kw
+        battery.soc_min_kwh[0], battery.soc_max_kwh[0] = contract.floor_kwh, contract.ceiling_kwh
+        battery.e_min_kwh[0], battery.e_max_kwh[0] = (self.day_envelope_kwh if contract == configured
+                                                      else self.contract_envelope_kwh(contract))
+        battery.observe(battery.energy_kwh)  # the slot's SOP limits again, on the contract's
+
+    def day_contract(self) -> mapping.EvContract:
+        """The day's contract of this EV; an EV plugged in after its day's departure stays to the end."""
+        fleet, i = self.battery.day.scenario.fleet, int(self.battery.index[0])
+        capacity = float(fleet.capacity_kwh[i])
+        departure = int(fleet.departure_slot[i])
+        return mapping.EvContract(departure if departure > self.battery.arrival_slot[0] else self.battery.day.n_slots,
+                                  float(fleet.soc_departure_target[i]) * capacity, float(fleet.p_charge_max_kw[i]),
+                                  float(fleet.p_discharge_max_kw[i]), float(fleet.soc_min[i]) * capacity,
+                                  float(fleet.soc_max[i]) * capacity)
+
+    def contract_envelope_kwh(self, contract: mapping.EvContract) -> tuple[np.ndarray, np.ndarray]:
+        """(e_min, e_max) over the day's boundaries for the contract, from the plug-in: core envelopes'
+        energy envelope on the contract's values, its lower bound raised as the day raised it (the
+        grid-aware raise that fits the fleet's forced charging into the transformer, which needs the
+        whole fleet), never above its upper bound."""
+        day, battery = self.battery.day, self.battery
+        fleet, i = day.scenario.fleet, int(battery.index[0])
+        capacity = battery.capacity_kwh
+
+        def envelope(arrival_slot, arrival_kwh, c: mapping.EvContract):
+            one = SimpleNamespace(arrival_slot=np.array([arrival_slot]), departure_slot=np.array([c.departure_slot]),
+                                  capacity_kwh=capacity, soc_arrival=np.array([arrival_kwh]) / capacity,
+                                  soc_departure_target=np.array([c.target_kwh]) / capacity,
+                                  p_charge_max_kw=np.array([c.p_charge_kw]), p_discharge_max_kw=np.array([c.p_discharge_kw]),
+                                  soc_min=np.array([c.floor_kwh]) / capacity, soc_max=np.array([c.ceiling_kwh]) / capacity)
+            e_min, e_max = energy_envelopes_kwh(one, day.scenario.time, day.scenario.eta_charge, day.scenario.eta_discharge)
+            return e_min[0], e_max[0]
+
+        day_contract = replace(self.day_contract(), departure_slot=int(fleet.departure_slot[i]))  # as the day built it
+        own_day_min, _ = envelope(int(fleet.arrival_slot[i]), float(day.arrival_energy_kwh[i]), day_contract)
+        grid_raise_kwh = np.clip(np.nan_to_num(self.day_envelope_kwh[0] - own_day_min, nan=0.0), 0.0, None)
+        e_min, e_max = envelope(int(battery.arrival_slot[0]), self.plug_in_energy_kwh, contract)
+        return np.minimum(e_min + grid_raise_kwh, e_max), e_max
 
     def _accepted(self, sample: mapping.MeterSample | None) -> mapping.MeterSample | None:
         """The reading merged with the previous one if plausible, else None (counted and logged)."""
@@ -149,6 +220,7 @@ class OcppEvNode(EvBatteryNode):
         the applied power where the two agree within the meter's resolution (or no SoC came): noise
         below the resolution never reaches the SOC trajectory, whose cycle count it would change."""
         model = float(slot_steps.next_energy_kwh(self.battery.day, self.battery.energy_kwh, np.array([applied_kw]))[0])
+        self.energy_from_model = sample.soc_pct is None
         if sample.soc_pct is None:
             self.diagnostics.count("soc_from_model")
             return model
@@ -168,6 +240,7 @@ class OcppEvNode(EvBatteryNode):
             if battery.departure_slot[0] <= boundary:
                 battery.departure_slot[0] = battery.day.n_slots
         energy = self._energy_kwh(sample, 0.0)
+        self.plug_in_energy_kwh = energy
         if self.pending is not None:  # the idle slot ends with the EV plugged in
             self.pending = None
             battery.advance(np.zeros(1), np.array([energy]))
@@ -241,7 +314,7 @@ class OcppEvNode(EvBatteryNode):
             self.pending = None
             self.battery.advance(np.zeros(1), np.array([self._energy_kwh(sample or self.last_sample, 0.0)]))
         self.last_sample = sample or self.last_sample
-        self.transaction_id, self.departure_given = None, False
+        self.transaction_id, self.departure_given, self.needs = None, False, {}
         self.battery.departure_slot[0] = self.battery.timeslot
         self.battery.observe(self.battery.energy_kwh)
         self.gateway.submit(self, self.gateway.central.clear_profile(self.station_id, self.profile_id), "clear")

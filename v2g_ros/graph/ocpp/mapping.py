@@ -7,7 +7,8 @@
 - slot_from_meters: the power applied in a slot from two energy-register readings;
 - charging_profile: a committed setpoint as the version's SetChargingProfile payload (TxProfile in W,
   one schedule period for the slot; discharge only on 2.1: a V2X CentralSetpoint with a negative
-  setpoint and discharge limit; 2.0.1 and 1.6 get the setpoint clipped to charging).
+  setpoint and discharge limit; 2.0.1 and 1.6 get the setpoint clipped to charging);
+- needs_contract: NotifyEVChargingNeeds' energy and V2X limits as the EV's contract, within the day's.
 """
 
 from __future__ import annotations
@@ -178,3 +179,44 @@ def departure_iso(slot: int, now_iso: str, current_slot: int, wall_slot_s: float
 
     now = datetime.datetime.fromisoformat(now_iso)
     return (now + datetime.timedelta(seconds=(slot - current_slot) * wall_slot_s)).isoformat()
+
+
+@dataclass(frozen=True)
+class EvContract:
+    """What an EV's envelope and SOP limits are built from: its departure target (kWh due at
+    departure_slot), its charger's power limits (kW, >= 0) and the energy range it may move in (kWh)."""
+
+    departure_slot: int
+    target_kwh: float
+    p_charge_kw: float
+    p_discharge_kw: float
+    floor_kwh: float
+    ceiling_kwh: float
+
+
+def needs_contract(configured: EvContract, needs: dict, energy_kwh: float, resolution_kwh: float,
+                   dt_h: float) -> EvContract:
+    """The contract of an EV whose charger told its needs (central._needs_values' keys, departure as
+    departure_slot) while it holds energy_kwh. What the charger gave narrows the day's contract,
+    never widens it: power limits min(charger, day), the floor max(day, now + min energy), the ceiling
+    min(day, now + max energy); the target is now + the energy amount, within [floor, ceiling] (the
+    EV's own wish, which the day cannot know). What it left out is the day's. A value within the
+    meter's resolution of the day's (resolution_kwh; over a slot of dt_h for powers) is the day's."""
+    def near(value: float, day_value: float, resolution: float) -> float:
+        return day_value if abs(value - day_value) <= resolution else value
+
+    power_resolution_kw = resolution_kwh / dt_h
+    p_charge = near(min(needs.get("max_charge_kw", math.inf), configured.p_charge_kw), configured.p_charge_kw,
+                    power_resolution_kw)
+    p_discharge = near(min(needs.get("max_discharge_kw", math.inf), configured.p_discharge_kw),
+                       configured.p_discharge_kw, power_resolution_kw)
+    floor = near(max(configured.floor_kwh, energy_kwh + needs.get("min_energy_kwh", -math.inf)), configured.floor_kwh,
+                 resolution_kwh)
+    ceiling = near(min(configured.ceiling_kwh, energy_kwh + needs.get("max_energy_kwh", math.inf)),
+                   configured.ceiling_kwh, resolution_kwh)
+    ceiling = max(ceiling, floor)
+    target = configured.target_kwh
+    if "energy_kwh" in needs:
+        target = near(energy_kwh + needs["energy_kwh"], configured.target_kwh, resolution_kwh)
+    return EvContract(int(needs.get("departure_slot", configured.departure_slot)), min(max(target, floor), ceiling),
+                      p_charge, p_discharge, floor, ceiling)

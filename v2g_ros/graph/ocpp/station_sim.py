@@ -4,7 +4,7 @@ models ev_battery runs), plugged in and away as the day's sessions say.
 
 A station boots, reports its connector (Occupied while its EV is there), starts a transaction
 (TransactionEvent Started with the energy registers and SoC) and tells its EV's needs
-(NotifyEVChargingNeeds: departure, energy, V2X limits). Per slot it gets either a SetChargingProfile
+(NotifyEVChargingNeeds: departure, the energy to its target, V2X limits). Per slot it gets either a SetChargingProfile
 (its EV charging): it applies the period's power for the slot to its battery, clipped as the EV's
 own limits clip it, and reports the slot's meter values (TransactionEvent Updated, or Ended when
 its EV leaves at the slot's end); or the gateway's slot clock (DataTransfer SlotEnd, no EV): it
@@ -108,19 +108,33 @@ class SimStation:
         await self.send(self.charge_point._call.StatusNotification(
             timestamp=_now_iso(), connector_status="Occupied", evse_id=1, connector_id=1))
         await self.transaction_event("Started", "EVDetected")
-        p_charge_w = float(self.battery.p_charge_hw_kw[0]) * 1000.0
+        await self.send(self.charge_point._call.NotifyEVChargingNeeds(**self.charging_needs()))
+
+    def charging_needs(self) -> dict:
+        """NotifyEVChargingNeeds of its EV, the day's session: departure, the energy to its departure
+        target (2.0.1: whole Wh), on 2.1 its V2X limits and the energy to its min and max SoC."""
+        fleet, i = self.day.scenario.fleet, int(self.battery.index[0])
+        capacity_kwh, energy_kwh = float(fleet.capacity_kwh[i]), float(self.battery.energy_kwh[0])
+
+        def energy_to_wh(soc: float) -> float:
+            return (soc * capacity_kwh - energy_kwh) * 1000.0
+
+        v21 = self.options.version == mapping.OCPP21
+        target_wh = energy_to_wh(float(fleet.soc_departure_target[i]))
         now = _now_iso()
-        needs = {"requested_energy_transfer": "AC_BPT" if self.options.version == mapping.OCPP21 else "AC_single_phase",
+        needs = {"requested_energy_transfer": "AC_BPT" if v21 else "AC_single_phase",
                  "departure_time": mapping.departure_iso(int(self.battery.departure_slot[0]), now,
                                                          self.battery.timeslot, self.wall_slot_s),
-                 "ac_charging_parameters": {"energy_amount": max(float(self.battery.e_max_kwh[0, -1]
-                                                                       - self.battery.energy_kwh[0]), 0.0) * 1000.0,
+                 "ac_charging_parameters": {"energy_amount": target_wh if v21 else round(target_wh),
                                             "ev_min_current": 0, "ev_max_current": 32, "ev_max_voltage": 400}}
-        if self.options.version == mapping.OCPP21:
-            needs["v2x_charging_parameters"] = {"max_charge_power": p_charge_w,
-                                                "max_discharge_power": float(self.battery.p_discharge_hw_kw[0]) * 1000.0}
-        stamped = {"timestamp": now} if self.options.version == mapping.OCPP21 else {}  # 2.0.1 has no timestamp
-        await self.send(self.charge_point._call.NotifyEVChargingNeeds(charging_needs=needs, evse_id=1, **stamped))
+        if v21:
+            needs["v2x_charging_parameters"] = {
+                "max_charge_power": float(self.battery.p_charge_hw_kw[0]) * 1000.0,
+                "max_discharge_power": float(self.battery.p_discharge_hw_kw[0]) * 1000.0,
+                "ev_min_energy_request": energy_to_wh(float(fleet.soc_min[i])),
+                "ev_max_energy_request": energy_to_wh(float(fleet.soc_max[i]))}
+        stamped = {"timestamp": now} if v21 else {}  # 2.0.1 has no timestamp
+        return {"charging_needs": needs, "evse_id": 1, **stamped}
 
     # ---- slots ---------------------------------------------------------------------------------
     def step(self, power_kw: float) -> None:
