@@ -32,3 +32,26 @@ def test_launch_file_and_bringup_start_the_same_nodes(tmp_path):
     agent = next(p for p in processes if p.name == "eva_agent_1").argv
     assert ["-p", "eva_id:=1"] == agent[agent.index("eva_id:=1") - 1:agent.index("eva_id:=1") + 1]
     assert "day:=1" in processes[0].argv and "result_path:=" + str(tmp_path / "dso_result.json") in processes[0].argv
+
+
+def test_ocpp_evas_put_those_evas_behind_the_gateway_and_the_others_on_ev_battery_nodes(tmp_path):
+    import pytest
+
+    from v2g_ros.core.errors import ConfigError
+
+    args = argparse.Namespace(seed=5, config="", params_file=[], batched=False, policy="zero", checkpoint="",
+                              security="off", chargers="ocpp", ocpp_evas="0,2")
+    ocpp = {"ocpp_gateway": {"port": 9100, "time_scale": 600.0}}
+    processes = {p.name: p.argv for p in launch.graph_processes(args, 3, tmp_path, ocpp)}
+    assert [name for name in processes if name.startswith("ev_host_")] == ["ev_host_1"]
+    assert "eva_ids:=[0, 2]" in processes["ocpp_gateway"]
+    sim = processes["ocpp_station_sim"]
+    assert sim[sim.index("--eva-ids") + 1:sim.index("--eva-ids") + 3] == ["0", "2"]
+    every = argparse.Namespace(**(vars(args) | {"ocpp_evas": ""}))
+    names = [p.name for p in launch.graph_processes(every, 3, tmp_path, ocpp)]
+    assert "ocpp_gateway" in names and not any(name.startswith("ev_host_") for name in names)
+    for wrong, rule in (("0,3", "in 0..2"), ("a", "separated by commas")):
+        with pytest.raises(ConfigError, match=rule):
+            launch.graph_processes(argparse.Namespace(**(vars(args) | {"ocpp_evas": wrong})), 3, tmp_path, ocpp)
+    with pytest.raises(ConfigError, match="only with --chargers ocpp"):
+        launch.graph_processes(argparse.Namespace(**(vars(args) | {"chargers": "nodes"})), 3, tmp_path, ocpp)

@@ -97,3 +97,27 @@ def test_a_lost_station_resumes_a_rejected_profile_counts_what_the_ev_draws_and_
     # The rejecting station charges at its limit: its EVA delivered what it drew, above the setpoints.
     delivered = np.array(dso["eva_power_kw"])[1]
     assert np.any(delivered > evas[1]["power_kw"].sum(axis=0) + 1e-6)
+
+
+def test_a_mixed_day_one_eva_behind_ocpp_one_on_ev_battery_equals_the_all_ev_battery_day(tmp_path):
+    config = small_config(tmp_path, eva_sizes=(2, 2))
+    args = bringup_args(config, tmp_path / "nodes", SEED, policy="flat_load")
+    with running_graph(args) as processes:
+        assert wait_for_dso(processes, 240) == 0
+    nodes_dso, nodes_evas = day_results(tmp_path / "nodes", 2)
+    args = bringup_args(config, tmp_path / "mixed", SEED, policy="flat_load")
+    args.ocpp_evas = "1"
+    with ocpp_graph(args) as processes:
+        names = [p.name for p in processes]
+        assert "ev_host_0" in names and "ev_host_1" not in names and "ocpp_gateway" in names
+        assert wait_for_dso(processes, 240) == 0
+    dso, evas = day_results(tmp_path / "mixed", 2)
+    for ours, theirs in zip(evas, nodes_evas):
+        np.testing.assert_allclose(ours["energy_kwh"], theirs["energy_kwh"], rtol=0, atol=METER_PRECISION_KWH)
+        np.testing.assert_array_equal(ours["available"], theirs["available"])
+    for index in ("load_variance_kw2", "F1", "F2", "F3", "total_cost", "peak_load_kw"):
+        assert dso[index] == pytest.approx(nodes_dso[index], rel=5e-3), index
+    assert dso["timed_out_slots"] == [] and dso["violations"] == nodes_dso["violations"]
+    counters = json.loads((tmp_path / "mixed" / "ev_host_1.json").read_text())  # the gateway's EVA
+    assert counters["profiles_sent"] == counters["profiles_accepted"] > 0
+    assert "profiles_sent" not in json.loads((tmp_path / "mixed" / "ev_host_0.json").read_text())  # ev_battery's

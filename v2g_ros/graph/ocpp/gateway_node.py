@@ -165,7 +165,10 @@ class OcppEvNode(EvBatteryNode):
         battery.departure_slot[0] = contract.departure_slot
         battery.p_charge_hw_kw[0], battery.p_discharge_hw_kw[0] = contract.p_charge_kw, contract.p_discharge_kw
         battery.soc_min_kwh[0], battery.soc_max_kwh[0] = contract.floor_kwh, contract.ceiling_kwh
-        battery.e_min_kwh[0], battery.e_max_kwh[0] = (self.day_envelope_kwh if contract == configured
+        i = int(battery.index[0])
+        days_session = (contract == configured and battery.arrival_slot[0] == battery.day.scenario.fleet.arrival_slot[i]
+                        and self.plug_in_energy_kwh == battery.day.arrival_energy_kwh[i])
+        battery.e_min_kwh[0], battery.e_max_kwh[0] = (self.day_envelope_kwh if days_session
                                                       else self.contract_envelope_kwh(contract))
         battery.observe(battery.energy_kwh)  # the slot's SOP limits again, on the contract's
 
