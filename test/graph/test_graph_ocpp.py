@@ -35,6 +35,16 @@ def gateway_counters(log_dir: Path) -> dict:
     return json.loads((log_dir / "ev_host_0.json").read_text())
 
 
+def assert_same_day(dso, evas, nodes_dso, nodes_evas) -> None:
+    """The day's ledgers to the meters' precision, its indices to 0.5 %, no slot timed out."""
+    for ours, theirs in zip(evas, nodes_evas):
+        np.testing.assert_allclose(ours["energy_kwh"], theirs["energy_kwh"], rtol=0, atol=METER_PRECISION_KWH)
+        np.testing.assert_array_equal(ours["available"], theirs["available"])
+    for index in ("load_variance_kw2", "F1", "F2", "F3", "total_cost", "peak_load_kw"):
+        assert dso[index] == pytest.approx(nodes_dso[index], rel=5e-3), index
+    assert dso["timed_out_slots"] == [] and dso["violations"] == nodes_dso["violations"]
+
+
 def run_nodes_day(tmp_path, config, policy, checkpoint=None):
     args = bringup_args(config, tmp_path / "nodes", SEED, policy=policy, checkpoint=checkpoint)
     with running_graph(args) as processes:
@@ -50,12 +60,7 @@ def test_the_day_through_ocpp_equals_the_day_through_ev_nodes(tmp_path):
     with ocpp_graph(args) as processes:
         assert wait_for_dso(processes, 240) == 0
     dso, evas = day_results(tmp_path / "ocpp", N_EVA)
-    for ours, theirs in zip(evas, nodes_evas):
-        np.testing.assert_allclose(ours["energy_kwh"], theirs["energy_kwh"], rtol=0, atol=METER_PRECISION_KWH)
-        np.testing.assert_array_equal(ours["available"], theirs["available"])
-    for index in ("load_variance_kw2", "F1", "F2", "F3", "total_cost", "peak_load_kw"):
-        assert dso[index] == pytest.approx(nodes_dso[index], rel=5e-3), index
-    assert dso["timed_out_slots"] == [] and dso["violations"] == nodes_dso["violations"]
+    assert_same_day(dso, evas, nodes_dso, nodes_evas)
     assert any(np.any(theirs["power_kw"] < 0) for theirs in nodes_evas)  # the day discharges: V2X profiles
     counters = gateway_counters(tmp_path / "ocpp")
     assert counters["profiles_sent"] == counters["profiles_accepted"] > 0
@@ -112,12 +117,7 @@ def test_a_mixed_day_one_eva_behind_ocpp_one_on_ev_battery_equals_the_all_ev_bat
         assert "ev_host_0" in names and "ev_host_1" not in names and "ocpp_gateway" in names
         assert wait_for_dso(processes, 240) == 0
     dso, evas = day_results(tmp_path / "mixed", 2)
-    for ours, theirs in zip(evas, nodes_evas):
-        np.testing.assert_allclose(ours["energy_kwh"], theirs["energy_kwh"], rtol=0, atol=METER_PRECISION_KWH)
-        np.testing.assert_array_equal(ours["available"], theirs["available"])
-    for index in ("load_variance_kw2", "F1", "F2", "F3", "total_cost", "peak_load_kw"):
-        assert dso[index] == pytest.approx(nodes_dso[index], rel=5e-3), index
-    assert dso["timed_out_slots"] == [] and dso["violations"] == nodes_dso["violations"]
+    assert_same_day(dso, evas, nodes_dso, nodes_evas)
     counters = json.loads((tmp_path / "mixed" / "ev_host_1.json").read_text())  # the gateway's EVA
     assert counters["profiles_sent"] == counters["profiles_accepted"] > 0
     assert "profiles_sent" not in json.loads((tmp_path / "mixed" / "ev_host_0.json").read_text())  # ev_battery's

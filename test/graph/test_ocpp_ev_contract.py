@@ -10,15 +10,9 @@ import pytest
 
 pytest.importorskip("v2g_interfaces.msg", reason="v2g_interfaces not built (scripts/bootstrap)")
 
+from test_graph_setpoint_order import Captured  # noqa: E402
+
 NEED_KWH, MAX_CHARGE_KW, MAX_DISCHARGE_KW = 12.0, 7.0, 5.0
-
-
-class Captured:
-    def __init__(self):
-        self.messages = []
-
-    def publish(self, msg) -> None:
-        self.messages.append(msg)
 
 
 @pytest.fixture(scope="module")
