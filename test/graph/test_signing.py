@@ -154,3 +154,15 @@ def test_a_node_without_keys_refuses_to_start_and_security_off_says_so(tmp_path)
         insecure.terminate()
         insecure.wait(timeout=30)
     assert sum(line.startswith("SECURITY OFF:") for line in lines) == 1
+
+
+def test_an_ev_states_defaults_used_bits_are_signed(key_sets):
+    run, _ = key_sets
+    msg = msgs.EvState(timeslot=3, sender=EV_0, ev_id=0, soc=0.4,
+                       defaults_used=msgs.EvState.DEFAULT_DEPARTURE | msgs.EvState.DEFAULT_SOC)
+    Trust(run, [EV_0]).sign(msg, mac_peer=ALLOCATOR, identity=EV_0)
+    checker = Trust(run, [ALLOCATOR])
+    assert checker.check(roundtrip(msg), EV_0, verifier=ALLOCATOR) is None
+    hidden = roundtrip(msg)  # a gateway EV passing the day's defaults off as its charger's word
+    hidden.defaults_used = 0
+    assert checker.check(hidden, EV_0, verifier=ALLOCATOR) is Rejection.BAD_SIGNATURE
