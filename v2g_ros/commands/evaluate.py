@@ -61,7 +61,6 @@ def _repo_checkpoint(name: str) -> Path:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
     from rich.console import Console
-    from rich.table import Table
 
     from v2g_ros.core import battery, report
     from v2g_ros.core.baselines import StrategyError
@@ -169,21 +168,29 @@ def run(args: argparse.Namespace) -> int:
                        ("table_ii_with_paper", "Table II: one-day DSO cost decomposition"),
                        ("extra_indices", "Further indices (day 1)"), ("ratios_to_bl1", "Ratios to BL1"),
                        ("gap_closed", "J = F1 + F2 + F3, its ratio to OPT and the share of the gap closed G (day 1)")):
-        if key not in tables:
-            continue
-        frame = tables[key]
-        table = Table(title=title)
-        table.add_column("")
-        for column in frame.columns:
-            table.add_column(str(column), justify="right")
-        for index, row in zip(frame.index, frame.values):
-            table.add_row(str(index), *[_format(v, str(index)) for v in row])
-        console.print(table)
+        if key in tables:
+            _print_frame(console, tables[key], title)
     console.print(f"{len(strategies)} strategies x {args.days} day(s), seed {seed}, {workers} worker(s): {elapsed:.1f} s")
+    _print_notes_and_files(console, notes, written, out_dir)
+    return 0
+
+
+def _print_frame(console, frame, title: str) -> None:
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column("")
+    for column in frame.columns:
+        table.add_column(str(column), justify="right")
+    for index, row in zip(frame.index, frame.values):
+        table.add_row(str(index), *[_format(v, str(index)) for v in row])
+    console.print(table)
+
+
+def _print_notes_and_files(console, notes: list[str], written: list[Path], out_dir: Path) -> None:
     for note in notes:
         console.print(f"[yellow]note:[/yellow] {note}")
     console.print(f"wrote {len(written)} files to {out_dir}/")
-    return 0
 
 
 USER_DAY_COLUMNS = ("dso_cost", "charging_cost", "degradation_cost", "load_fluctuation_cost", "gap_closed",
@@ -196,8 +203,6 @@ USER_SUMMARY_ROWS = {"days": "days", "dso_cost_mean": "mean J ($/day)", "gap_med
 
 def _run_user_days(args, console, config, strategies: dict, battery_params, workers: int, notes: list[str]) -> int:
     """The strategies on the user's own days (module docstring)."""
-    from rich.table import Table
-
     from v2g_ros.core import report
     from v2g_ros.core.config import ConfigError
     from v2g_ros.core.user_days import load_user_days, user_split
@@ -230,18 +235,10 @@ def _run_user_days(args, console, config, strategies: dict, battery_params, work
     written.append(out_dir / "user_days.csv")
     if not {"zero", "OPT"} <= set(strategies):
         notes.append("G and the ratio to OPT need zero and OPT among the strategies: not reported")
-    shown = Table(title=f"The user's days ({args.split}: {days[0][0]} .. {days[-1][0]}, {len(days)} days)")
-    shown.add_column("")
-    for column in summary.columns:
-        shown.add_column(str(column), justify="right")
-    for index, row in zip(summary.index, summary.values):
-        shown.add_row(str(index), *[_format(v, str(index)) for v in row])
-    console.print(shown)
+    _print_frame(console, summary, f"The user's days ({args.split}: {days[0][0]} .. {days[-1][0]}, {len(days)} days)")
     console.print(f"{len(strategies)} strategies x {len(days)} user day(s), {workers} worker(s): "
                   f"{time.perf_counter() - started:.1f} s")
-    for note in notes:
-        console.print(f"[yellow]note:[/yellow] {note}")
-    console.print(f"wrote {len(written)} files to {out_dir}/")
+    _print_notes_and_files(console, notes, written, out_dir)
     return 0
 
 
