@@ -296,13 +296,16 @@ class V2GVecEnv:
     def _deadline_inputs(self) -> observation.DeadlineInputs:
         """Each EVA's plugged EVs' needs by departure and horizon, and the day's tariff tilt (observation.deadline_inputs)."""
         present = self.plugged if self._k < self.n_slots else np.zeros_like(self.energy_kwh, dtype=bool)
-        need = np.maximum(self.target_kwh - self.energy_kwh, 0.0) * present
-        return observation.deadline_inputs(need, present, self.departure_slot, self._k, self.eva_one_hot,
+        return observation.deadline_inputs(self._ev_need_kwh(present), present, self.departure_slot, self._k, self.eva_one_hot,
                                            self.grid.transformer_limit_kw * self.dt_h, self._tariff_tilt)
+
+    def _ev_need_kwh(self, present: np.ndarray) -> np.ndarray:
+        """(B, N) battery energy each present EV still needs for its departure target (kWh; 0 when absent)."""
+        return np.maximum(self.target_kwh - self.energy_kwh, 0.0) * present
 
     def _energy_needed_kwh(self, present: np.ndarray) -> np.ndarray:
         """(B, G) battery energy the present EVs still need for their departure targets (kWh)."""
-        return (np.maximum(self.target_kwh - self.energy_kwh, 0.0) * present) @ self.eva_one_hot
+        return self._ev_need_kwh(present) @ self.eva_one_hot
 
     def global_state(self) -> np.ndarray:
         """(B, global_state_dim) float32 for the critics. Paper observation: the 24 loads, sigma^2, c^k,

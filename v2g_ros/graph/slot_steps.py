@@ -128,20 +128,19 @@ def day_context(day: DayModel) -> observation.DayContext:
         fleet_size=np.array([scenario.fleet.n_ev]))
 
 
-def _ledger_needs_kwh(day: DayModel, ledger: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """(energy each ledger EV still needs for its departure target, 0 when not participating; its
-    position in the day's fleet)."""
+def _ledger_needs_kwh(day: DayModel, ledger: dict[str, np.ndarray]) -> np.ndarray:
+    """The energy each ledger EV still needs for its departure target (0 when not participating)."""
     fleet = day.scenario.fleet
     order = np.argsort(fleet.ev_id)
     position = order[np.searchsorted(fleet.ev_id, ledger["ev_id"], sorter=order)]
     target_kwh = fleet.soc_departure_target[position] * fleet.capacity_kwh[position]
-    return np.where(participating(ledger), np.maximum(target_kwh - ledger["energy_kwh"], 0.0), 0.0), position
+    return np.where(participating(ledger), np.maximum(target_kwh - ledger["energy_kwh"], 0.0), 0.0)
 
 
 def agent_deadline_inputs(day: DayModel, tariff_tilt: float, k: int, ledger: dict[str, np.ndarray]) -> observation.DeadlineInputs:
     """What the deadline_flat rule reads for one EVA (core observation.deadline_inputs) beside its 1-D
     observation, each EV leaving at the departure slot its ledger entry reports."""
-    needed, _ = _ledger_needs_kwh(day, ledger)
+    needed = _ledger_needs_kwh(day, ledger)
     scenario = day.scenario
     inputs = observation.deadline_inputs(needed[None, :], participating(ledger)[None, :],
                                          np.asarray(ledger["departure_slot"])[None, :], k, np.ones((needed.size, 1)),
@@ -158,7 +157,7 @@ def scale_free_agent_observation(day: DayModel, context: observation.DayContext,
     EVA's ledger of slot k, the DSO's 24-load window and the day; float32 (SCALE_FREE_OBS_DIM,)."""
     fleet = day.scenario.fleet
     active = participating(ledger)
-    needed, _ = _ledger_needs_kwh(day, ledger)
+    needed = _ledger_needs_kwh(day, ledger)
     group = observation.GroupState(
         sop_low_kw=np.array([[aggregate.power_min_kw]]), sop_high_kw=np.array([[aggregate.power_max_kw]]),
         feasible_low_kw=np.array([[aggregate.feasible_low_kw]]), feasible_high_kw=np.array([[aggregate.feasible_high_kw]]),
