@@ -112,11 +112,12 @@ def _scale_free_decision_us(checkpoint: Path, repeats: int = 500) -> float | Non
 
     def decide() -> float:
         aggregate = slot_steps.eva_aggregate(day, ledger)
-        obs = slot_steps.scale_free_agent_observation(day, context, 0, k, window, ledger, aggregate, 10.0)
+        needed = slot_steps.ledger_needs_kwh(day, ledger)
+        obs = slot_steps.scale_free_agent_observation(day, context, 0, k, window, ledger, aggregate, 10.0, needed)
         action = float(policy(np.tile(obs, (day.n_eva, 1)))[0])
         if policy.action_reference == "none":
             return action
-        deadline = (slot_steps.agent_deadline_inputs(day, tilt, k, ledger)
+        deadline = (slot_steps.agent_deadline_inputs(day, tilt, k, ledger, needed)
                     if policy.action_reference == "deadline_flat" else None)
         return action + float(observation.reference_action(obs, policy.action_reference, policy.action_range, deadline))
 

@@ -183,17 +183,19 @@ class EvaAgentNode(Node):
         # and for the first slot after a restart, when the previous ledger is unknown).
         moved_kwh = (float(np.sum(ledger.energy_kwh)) - self.previous_energy_kwh
                      if k > 0 and self.previous_timeslot == k - 1 else 0.0)
+        needed = slot_steps.ledger_needs_kwh(self.day, columns) if self.policy.observation_kind == "scale_free" else None
 
         def observation() -> np.ndarray:
             if self.policy.observation_kind == "scale_free":
                 return slot_steps.scale_free_agent_observation(self.day, self.policy.day_context, self.eva_id, k,
-                                                               grid.grid_load_history_kw, columns, aggregate, moved_kwh)
+                                                               grid.grid_load_history_kw, columns, aggregate, moved_kwh,
+                                                               needed)
             return slot_steps.agent_observation(grid.grid_load_history_kw, grid.tariff_per_kwh, aggregate.energy_kwh,
                                              moved_kwh)
 
         if self.training is None:
             action = self.policy.action(
-                observation, lambda: slot_steps.agent_deadline_inputs(self.day, self.policy.tariff_tilt, k, columns))
+                observation, lambda: slot_steps.agent_deadline_inputs(self.day, self.policy.tariff_tilt, k, columns, needed))
             action, version = float(np.clip(action, -1.0, 1.0)), self.policy.version
         else:
             action, version = self.training.act(k, observation())

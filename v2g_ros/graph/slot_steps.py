@@ -128,8 +128,9 @@ def day_context(day: DayModel) -> observation.DayContext:
         fleet_size=np.array([scenario.fleet.n_ev]))
 
 
-def _ledger_needs_kwh(day: DayModel, ledger: dict[str, np.ndarray]) -> np.ndarray:
-    """The energy each ledger EV still needs for its departure target (0 when not participating)."""
+def ledger_needs_kwh(day: DayModel, ledger: dict[str, np.ndarray]) -> np.ndarray:
+    """The energy each ledger EV still needs for its departure target (0 when not participating):
+    computed once per slot, read by the observation and the deadline inputs."""
     fleet = day.scenario.fleet
     order = np.argsort(fleet.ev_id)
     position = order[np.searchsorted(fleet.ev_id, ledger["ev_id"], sorter=order)]
@@ -137,10 +138,10 @@ def _ledger_needs_kwh(day: DayModel, ledger: dict[str, np.ndarray]) -> np.ndarra
     return np.where(participating(ledger), np.maximum(target_kwh - ledger["energy_kwh"], 0.0), 0.0)
 
 
-def agent_deadline_inputs(day: DayModel, tariff_tilt: float, k: int, ledger: dict[str, np.ndarray]) -> observation.DeadlineInputs:
+def agent_deadline_inputs(day: DayModel, tariff_tilt: float, k: int, ledger: dict[str, np.ndarray],
+                          needed: np.ndarray) -> observation.DeadlineInputs:
     """What the deadline_flat rule reads for one EVA (core observation.deadline_inputs) beside its 1-D
-    observation, each EV leaving at the departure slot its ledger entry reports."""
-    needed = _ledger_needs_kwh(day, ledger)
+    observation, from each ledger EV's need (ledger_needs_kwh) and the departure slot it reports."""
     scenario = day.scenario
     inputs = observation.deadline_inputs(needed[None, :], participating(ledger)[None, :],
                                          np.asarray(ledger["departure_slot"])[None, :], k, np.ones((needed.size, 1)),
@@ -152,12 +153,12 @@ def agent_deadline_inputs(day: DayModel, tariff_tilt: float, k: int, ledger: dic
 
 def scale_free_agent_observation(day: DayModel, context: observation.DayContext, eva_id: int, k: int,
                                  window_kw: np.ndarray, ledger: dict[str, np.ndarray], aggregate: "EvaAggregate",
-                                 energy_moved_kwh: float) -> np.ndarray:
+                                 energy_moved_kwh: float, needed: np.ndarray) -> np.ndarray:
     """One agent's scale-free observation (core observation.scale_free_observation) from its
-    EVA's ledger of slot k, the DSO's 24-load window and the day; float32 (SCALE_FREE_OBS_DIM,)."""
+    EVA's ledger of slot k with each EV's need (ledger_needs_kwh), the DSO's 24-load window and the
+    day; float32 (SCALE_FREE_OBS_DIM,)."""
     fleet = day.scenario.fleet
     active = participating(ledger)
-    needed = _ledger_needs_kwh(day, ledger)
     group = observation.GroupState(
         sop_low_kw=np.array([[aggregate.power_min_kw]]), sop_high_kw=np.array([[aggregate.power_max_kw]]),
         feasible_low_kw=np.array([[aggregate.feasible_low_kw]]), feasible_high_kw=np.array([[aggregate.feasible_high_kw]]),
