@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reject-profiles", type=int, nargs="*", default=[],
                         help="EV ids whose stations reject profiles and charge at their limit (fault tests)")
     parser.add_argument("--disconnect-after-slot", type=str, nargs="*", default=[], metavar="EV:SLOT",
-                        help="drop EV's link after this slot's report, then reconnect (fault tests)")
+                        help="drop EV's link after this slot's report, reconnect 3 slots later (fault tests)")
     parser.add_argument("--wrong-readings", type=str, nargs="*", default=[], metavar="EV:SLOT",
                         help="EV's station sends readings that make no sense in this slot (fault tests)")
 

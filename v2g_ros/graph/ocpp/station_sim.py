@@ -33,6 +33,9 @@ from v2g_ros.graph.ocpp import mapping
 LOGGER = logging.getLogger("v2g_ros.ocpp_sim")
 ID_TOKEN = "v2g_ros_sim"
 RECONNECT_WAIT_S = 1.0
+# A dropped link stays down this many wall slots: long enough that the EV misses its next setpoint
+# however slowly the graph answers its report (so the lost-EV path runs), short enough to come back in the day.
+DROPPED_LINK_AWAY_SLOTS = 3
 DAY_END_LINGER_S = 30.0  # after the last slot: the link stays up until the gateway closes it, at most this long
 
 
@@ -45,7 +48,7 @@ class StationOptions:
     version: str = mapping.OCPP21
     time_scale: float = 1.0  # simulated seconds per wall-clock second (the departure times it reports)
     reject_profiles: bool = False
-    disconnect_after_slot: int = -1  # drop the link after this slot's report, then reconnect (fault tests)
+    disconnect_after_slot: int = -1  # drop the link after this slot's report, reconnect 3 slots later (fault tests)
     wrong_readings_in_slot: int = -1  # send readings that make no sense in this slot, before its report (fault tests)
 
 
@@ -64,6 +67,7 @@ class SimStation:
         self.profiles_applied = 0
         self.done = asyncio.Event()
         self.drop_link = asyncio.Event()
+        self.link_dropped = False  # the link was dropped on purpose: stay away DROPPED_LINK_AWAY_SLOTS
 
     # ---- what the station reports --------------------------------------------------------------
     def meter_value(self, wrong: dict | None = None) -> list[dict]:
@@ -235,7 +239,10 @@ class SimStation:
                     await self._session(connection)
             except (OSError, websockets.exceptions.WebSocketException) as error:
                 LOGGER.warning("%s: link lost (%s); reconnecting", self.station_id, type(error).__name__)
-            if not self.done.is_set():
+            if self.link_dropped:
+                self.link_dropped = False
+                await asyncio.sleep(DROPPED_LINK_AWAY_SLOTS * self.wall_slot_s)
+            elif not self.done.is_set():
                 await asyncio.sleep(RECONNECT_WAIT_S)
 
     async def _session(self, connection) -> None:
@@ -260,6 +267,7 @@ class SimStation:
             if self.drop_link.is_set():
                 self.drop_link.clear()
                 self.options.disconnect_after_slot = -1
+                self.link_dropped = True
                 await connection.close()
             elif self.done.is_set():
                 # The station's day is over, but the gateway reports the EV's state at the day's last
