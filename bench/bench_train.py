@@ -108,7 +108,7 @@ def _scale_free_decision_us(checkpoint: Path, repeats: int = 500) -> float | Non
               "plugged_in": (fleet.arrival_slot[index] <= k) & (k < fleet.departure_slot[index]),
               "available": np.ones(index.size, dtype=bool), "departure_slot": fleet.departure_slot[index]}
     window = np.full(24, 2000.0)
-    tilt = observation.tariff_tilt(context)[0]
+    tilt, band = observation.tariff_tilt(context)[0], observation.discharge_band(context)[0]
 
     def decide() -> float:
         aggregate = slot_steps.eva_aggregate(day, ledger)
@@ -117,7 +117,7 @@ def _scale_free_decision_us(checkpoint: Path, repeats: int = 500) -> float | Non
         action = float(policy(np.tile(obs, (day.n_eva, 1)))[0])
         if policy.action_reference == "none":
             return action
-        deadline = (slot_steps.agent_deadline_inputs(day, tilt, k, ledger, needed)
+        deadline = (slot_steps.agent_deadline_inputs(day, tilt, band, k, ledger, needed)
                     if policy.action_reference == "deadline_flat" else None)
         return action + float(observation.reference_action(obs, policy.action_reference, policy.action_range, deadline))
 

@@ -14,7 +14,8 @@ K = 4
 
 def day(limit_kw=1000.0, alpha=0.01, tariff=(0.1, 0.3, 0.5, 0.1), exogenous=(200.0, 400.0, 600.0, 800.0), fleet=20):
     return DayContext(exogenous_kw=np.array([exogenous]), tariff_per_kwh=np.array([tariff]), transformer_limit_kw=limit_kw,
-                      alpha_per_kw2=alpha, start_hour=15.0, slot_hours=1.0, fleet_size=np.array([fleet]))
+                      alpha_per_kw2=alpha, start_hour=15.0, slot_hours=1.0, fleet_size=np.array([fleet]),
+                      round_trip_efficiency=np.array([0.9]))
 
 
 def group(scale=1.0, **overrides):
@@ -129,7 +130,7 @@ def test_deadline_inputs_sum_each_boundary_ahead():
     need = np.array([[10.0, 20.0, 5.0, 0.0]])
     groups = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 1.0]])
     inputs = obs_module.deadline_inputs(need, np.array([[True, True, True, False]]), np.array([[2, 5, 30, 40]]), 1,
-                                        groups, 100.0, np.array([0.08]))
+                                        groups, 100.0, np.array([0.08]), np.array([0.01]))
     assert inputs.needs_by.shape == (1, 2, FORECAST_SLOTS)
     np.testing.assert_allclose(inputs.needs_by[0, 0, :5], [0.1, 0.1, 0.1, 0.3, 0.3])
     np.testing.assert_allclose(inputs.needs_by[0, 1, :-1], 0.0)
@@ -137,6 +138,7 @@ def test_deadline_inputs_sum_each_boundary_ahead():
     # the last plugged EV of group 0 leaves in 4 slots, of group 1 in 29 (EV 3 does not count)
     np.testing.assert_array_equal(inputs.horizon_slots, [[4, 29]])
     np.testing.assert_allclose(inputs.tariff_tilt, [[0.08, 0.08]])
+    np.testing.assert_allclose(inputs.discharge_band, [[0.01, 0.01]])
 
 
 def test_deadline_flat_rule_leans_with_the_tariff_and_meets_early_departures():
@@ -147,9 +149,9 @@ def test_deadline_flat_rule_leans_with_the_tariff_and_meets_early_departures():
     falling = scale_free_observation(day(exogenous=(800.0, 600.0, 400.0, 200.0)), 0, np.full((1, 24), 500.0),
                                      group(sop_low_kw=-200.0))
 
-    def inputs(needs_by, horizon=4):
+    def inputs(needs_by, horizon=4, band=0.0):
         return obs_module.DeadlineInputs(needs_by=needs_by, horizon_slots=np.array([[horizon]]),
-                                         tariff_tilt=np.array([[0.08]]))
+                                         tariff_tilt=np.array([[0.08]]), discharge_band=np.array([[band]]))
 
     at_day_end = np.full((1, 1, FORECAST_SLOTS), 0.03)  # the 30 kWh need only by the day's end
     at_day_end[..., :3] = 0.0
@@ -165,10 +167,38 @@ def test_deadline_flat_rule_leans_with_the_tariff_and_meets_early_departures():
     # (1.4 + 0.06) / 2 = 0.73
     assert obs_module.deadline_flat_power(falling, inputs(at_day_end, horizon=2))[0, 0] == pytest.approx(
         0.5 * (0.73 - 0.79))
+    # a discharge band of 0.2: slot 3 charges, slots 1 and 2 idle, slot 0 discharges down to L + 0.2:
+    # (L - 0.185) + (L + 0.2 - 0.785) = 0.06 gives L = 0.415 and 0.5 (0.615 - 0.785) now
+    assert obs_module.deadline_flat_power(falling, inputs(at_day_end, band=0.2))[0, 0] == pytest.approx(-0.085)
+    # a band of 0.4: slot 0 still lies above L + 0.4 at L = (0.06 + 0.57) / 2 = 0.315: 0.5 (0.715 - 0.785)
+    assert obs_module.deadline_flat_power(falling, inputs(at_day_end, band=0.4))[0, 0] == pytest.approx(-0.035)
+    # a band of 1: no slot discharges; slot 3 alone takes the need (L = 0.245) and slot 0 idles
+    assert obs_module.deadline_flat_power(falling, inputs(at_day_end, band=1.0))[0, 0] == pytest.approx(0.0)
     # in eq. (7)'s [-200, 300] kW: 30 kW lands at a = 2 * 230 / 500 - 1 = -0.08
     assert obs_module.reference_action(falling, "deadline_flat", "sop", inputs(by_next))[0, 0] == pytest.approx(-0.08)
     with pytest.raises(ValueError, match="needs its DeadlineInputs"):
         obs_module.reference_action(falling, "deadline_flat", "sop")
+
+
+def test_discharge_band_is_a_round_trip_loss_at_the_mean_price():
+    # K dt c_mean (1 / eta - 1) / (2 alpha P_lim) = 4 * 0.25 * (1 / 0.9 - 1) / (2 * 0.01 * 1000)
+    assert obs_module.discharge_band(day())[0] == pytest.approx(4 * 0.25 * (1 / 0.9 - 1) / 20)
+    assert obs_module.discharge_band(day(tariff=(-0.2, -0.1, 0.0, 0.1)))[0] == 0.0  # storing costs nothing
+
+
+def test_banded_level_fills_the_energy_exactly():
+    rng = np.random.default_rng(3)
+    forecast = rng.uniform(0.0, 1.0, (50, FORECAST_SLOTS))
+    slots_left = rng.integers(1, FORECAST_SLOTS + 1, 50)
+    energy = rng.uniform(-2.0, 6.0, 50)  # below every kink (all discharge) to above every kink (all charge)
+    band = rng.choice([0.0, 0.1, 0.5], 50)
+    level = obs_module.banded_level(forecast, slots_left, energy, band)
+    inside = np.arange(FORECAST_SLOTS) < slots_left[:, None]
+    moved = np.where(inside, obs_module.banded_power(level[:, None], forecast, band[:, None]), 0.0).sum(axis=1)
+    np.testing.assert_allclose(moved, energy, atol=1e-12)
+    flat = band == 0.0  # no band: the flat level (sum x + energy) / n
+    np.testing.assert_allclose(level[flat], (np.where(inside, forecast, 0.0).sum(axis=1)[flat] + energy[flat])
+                               / slots_left[flat])
 
 
 def test_paper_observation_layout():

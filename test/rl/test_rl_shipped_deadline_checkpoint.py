@@ -36,5 +36,5 @@ def test_the_deadline_checkpoint_corrects_its_rule_on_the_papers_day():
     # the corrections move the day (they are not all zero) ...
     assert np.max(np.abs(learned.eva_power_kw - rule.eva_power_kw)) > 1.0
     # ... and keep it below the flat-load rule, which ignores tariff and departures (1,088 $ on this
-    # day; the deadline rule 361, the checkpoint 396)
+    # day; the deadline rule 395, the checkpoint 445)
     assert day_cost(learned.indices) < day_cost(flat.indices)

@@ -195,8 +195,10 @@ class V2GVecEnv:
         self.day_context = observation.DayContext(
             exogenous_kw=self.exogenous_kw, tariff_per_kwh=self.tariff,
             transformer_limit_kw=self.grid.transformer_limit_kw, alpha_per_kw2=self.costs.alpha_per_kw2,
-            start_hour=first.time.start_hour, slot_hours=self.dt_h, fleet_size=np.full(self.n_days, n_ev))
+            start_hour=first.time.start_hour, slot_hours=self.dt_h, fleet_size=np.full(self.n_days, n_ev),
+            round_trip_efficiency=np.array([s.eta_charge * s.eta_discharge for s in scenarios]))
         self._tariff_tilt = observation.tariff_tilt(self.day_context)
+        self._discharge_band = observation.discharge_band(self.day_context)
         self.enrolled_count = np.broadcast_to(self.eva_one_hot.sum(axis=0), (self.n_days, self.n_agents))
         arrival_energy = soc_arrival * self.capacity_kwh
         self.energy_kwh = arrival_energy.copy()
@@ -297,7 +299,8 @@ class V2GVecEnv:
         """Each EVA's plugged EVs' needs by departure and horizon, and the day's tariff tilt (observation.deadline_inputs)."""
         present = self.plugged if self._k < self.n_slots else np.zeros_like(self.energy_kwh, dtype=bool)
         return observation.deadline_inputs(self._ev_need_kwh(present), present, self.departure_slot, self._k, self.eva_one_hot,
-                                           self.grid.transformer_limit_kw * self.dt_h, self._tariff_tilt)
+                                           self.grid.transformer_limit_kw * self.dt_h, self._tariff_tilt,
+                                           self._discharge_band)
 
     def _ev_need_kwh(self, present: np.ndarray) -> np.ndarray:
         """(B, N) battery energy each present EV still needs for its departure target (kWh; 0 when absent)."""

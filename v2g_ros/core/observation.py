@@ -43,8 +43,9 @@ group's share of the fleet power that level asks for now, e (L - x_k). Unlike th
 for discharge (V2G) where the forecast lies above L; the safety layer keeps it within the limits.
 ``deadline_flat`` (deadline_flat_power) reads, beside the observation, what it lacks
 (DeadlineInputs, from the group's plugged EVs and the day's tariff): it levels only the slots until
-the group's last plugged EV leaves, leans the forecast with the tariff (tariff_tilt) and raises the
-level so the EVs leaving sooner get their need by their departure.
+the group's last plugged EV leaves, leans the forecast with the tariff (tariff_tilt), discharges only
+where the leaned forecast lies above the level by more than a round trip loses (discharge_band), and
+raises the level so the EVs leaving sooner get their need by their departure.
 
 `scale_free_observation` is the one function computing it; the in-process environment
 (core/env.py) and the graph's eva_agent both call it with their own inputs, so the graph equals
@@ -69,9 +70,9 @@ PRICE_WEIGHT_SCALE = 40.0
 MAX_SLOTS_TO_NEED = 24.0  # a need that takes longer at P_max than 24 slots reads as 24
 VALLEY_ACTION_CLIP = 2.0  # the valley-fill power in action coordinates: beyond +-2 only "far outside"
 # The share of the cost-optimal tariff lean (tariff_tilt) the deadline_flat rule takes. That lean
-# ignores the fleet's power limits, conversion losses and battery ageing, so all of it overshoots:
-# on the 30 validation days (train split, seeds 0-29) shares 0.3 / 0.5 / 0.7 / 1 gave median G
-# 0.915 / 0.928 / 0.933 / 0.921 and minimum 0.79 / 0.81 / 0.63 / 0.14.
+# ignores the fleet's power limits and battery ageing, so all of it overshoots: on the 30 validation
+# days (train split, seeds 0-29) shares 0.3 / 0.5 / 0.7 / 1 gave median G 0.917 / 0.926 / 0.940 / 0.930
+# and minimum 0.73 / 0.80 / 0.77 / 0.62; 0.5 keeps the best minimum.
 TARIFF_LEAN_SHARE = 0.5
 
 COMMON_FEATURES = ("slot_fraction", "slots_left", "hour_sin", "hour_cos", "exogenous_now", "window_mean",
@@ -143,6 +144,7 @@ class DayContext:
     start_hour: float
     slot_hours: float
     fleet_size: np.ndarray  # (B,) EVs enrolled in the whole fleet
+    round_trip_efficiency: np.ndarray  # (B,) eta_charge * eta_discharge: the share of a kWh stored that comes back
 
     @property
     def n_slots(self) -> int:
@@ -281,12 +283,15 @@ class DeadlineInputs:
     needs_by: np.ndarray  # (..., FORECAST_SLOTS) energy the group's EVs need by each boundary ahead, P_lim * dt
     horizon_slots: np.ndarray  # (...,) slots until the group's last plugged EV leaves (0: none plugged)
     tariff_tilt: np.ndarray  # (...,) tariff_tilt of the day
+    discharge_band: np.ndarray  # (...,) discharge_band of the day
 
 
 def deadline_inputs(need_kwh: np.ndarray, plugged: np.ndarray, departure_slot: np.ndarray, k: int,
-                    group_one_hot: np.ndarray, slot_energy_kwh: float, tariff_tilt: np.ndarray) -> DeadlineInputs:
+                    group_one_hot: np.ndarray, slot_energy_kwh: float, tariff_tilt: np.ndarray,
+                    discharge_band: np.ndarray) -> DeadlineInputs:
     """(B, G) DeadlineInputs from the EVs' need_kwh (B, N; 0 for an EV not plugged in), plugged mask
-    and departure slots (B, N) at slot k, their groups (N, G) and P_lim * dt. Entry j of needs_by sums
+    and departure slots (B, N) at slot k, their groups (N, G), P_lim * dt and the day's (B,) tariff_tilt
+    and discharge_band. Entry j of needs_by sums
     the need of the EVs that leave at boundary k + 1 + j or earlier (the last entry: every EV, also
     one leaving past the forecast)."""
     departure = np.asarray(departure_slot)
@@ -295,8 +300,12 @@ def deadline_inputs(need_kwh: np.ndarray, plugged: np.ndarray, departure_slot: n
     needs_by = np.cumsum(np.einsum("bnj,ng->bgj", by_offset, group_one_hot), axis=-1) / slot_energy_kwh
     slots_to_departure = np.where(plugged, departure - k, 0)
     horizon = np.max(np.where(np.asarray(group_one_hot).T[None, :, :] > 0, slots_to_departure[:, None, :], 0), axis=-1)
-    return DeadlineInputs(needs_by=needs_by, horizon_slots=horizon,
-                          tariff_tilt=np.broadcast_to(np.asarray(tariff_tilt, dtype=float)[:, None], horizon.shape))
+
+    def per_group(per_day: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(np.asarray(per_day, dtype=float)[:, None], horizon.shape)
+
+    return DeadlineInputs(needs_by=needs_by, horizon_slots=horizon, tariff_tilt=per_group(tariff_tilt),
+                          discharge_band=per_group(discharge_band))
 
 
 def tariff_tilt(day: DayContext) -> np.ndarray:
@@ -310,6 +319,58 @@ def tariff_tilt(day: DayContext) -> np.ndarray:
     return day.n_slots * day.slot_hours * spread / (2.0 * day.alpha_per_kw2 * day.transformer_limit_kw)
 
 
+def discharge_band(day: DayContext) -> np.ndarray:
+    """(B,) how far above the charging level the leaned load must lie before discharging pays, in P_lim.
+
+    The marginal cost of grid power in slot k is (2 alpha / K)(y_k - y_mean) + c_k dt, which is
+    (2 alpha P_lim / K) (y~_k - R) on the leaned load y~ (tariff_tilt) for a constant R. A kWh stored
+    is worth mu: charging slots stand at mu eta_c, discharging ones at mu / eta_d, so the discharge
+    level lies above the charging level L by (L - R)(1 / (eta_c eta_d) - 1). With y_mean at L,
+    L - R = K dt c_mean / (2 alpha P_lim): a round trip's loss at the day's mean price (0 for a mean
+    price at or below 0, where storing costs nothing)."""
+    loss_per_kwh = np.maximum(day.tariff_per_kwh.mean(axis=1), 0.0) * (1.0 / day.round_trip_efficiency - 1.0)
+    return day.n_slots * day.slot_hours * loss_per_kwh / (2.0 * day.alpha_per_kw2 * day.transformer_limit_kw)
+
+
+def banded_power(level: np.ndarray, forecast: np.ndarray, band: np.ndarray) -> np.ndarray:
+    """A slot's power on the leaned forecast x: charge up to the level L, idle while x lies within
+    the band above it, discharge down to L + band above that."""
+    return np.maximum(level - forecast, 0.0) + np.minimum(level + band - forecast, 0.0)
+
+
+def banded_level(forecast: np.ndarray, slots_left: np.ndarray, energy: np.ndarray, band: np.ndarray) -> np.ndarray:
+    """(...,) the level L with sum_{j < slots_left} banded_power(L, x_j, band) = energy (a flat fill of the
+    forecast x (..., FORECAST_SLOTS) with a dead band; band 0: the flat level (sum x + energy) / n).
+
+    The sum is piecewise linear and increasing in L, its kinks at x_j - band and x_j: it is evaluated at
+    every kink and L interpolated between the two around the energy (beyond them its slope is n)."""
+    n = np.asarray(slots_left).astype(np.int64)
+    inside = np.arange(forecast.shape[-1]) < n[..., None]
+    band = np.asarray(band, dtype=np.float64)[..., None]
+    # the kinks of the inside slots, in order; the outside slots' (inf) sort last, from index 2 n on
+    kinks = np.sort(np.where(np.concatenate([inside, inside], axis=-1),
+                             np.concatenate([forecast - band, forecast], axis=-1), np.inf), axis=-1)
+    levels = np.where(np.isfinite(kinks), kinks, 0.0)[..., None]
+    at_kinks = np.where(inside[..., None, :], banded_power(levels, forecast[..., None, :], band[..., None]),
+                        0.0).sum(axis=-1)
+    energy = np.asarray(energy, dtype=np.float64)
+    last = 2 * n - 1
+    reached = (at_kinks >= energy[..., None]) & (np.arange(kinks.shape[-1]) <= last[..., None])
+    first = np.where(reached.any(axis=-1), reached.argmax(axis=-1), last + 1)
+
+    def kink(index):
+        index = index[..., None]
+        return np.take_along_axis(kinks, index, axis=-1)[..., 0], np.take_along_axis(at_kinks, index, axis=-1)[..., 0]
+
+    low_kink, low_energy = kink(np.maximum(first - 1, 0))
+    high_kink, high_energy = kink(np.minimum(first, last))
+    below_every_kink = high_kink - (high_energy - energy) / n
+    above_every_kink = high_kink + (energy - high_energy) / n
+    span = np.where(high_energy > low_energy, high_energy - low_energy, 1.0)
+    between = low_kink + (energy - low_energy) * (high_kink - low_kink) / span
+    return np.where(first == 0, below_every_kink, np.where(first > last, above_every_kink, between))
+
+
 def deadline_flat_power(obs: np.ndarray, deadline: DeadlineInputs) -> np.ndarray:
     """(...,) the deadline-aware, tariff-leaning flat-load rule's power (in P_lim).
 
@@ -317,10 +378,11 @@ def deadline_flat_power(obs: np.ndarray, deadline: DeadlineInputs) -> np.ndarray
     is plugged): what its EVs move must be moved by then. Over it, the target is the forecast x leaned
     by the tariff, x~_j = x_j + s tilt (position_j - mean over the horizon), s = TARIFF_LEAN_SHARE of
     the lean tariff_tilt finds cost-optimal. The level L fills the horizon's x~ with the group's need
-    scaled to the fleet by the enrolled share e (flat_load_power's level), raised where EVs leave
-    sooner: for every boundary j + 1 ahead by which the group's EVs need D_j, L must fill the first
-    j + 1 slots of x~ from below with D_j / e: L = max(L, max_j valley_level(x~[:j + 1], D_j / e)).
-    The power is e (L - x~_k); discharge where x~ lies above L comes from the EVs that stay."""
+    scaled to the fleet by the enrolled share e, discharging only where x~ lies above L by more than
+    the day's discharge_band (banded_level; with no band, flat_load_power's level), raised where EVs
+    leave sooner: for every boundary j + 1 ahead by which the group's EVs need D_j, L must fill the
+    first j + 1 slots of x~ from below with D_j / e: L = max(L, max_j valley_level(x~[:j + 1], D_j / e)).
+    The power is e banded_power(L, x~_k); discharge comes from the EVs that stay."""
     obs = np.asarray(obs, dtype=np.float64)
     slots_left = np.clip(np.rint(obs[..., _SLOTS_LEFT] * FORECAST_SLOTS), 1, FORECAST_SLOTS)
     horizon = np.asarray(deadline.horizon_slots)
@@ -333,7 +395,8 @@ def deadline_flat_power(obs: np.ndarray, deadline: DeadlineInputs) -> np.ndarray
     forecast = np.where(inside, obs[..., _FORECAST] + lean, 0.0)
     enrolled = obs[..., _FEATURE["enrolled_count"]]
     need = _ratio(obs[..., _FEATURE["energy_needed"]], enrolled)
-    flat_level = (forecast.sum(axis=-1) + need) / slots_left
+    band = np.asarray(deadline.discharge_band, dtype=np.float64)
+    flat_level = banded_level(forecast, slots_left, need, band)
     prefix = np.arange(1, FORECAST_SLOTS + 1)
     prefix_left = np.minimum(prefix, slots_left[..., None])
     needs = np.asarray(deadline.needs_by, dtype=np.float64)
@@ -341,7 +404,7 @@ def deadline_flat_power(obs: np.ndarray, deadline: DeadlineInputs) -> np.ndarray
                                  prefix_left, _ratio(needs, enrolled[..., None]))
     binding = (needs > 0.0) & (prefix <= slots_left[..., None])
     level = np.maximum(flat_level, np.where(binding, prefix_levels, -np.inf).max(axis=-1))
-    return enrolled * (level - forecast[..., 0])
+    return enrolled * banded_power(level, forecast[..., 0], band)
 
 
 def reference_action(obs: np.ndarray, action_reference: str, action_range: str,

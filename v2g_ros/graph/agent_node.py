@@ -68,6 +68,7 @@ class GraphPolicy:
                                                                                rule.action_reference)
             self.day_context = slot_steps.day_context(day)
             self.tariff_tilt = observation_module.tariff_tilt(self.day_context)[0]
+            self.discharge_band = observation_module.discharge_band(self.day_context)[0]
             return
         if policy != "checkpoint":
             raise ValueError(f"eva_agent parameter policy = {policy!r}: must be one of "
@@ -84,6 +85,7 @@ class GraphPolicy:
         self.action_reference = self._policy.action_reference
         self.day_context = slot_steps.day_context(day)
         self.tariff_tilt = observation_module.tariff_tilt(self.day_context)[0]
+        self.discharge_band = observation_module.discharge_band(self.day_context)[0]
 
     def reference(self, own: np.ndarray, deadline: Callable[[], Any]) -> float:
         """a_ref of this agent's observation (observation.reference_action, as the env applies it)."""
@@ -195,7 +197,8 @@ class EvaAgentNode(Node):
 
         if self.training is None:
             action = self.policy.action(
-                observation, lambda: slot_steps.agent_deadline_inputs(self.day, self.policy.tariff_tilt, k, columns, needed))
+                observation, lambda: slot_steps.agent_deadline_inputs(self.day, self.policy.tariff_tilt,
+                                                                   self.policy.discharge_band, k, columns, needed))
             action, version = float(np.clip(action, -1.0, 1.0)), self.policy.version
         else:
             action, version = self.training.act(k, observation())

@@ -125,7 +125,8 @@ def day_context(day: DayModel) -> observation.DayContext:
         exogenous_kw=scenario.profiles.net_exogenous_kw()[None, :], tariff_per_kwh=scenario.profiles.tariff_per_kwh[None, :],
         transformer_limit_kw=scenario.grid.transformer_limit_kw, alpha_per_kw2=scenario.costs.alpha_per_kw2,
         start_hour=scenario.time.start_hour, slot_hours=scenario.time.slot_hours,
-        fleet_size=np.array([scenario.fleet.n_ev]))
+        fleet_size=np.array([scenario.fleet.n_ev]),
+        round_trip_efficiency=np.array([scenario.eta_charge * scenario.eta_discharge]))
 
 
 def ledger_needs_kwh(day: DayModel, ledger: dict[str, np.ndarray]) -> np.ndarray:
@@ -138,17 +139,17 @@ def ledger_needs_kwh(day: DayModel, ledger: dict[str, np.ndarray]) -> np.ndarray
     return np.where(participating(ledger), np.maximum(target_kwh - ledger["energy_kwh"], 0.0), 0.0)
 
 
-def agent_deadline_inputs(day: DayModel, tariff_tilt: float, k: int, ledger: dict[str, np.ndarray],
-                          needed: np.ndarray) -> observation.DeadlineInputs:
+def agent_deadline_inputs(day: DayModel, tariff_tilt: float, discharge_band: float, k: int,
+                          ledger: dict[str, np.ndarray], needed: np.ndarray) -> observation.DeadlineInputs:
     """What the deadline_flat rule reads for one EVA (core observation.deadline_inputs) beside its 1-D
     observation, from each ledger EV's need (ledger_needs_kwh) and the departure slot it reports."""
     scenario = day.scenario
     inputs = observation.deadline_inputs(needed[None, :], participating(ledger)[None, :],
                                          np.asarray(ledger["departure_slot"])[None, :], k, np.ones((needed.size, 1)),
                                          scenario.grid.transformer_limit_kw * scenario.time.slot_hours,
-                                         np.array([tariff_tilt]))
+                                         np.array([tariff_tilt]), np.array([discharge_band]))
     return observation.DeadlineInputs(needs_by=inputs.needs_by[0, 0], horizon_slots=inputs.horizon_slots[0, 0],
-                                      tariff_tilt=inputs.tariff_tilt[0, 0])
+                                      tariff_tilt=inputs.tariff_tilt[0, 0], discharge_band=inputs.discharge_band[0, 0])
 
 
 def scale_free_agent_observation(day: DayModel, context: observation.DayContext, eva_id: int, k: int,
