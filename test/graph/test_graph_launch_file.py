@@ -47,6 +47,10 @@ def test_ocpp_evas_put_those_evas_behind_the_gateway_and_the_others_on_ev_batter
     assert "eva_ids:=[0, 2]" in processes["ocpp_gateway"]
     sim = processes["ocpp_station_sim"]
     assert sim[sim.index("--eva-ids") + 1:sim.index("--eva-ids") + 3] == ["0", "2"]
+    assert sim[sim.index("--version") + 1] == "ocpp2.1"  # none chosen: 2.1
+    one_six = argparse.Namespace(**(vars(args) | {"ocpp_version": "ocpp1.6"}))
+    sim = next(p.argv for p in launch.graph_processes(one_six, 3, tmp_path, ocpp) if p.name == "ocpp_station_sim")
+    assert sim[sim.index("--version") + 1] == "ocpp1.6"
     every = argparse.Namespace(**(vars(args) | {"ocpp_evas": ""}))
     names = [p.name for p in launch.graph_processes(every, 3, tmp_path, ocpp)]
     assert "ocpp_gateway" in names and not any(name.startswith("ev_host_") for name in names)

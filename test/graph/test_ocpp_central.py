@@ -231,6 +231,85 @@ def test_a_simulated_station_discharges_on_2_1_and_only_charges_on_2_0_1(version
     assert end.soc_pct <= start.soc_pct
 
 
+def test_a_simulated_one_point_six_station_speaks_to_the_endpoint_charges_only_and_stops_at_departure(monkeypatch):
+    """The 1.6J simulator against the endpoint over an EV's whole session: every call it sends passes
+    the 1.6 schema; the transaction id is the gateway's; a charging slot's report carries the registers
+    to the Wh's fraction, the power and SoC; a discharging setpoint arrives as 0 W; the departure's
+    StopTransaction closes the last slot with the precise register (meterStop is whole Wh); afterwards
+    the slot clock steps the idle station and ClearChargingProfile is answered."""
+    import numpy as np
+
+    from v2g_ros.core.config import load_config
+    from v2g_ros.core.days import build_day
+    from v2g_ros.graph.ocpp import mapping
+    from v2g_ros.graph.ocpp.station_sim import SimStation, StationOptions
+
+    day = build_day(load_config(), 3)
+    fleet = day.scenario.fleet
+    charge_kw = 3.3337  # 3333.7 Wh in the hourly slot: meterStop would round it to 3334 Wh
+    room_kwh = fleet.soc_max * fleet.capacity_kwh - day.arrival_energy_kwh
+    index = int(np.flatnonzero((fleet.arrival_slot == 0) & (room_kwh > 2 * charge_kw) & (fleet.p_charge_max_kw > 4.0)
+                               & (fleet.departure_slot > 2))[0])
+    station_id = f"cs_{int(fleet.ev_id[index]):04d}"
+    departure = int(fleet.departure_slot[index])
+    calls = []
+    passes = central.passes_call_schema
+    monkeypatch.setattr(central, "passes_call_schema",
+                        lambda action, payload, version: calls.append((action, passes(action, payload, version)))
+                        or calls[-1][1])
+
+    async def check():
+        events = []
+        system = central.CentralSystem({station_id}, events.append, lambda _name: None, "ocpp")
+        await system.start("127.0.0.1", 0)
+        station = SimStation(day, index, station_id, StationOptions(mapping.OCPP16, 3600.0))
+        runner = asyncio.ensure_future(station.run(f"ws://127.0.0.1:{system.port}/ocpp", None, None))
+
+        async def next_report(seen: int):
+            while not any(e.kind in ("meter", "ended") for e in events[seen:]):
+                await asyncio.sleep(0.01)
+            return next(e for e in events[seen:] if e.kind in ("meter", "ended"))
+
+        try:
+            while not any(e.kind == "started" for e in events):
+                await asyncio.sleep(0.01)
+            started = next(e for e in events if e.kind == "started")
+            answers, reports = [], []
+            for slot in range(departure):  # charge, then discharge (clipped to 0), then idle to the departure
+                power_kw = (charge_kw, -3.0)[slot] if slot < 2 else 0.0
+                seen = len(events)
+                answers.append(await system.set_profile(station_id, mapping.applied_for_version(power_kw, "ocpp1.6"),
+                                                        1, started.transaction_id, 1))
+                reports.append(await next_report(seen))
+            clock = await system.slot_end(station_id, departure)
+            cleared = await system.clear_profile(station_id, 1)
+        finally:
+            runner.cancel()
+            await system.close()
+        return started, answers, reports, clock, cleared, events
+
+    started, answers, reports, clock, cleared, events = run(check())
+    assert calls and all(passed for _, passed in calls)
+    assert {action for action, _ in calls} == {"BootNotification", "StatusNotification", "Authorize", "StartTransaction",
+                                               "MeterValues", "StopTransaction"}
+    assert started.transaction_id == "1" and started.sample == mapping.MeterSample(import_kwh=0.0)  # meterStart 0 Wh
+    assert answers == [("Accepted", None)] * departure
+    capacity_kwh = float(fleet.capacity_kwh[index])
+    soc_start_pct = float(day.arrival_energy_kwh[index]) / capacity_kwh * 100.0
+    first, second = reports[0].sample, reports[1].sample
+    assert reports[0].kind == "meter" and reports[0].transaction_id == "1"
+    assert first.import_kwh == pytest.approx(charge_kw * day.dt_h, abs=1e-12) and first.export_kwh == 0.0
+    assert first.power_kw == pytest.approx(charge_kw)
+    assert first.soc_pct == pytest.approx(soc_start_pct + day.scenario.eta_charge * charge_kw * day.dt_h
+                                          / capacity_kwh * 100.0)
+    assert second.power_kw == 0.0 and second.export_kwh == 0.0 and second.soc_pct == pytest.approx(first.soc_pct)
+    assert [r.kind for r in reports] == ["meter"] * (departure - 1) + ["ended"]
+    assert reports[-1].transaction_id == "1" and reports[-1].sample.import_kwh == pytest.approx(charge_kw, abs=1e-12)
+    assert [e.values["connector_status"] for e in events if e.kind == "status"] == ["Occupied", "Occupied",
+                                                                                   "Available"]
+    assert clock == ("Accepted", {"plugged": False}) and cleared == ("Accepted", None)
+
+
 def test_credentials_and_id_tokens_come_from_files_and_a_bad_line_names_file_and_line(tmp_path):
     path = tmp_path / "credentials.txt"
     path.write_text(f"# station password\n{STATION} {PASSWORD}\n\ncs_0002 other  # comment\n")

@@ -29,6 +29,7 @@ from pathlib import Path
 from v2g_ros.commands.day_indices import format_indices
 from v2g_ros.core.errors import ConfigError
 from v2g_ros.graph import deployment, launch, supervision
+from v2g_ros.graph.ocpp import mapping
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,6 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ocpp-evas", default="", metavar="IDS",
                         help="with --chargers ocpp: only these EVAs' EVs behind OCPP, e.g. 0,2; the others on "
                              "ev_battery nodes (default: every EVA)")
+    parser.add_argument("--ocpp-version", default=mapping.OCPP21, choices=mapping.SUBPROTOCOLS,
+                        help="with --chargers ocpp: the version the simulated stations speak (2.0.1 and 1.6 charge only)")
     parser.add_argument("--time-scale", type=float, default=1800.0,
                         help="with --chargers ocpp: simulated seconds per wall-clock second (1800: a 1 h slot in 2 s)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a random free-looking one)")

@@ -31,6 +31,7 @@ from typing import Any
 
 from v2g_ros.core.errors import ConfigError
 from v2g_ros.graph import signing, transport
+from v2g_ros.graph.ocpp.mapping import OCPP21
 
 DAY_FILE = "day.npz"  # the day built once by prepare, read by every node (no config or field-library imports there)
 NODES_MODULE = "v2g_ros.nodes"  # `python -m v2g_ros.nodes NODE` runs one graph executable
@@ -142,7 +143,7 @@ def graph_processes(args: argparse.Namespace, n_eva: int, log_dir: Path,
         gateway = parameters.get("ocpp_gateway", {})
         processes.append(helper_process("ocpp_station_sim", f"{NODES_MODULE}.ocpp_station_sim", [
             "--day-file", str(log_dir / DAY_FILE), "--url", f"ws://127.0.0.1:{gateway['port']}/ocpp",
-            "--time-scale", str(gateway.get("time_scale", 1.0)),
+            "--time-scale", str(gateway.get("time_scale", 1.0)), "--version", getattr(args, "ocpp_version", OCPP21),
             *(["--eva-ids", *map(str, ocpp_evas)] if ocpp_evas is not None else [])], log_dir))
     return processes
 

@@ -8,6 +8,8 @@ import asyncio
 import signal
 import sys
 
+from v2g_ros.graph.ocpp import mapping
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default="", help="scenario YAML (default: config/scenario_default.yaml)")
@@ -16,7 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--url", default="ws://127.0.0.1:9000/ocpp", help="the gateway's URL before /<station id>")
     parser.add_argument("--eva-ids", type=int, nargs="*", default=[], help="EVAs whose EVs get a station (default: all)")
     parser.add_argument("--station-prefix", default="cs_", help="station id of EV NNNN: <prefix>NNNN")
-    parser.add_argument("--version", default="ocpp2.1", choices=["ocpp2.1", "ocpp2.0.1"], help="OCPP version offered")
+    parser.add_argument("--version", default=mapping.OCPP21, choices=mapping.SUBPROTOCOLS,
+                        help="OCPP version offered (ocpp1.6: 1.6J)")
     parser.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall-clock second")
     parser.add_argument("--credentials-file", default="", help="`station_id password` a line (basic auth)")
     parser.add_argument("--ca-file", default="", help="CA certificate to trust for wss://")

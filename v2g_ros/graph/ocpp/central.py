@@ -218,8 +218,10 @@ class _Ocpp16Handlers(_BadFramesAnswered):
 
     @on_call("StopTransaction")
     async def on_stop_transaction(self, meter_stop, timestamp, transaction_id, transaction_data=None, **_):
-        sample = mapping.merged(mapping.meter_sample(transaction_data),
-                                mapping.MeterSample(import_kwh=float(meter_stop) / 1000.0))
+        # transactionData's last reading wins (its register to the meter's precision; meterStop is whole Wh)
+        stop = mapping.MeterSample(import_kwh=float(meter_stop) / 1000.0)
+        data = mapping.meter_sample(transaction_data)
+        sample = stop if data is None else mapping.merged(stop, data)
         self.gateway.emit(StationEvent(self.id, "ended", str(transaction_id), sample))
         return self._call_result.StopTransaction()
 

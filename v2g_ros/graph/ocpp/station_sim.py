@@ -1,15 +1,18 @@
 """Simulated charge points (the ocpp library's client role over websockets, no ROS): one station
 per EV of a day, the project's battery model behind each (graph/ev_logic.EvBatteries, the core
-models ev_battery runs), plugged in and away as the day's sessions say.
+models ev_battery runs), plugged in and away as the day's sessions say. It speaks 2.1, 2.0.1 or 1.6J.
 
-A station boots, reports its connector (Occupied while its EV is there), starts a transaction
-(TransactionEvent Started with the energy registers and SoC) and tells its EV's needs
-(NotifyEVChargingNeeds: departure, the energy to its target, V2X limits). Per slot it gets either a SetChargingProfile
+A station boots, reports its connector (Occupied while its EV is there), starts a transaction with
+the energy registers (2.x: TransactionEvent Started with SoC, then NotifyEVChargingNeeds:
+departure, the energy to its target, V2X limits; 1.6J: Authorize and StartTransaction, whose
+transaction id is the gateway's; 1.6 has no charging needs). Per slot it gets either a SetChargingProfile
 (its EV charging): it applies the period's power for the slot to its battery, clipped as the EV's
-own limits clip it, and reports the slot's meter values (TransactionEvent Updated, or Ended when
-its EV leaves at the slot's end); or the gateway's slot clock (DataTransfer SlotEnd, no EV): it
-steps the idle slot and answers whether its EV plugs in now. A station told to reject profiles
-charges at its charger's limit instead (its own default), and reports what it really drew.
+own limits clip it, and reports the slot's meter values (2.x TransactionEvent Updated, 1.6 MeterValues;
+at its EV's departure 2.x TransactionEvent Ended, 1.6 StopTransaction with them); or the gateway's slot clock
+(DataTransfer SlotEnd, no EV): it steps the idle slot and answers whether its EV plugs in now. A
+station told to reject profiles charges at its charger's limit instead (its own default), and
+reports what it really drew. The battery, meter and slot logic is one (SimStation); what differs
+per version is the messages (Ocpp2Messages, Ocpp16Messages) and the profile's handler.
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ class StationOptions:
 
 
 class SimStation:
-    """One simulated charge point and its EV."""
+    """One simulated charge point and its EV: the battery, its meter and the slots, for every version."""
 
     def __init__(self, day: DayModel, fleet_index: int, station_id: str, options: StationOptions):
         self.day, self.station_id, self.options = day, station_id, options
@@ -62,16 +65,17 @@ class SimStation:
         self.import_kwh = 0.0
         self.export_kwh = 0.0
         self.transaction_id = ""
-        self.seq_no = 0
         self.charge_point = None
         self.profiles_applied = 0
         self.done = asyncio.Event()
         self.drop_link = asyncio.Event()
         self.link_dropped = False  # the link was dropped on purpose: stay away DROPPED_LINK_AWAY_SLOTS
+        self.messages = (Ocpp16Messages if options.version == mapping.OCPP16 else Ocpp2Messages)(self)
 
-    # ---- what the station reports --------------------------------------------------------------
-    def meter_value(self, wrong: dict | None = None) -> list[dict]:
-        """The station's reading; `wrong`: measurand -> value, a reading that makes no sense (fault tests)."""
+    # ---- what the station reads ----------------------------------------------------------------
+    def readings(self, wrong: dict | None = None) -> dict[str, tuple[float, str]]:
+        """The meter: measurand -> (value, unit); `wrong`: measurand -> value, a reading that makes
+        no sense (fault tests)."""
         applied_w = float(self.battery.applied_power_kw[0]) * 1000.0
         values = {mapping.IMPORT_REGISTER: (self.import_kwh * 1000.0, "Wh"),
                   mapping.EXPORT_REGISTER: (self.export_kwh * 1000.0, "Wh"),
@@ -79,9 +83,7 @@ class SimStation:
                   mapping.SOC: (float(self.battery.energy_kwh[0] / self.battery.capacity_kwh[0]) * 100.0, "Percent")}
         for measurand, value in (wrong or {}).items():
             values[measurand] = (value, values[measurand][1])
-        sampled = [{"value": value, "measurand": measurand, "unit_of_measure": {"unit": unit}}
-                   for measurand, (value, unit) in values.items()]
-        return [{"timestamp": _now_iso(), "sampled_value": sampled}]
+        return values
 
     def wrong_readings(self) -> list[dict]:
         """Readings a broken meter might send: SoC above 100 %, the import register going back, a
@@ -98,48 +100,6 @@ class SimStation:
     def plugged(self) -> bool:
         return bool(self.battery.plugged()[0])
 
-    async def transaction_event(self, event_type: str, trigger_reason: str, wrong: dict | None = None) -> None:
-        self.seq_no += 1
-        fields = {"event_type": event_type, "timestamp": _now_iso(), "trigger_reason": trigger_reason,
-                  "seq_no": self.seq_no, "transaction_info": {"transaction_id": self.transaction_id},
-                  "evse": {"id": 1, "connector_id": 1}, "meter_value": self.meter_value(wrong)}
-        if event_type == "Started":
-            fields["id_token"] = {"id_token": ID_TOKEN, "type": "Central"}
-        await self.send(self.charge_point._call.TransactionEvent(**fields))
-
-    async def start_transaction(self) -> None:
-        self.transaction_id = f"{self.station_id}-{self.battery.timeslot}"
-        await self.send(self.charge_point._call.StatusNotification(
-            timestamp=_now_iso(), connector_status="Occupied", evse_id=1, connector_id=1))
-        await self.transaction_event("Started", "EVDetected")
-        await self.send(self.charge_point._call.NotifyEVChargingNeeds(**self.charging_needs()))
-
-    def charging_needs(self) -> dict:
-        """NotifyEVChargingNeeds of its EV, the day's session: departure, the energy to its departure
-        target (2.0.1: whole Wh), on 2.1 its V2X limits and the energy to its min and max SoC."""
-        fleet, i = self.day.scenario.fleet, int(self.battery.index[0])
-        capacity_kwh, energy_kwh = float(fleet.capacity_kwh[i]), float(self.battery.energy_kwh[0])
-
-        def energy_to_wh(soc: float) -> float:
-            return (soc * capacity_kwh - energy_kwh) * 1000.0
-
-        v21 = self.options.version == mapping.OCPP21
-        target_wh = energy_to_wh(float(fleet.soc_departure_target[i]))
-        now = _now_iso()
-        needs = {"requested_energy_transfer": "AC_BPT" if v21 else "AC_single_phase",
-                 "departure_time": mapping.departure_iso(int(self.battery.departure_slot[0]), now,
-                                                         self.battery.timeslot, self.wall_slot_s),
-                 "ac_charging_parameters": {"energy_amount": target_wh if v21 else round(target_wh),
-                                            "ev_min_current": 0, "ev_max_current": 32, "ev_max_voltage": 400}}
-        if v21:
-            needs["v2x_charging_parameters"] = {
-                "max_charge_power": float(self.battery.p_charge_hw_kw[0]) * 1000.0,
-                "max_discharge_power": float(self.battery.p_discharge_hw_kw[0]) * 1000.0,
-                "ev_min_energy_request": energy_to_wh(float(fleet.soc_min[i])),
-                "ev_max_energy_request": energy_to_wh(float(fleet.soc_max[i]))}
-        stamped = {"timestamp": now} if v21 else {}  # 2.0.1 has no timestamp
-        return {"charging_needs": needs, "evse_id": 1, **stamped}
-
     # ---- slots ---------------------------------------------------------------------------------
     def step(self, power_kw: float) -> None:
         """Apply the slot's power to the battery (clipped by the EV's own limits) and count it."""
@@ -150,23 +110,48 @@ class SimStation:
         else:
             self.export_kwh -= energy_kwh
 
+    def profile_power_kw(self, profile: dict) -> float:
+        """The power the station applies for a SetChargingProfile: the profile's, or when it rejects
+        profiles its own default, its charger's limit."""
+        if self.options.reject_profiles:
+            return float(self.battery.p_charge_hw_kw[0])
+        return mapping.profile_power_kw(self.options.version, profile)
+
     async def after_profile(self, power_kw: float) -> None:
         self.step(power_kw)
         self.profiles_applied += 1
         if self.battery.timeslot - 1 == self.options.wrong_readings_in_slot:
             for wrong in self.wrong_readings():  # before the slot's true report: the gateway must skip them
-                await self.transaction_event("Updated", "MeterValuePeriodic", wrong)
+                await self.messages.report(wrong)
         if self.plugged:
-            await self.transaction_event("Updated", "ChargingRateChanged")
+            await self.messages.report()
         else:
             await self.end_transaction()
         self._after_slot()
 
     async def end_transaction(self) -> None:
-        await self.transaction_event("Ended", "EVDeparted")
+        await self.messages.end_transaction()
         self.transaction_id = ""
-        await self.send(self.charge_point._call.StatusNotification(
-            timestamp=_now_iso(), connector_status="Available", evse_id=1, connector_id=1))
+        await self.messages.available()
+
+    def slot_clock(self, vendor_id: str, message_id: str | None):
+        """The gateway's slot clock (DataTransfer SlotEnd): step the idle slot; (status, data) of the answer."""
+        if vendor_id != mapping.VENDOR_ID or message_id != mapping.SLOT_END_MESSAGE:
+            return "UnknownVendorId", None
+        if self.battery.day_over:
+            return "Rejected", None
+        was_plugged = self.plugged
+        self.step(0.0)  # a slot without a profile: the EV idles (its charger's safe default)
+        return "Accepted", json.dumps({"plugged": self.plugged and not was_plugged})
+
+    async def after_slot_clock(self, vendor_id: str) -> None:
+        if vendor_id != mapping.VENDOR_ID:
+            return
+        if self.plugged and not self.transaction_id:
+            await self.messages.start_transaction()
+        elif self.transaction_id and not self.plugged:
+            await self.end_transaction()
+        self._after_slot()
 
     def _after_slot(self) -> None:
         if self.battery.day_over:
@@ -174,56 +159,16 @@ class SimStation:
         elif self.battery.timeslot - 1 == self.options.disconnect_after_slot:
             self.drop_link.set()
 
-    def handlers(self):
-        station = self
-
-        class Handlers:
-            @on("SetChargingProfile", skip_schema_validation=True)
-            def on_set_charging_profile(self, evse_id, charging_profile, **_):
-                status = "Rejected" if station.options.reject_profiles else "Accepted"
-                return self._call_result.SetChargingProfile(status=status)
-
-            @after("SetChargingProfile")
-            async def after_set_charging_profile(self, evse_id, charging_profile, **_):
-                if station.options.reject_profiles:  # its own default: charge at the charger's limit
-                    power_kw = float(station.battery.p_charge_hw_kw[0])
-                else:
-                    power_kw = mapping.profile_power_kw(station.options.version, charging_profile)
-                await station.after_profile(power_kw)
-
-            @on("ClearChargingProfile", skip_schema_validation=True)
-            def on_clear_charging_profile(self, **_):
-                return self._call_result.ClearChargingProfile(status="Accepted")
-
-            @on("DataTransfer", skip_schema_validation=True)
-            def on_data_transfer(self, vendor_id, message_id=None, data=None, **_):
-                if vendor_id != mapping.VENDOR_ID or message_id != mapping.SLOT_END_MESSAGE:
-                    return self._call_result.DataTransfer(status="UnknownVendorId")
-                if station.battery.day_over:
-                    return self._call_result.DataTransfer(status="Rejected")
-                was_plugged = station.plugged
-                station.step(0.0)  # a slot without a profile: the EV idles (its charger's safe default)
-                starts = station.plugged and not was_plugged
-                return self._call_result.DataTransfer(status="Accepted", data=json.dumps({"plugged": starts}))
-
-            @after("DataTransfer")
-            async def after_data_transfer(self, vendor_id, message_id=None, data=None, **_):
-                if vendor_id != mapping.VENDOR_ID:
-                    return
-                if station.plugged and not station.transaction_id:
-                    await station.start_transaction()
-                elif station.transaction_id and not station.plugged:
-                    await station.end_transaction()
-                station._after_slot()
-
-        return Handlers
-
     def charge_point_class(self):
-        if self.options.version == mapping.OCPP201:
-            from ocpp.v201 import ChargePoint
+        if self.options.version == mapping.OCPP16:
+            from ocpp.v16 import ChargePoint
+            profile_handler = _Ocpp16ProfileHandler
         else:
-            from ocpp.v21 import ChargePoint
-        return type("SimStation", (self.handlers(), ChargePoint), {})
+            from ocpp.v201 import ChargePoint as ChargePoint201
+            from ocpp.v21 import ChargePoint as ChargePoint21
+            ChargePoint = ChargePoint201 if self.options.version == mapping.OCPP201 else ChargePoint21
+            profile_handler = _Ocpp2ProfileHandler
+        return type("SimChargePoint", (profile_handler, _StationHandlers, ChargePoint), {})
 
     async def run(self, url: str, ssl_context: ssl.SSLContext | None, password: str | None) -> None:
         """Connect (again after a dropped link) until the day is over."""
@@ -247,19 +192,16 @@ class SimStation:
 
     async def _session(self, connection) -> None:
         self.charge_point = self.charge_point_class()(self.station_id, connection, response_timeout=60, logger=LOGGER)
+        self.charge_point.station = self
         listener = asyncio.ensure_future(self.charge_point.start())
         try:
-            await self.send(self.charge_point._call.BootNotification(
-                charging_station={"model": "v2g_ros sim", "vendor_name": "v2g_ros"}, reason="PowerUp"))
+            await self.messages.boot()
             if self.transaction_id:  # back after a dropped link: the transaction goes on
-                await self.send(self.charge_point._call.StatusNotification(
-                    timestamp=_now_iso(), connector_status="Occupied", evse_id=1, connector_id=1))
-                await self.transaction_event("Updated", "MeterValuePeriodic")
+                await self.messages.resume()
             elif self.plugged:
-                await self.start_transaction()
+                await self.messages.start_transaction()
             else:
-                await self.send(self.charge_point._call.StatusNotification(
-                    timestamp=_now_iso(), connector_status="Available", evse_id=1, connector_id=1))
+                await self.messages.available()
             waits = [asyncio.ensure_future(self.done.wait()), asyncio.ensure_future(self.drop_link.wait()), listener]
             await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
             for wait in waits[:2]:
@@ -275,6 +217,190 @@ class SimStation:
                 await asyncio.wait([listener], timeout=DAY_END_LINGER_S)
         finally:
             listener.cancel()
+
+
+class _StationHandlers:
+    """The gateway's calls every version answers alike (the ChargePoint's `station` is its SimStation)."""
+
+    @on("ClearChargingProfile", skip_schema_validation=True)
+    def on_clear_charging_profile(self, **_):
+        return self._call_result.ClearChargingProfile(status="Accepted")
+
+    @on("DataTransfer", skip_schema_validation=True)
+    def on_data_transfer(self, vendor_id, message_id=None, data=None, **_):
+        status, answer = self.station.slot_clock(vendor_id, message_id)
+        return self._call_result.DataTransfer(status=status, **({"data": answer} if answer is not None else {}))
+
+    @after("DataTransfer")
+    async def after_data_transfer(self, vendor_id, message_id=None, data=None, **_):
+        await self.station.after_slot_clock(vendor_id)
+
+    def profile_status(self) -> str:
+        return "Rejected" if self.station.options.reject_profiles else "Accepted"
+
+
+class _Ocpp2ProfileHandler:
+    """2.x SetChargingProfile: evse id and chargingProfile."""
+
+    @on("SetChargingProfile", skip_schema_validation=True)
+    def on_set_charging_profile(self, evse_id, charging_profile, **_):
+        return self._call_result.SetChargingProfile(status=self.profile_status())
+
+    @after("SetChargingProfile")
+    async def after_set_charging_profile(self, evse_id, charging_profile, **_):
+        await self.station.after_profile(self.station.profile_power_kw(charging_profile))
+
+
+class _Ocpp16ProfileHandler:
+    """1.6 SetChargingProfile: connector id and csChargingProfiles."""
+
+    @on("SetChargingProfile", skip_schema_validation=True)
+    def on_set_charging_profile(self, connector_id, cs_charging_profiles, **_):
+        return self._call_result.SetChargingProfile(status=self.profile_status())
+
+    @after("SetChargingProfile")
+    async def after_set_charging_profile(self, connector_id, cs_charging_profiles, **_):
+        await self.station.after_profile(self.station.profile_power_kw(cs_charging_profiles))
+
+
+class Ocpp2Messages:
+    """What a 2.1 / 2.0.1 station sends (evse 1, connector 1)."""
+
+    def __init__(self, station: SimStation):
+        self.station = station
+        self.seq_no = 0
+
+    def call(self):
+        return self.station.charge_point._call
+
+    def meter_value(self, wrong: dict | None = None) -> list[dict]:
+        sampled = [{"value": value, "measurand": measurand, "unit_of_measure": {"unit": unit}}
+                   for measurand, (value, unit) in self.station.readings(wrong).items()]
+        return [{"timestamp": _now_iso(), "sampled_value": sampled}]
+
+    async def boot(self) -> None:
+        await self.station.send(self.call().BootNotification(
+            charging_station={"model": "v2g_ros sim", "vendor_name": "v2g_ros"}, reason="PowerUp"))
+
+    async def status(self, connector_status: str) -> None:
+        await self.station.send(self.call().StatusNotification(
+            timestamp=_now_iso(), connector_status=connector_status, evse_id=1, connector_id=1))
+
+    async def available(self) -> None:
+        await self.status("Available")
+
+    async def transaction_event(self, event_type: str, trigger_reason: str, wrong: dict | None = None) -> None:
+        self.seq_no += 1
+        fields = {"event_type": event_type, "timestamp": _now_iso(), "trigger_reason": trigger_reason,
+                  "seq_no": self.seq_no, "transaction_info": {"transaction_id": self.station.transaction_id},
+                  "evse": {"id": 1, "connector_id": 1}, "meter_value": self.meter_value(wrong)}
+        if event_type == "Started":
+            fields["id_token"] = {"id_token": ID_TOKEN, "type": "Central"}
+        await self.station.send(self.call().TransactionEvent(**fields))
+
+    async def start_transaction(self) -> None:
+        """The transaction id is the station's own."""
+        station = self.station
+        station.transaction_id = f"{station.station_id}-{station.battery.timeslot}"
+        await self.status("Occupied")
+        await self.transaction_event("Started", "EVDetected")
+        await station.send(self.call().NotifyEVChargingNeeds(**self.charging_needs()))
+
+    async def report(self, wrong: dict | None = None) -> None:
+        """The slot's meter values (or, with `wrong`, a broken meter's periodic ones)."""
+        await self.transaction_event("Updated", "MeterValuePeriodic" if wrong else "ChargingRateChanged", wrong)
+
+    async def resume(self) -> None:
+        """Back after a dropped link: the transaction goes on."""
+        await self.status("Occupied")
+        await self.transaction_event("Updated", "MeterValuePeriodic")
+
+    async def end_transaction(self) -> None:
+        await self.transaction_event("Ended", "EVDeparted")
+
+    def charging_needs(self) -> dict:
+        """NotifyEVChargingNeeds of its EV, the day's session: departure, the energy to its departure
+        target (2.0.1: whole Wh), on 2.1 its V2X limits and the energy to its min and max SoC."""
+        station = self.station
+        battery = station.battery
+        fleet, i = station.day.scenario.fleet, int(battery.index[0])
+        capacity_kwh, energy_kwh = float(fleet.capacity_kwh[i]), float(battery.energy_kwh[0])
+
+        def energy_to_wh(soc: float) -> float:
+            return (soc * capacity_kwh - energy_kwh) * 1000.0
+
+        v21 = station.options.version == mapping.OCPP21
+        target_wh = energy_to_wh(float(fleet.soc_departure_target[i]))
+        now = _now_iso()
+        needs = {"requested_energy_transfer": "AC_BPT" if v21 else "AC_single_phase",
+                 "departure_time": mapping.departure_iso(int(battery.departure_slot[0]), now,
+                                                         battery.timeslot, station.wall_slot_s),
+                 "ac_charging_parameters": {"energy_amount": target_wh if v21 else round(target_wh),
+                                            "ev_min_current": 0, "ev_max_current": 32, "ev_max_voltage": 400}}
+        if v21:
+            needs["v2x_charging_parameters"] = {
+                "max_charge_power": float(battery.p_charge_hw_kw[0]) * 1000.0,
+                "max_discharge_power": float(battery.p_discharge_hw_kw[0]) * 1000.0,
+                "ev_min_energy_request": energy_to_wh(float(fleet.soc_min[i])),
+                "ev_max_energy_request": energy_to_wh(float(fleet.soc_max[i]))}
+        stamped = {"timestamp": now} if v21 else {}  # 2.0.1 has no timestamp
+        return {"charging_needs": needs, "evse_id": 1, **stamped}
+
+
+class Ocpp16Messages:
+    """What a 1.6J station sends (connector 1). 1.6 meter values are strings, meterStart and meterStop
+    whole Wh; the transaction id is the gateway's (an integer)."""
+
+    def __init__(self, station: SimStation):
+        self.station = station
+
+    def call(self):
+        return self.station.charge_point._call
+
+    def meter_value(self, wrong: dict | None = None) -> list[dict]:
+        # repr of a float reads back as the same float: the registers keep their precision
+        sampled = [{"value": repr(value), "measurand": measurand, "unit": unit}
+                   for measurand, (value, unit) in self.station.readings(wrong).items()]
+        return [{"timestamp": _now_iso(), "sampled_value": sampled}]
+
+    async def boot(self) -> None:
+        await self.station.send(self.call().BootNotification(charge_point_model="v2g_ros sim",
+                                                             charge_point_vendor="v2g_ros"))
+
+    async def status(self, status: str) -> None:
+        await self.station.send(self.call().StatusNotification(connector_id=1, error_code="NoError", status=status,
+                                                               timestamp=_now_iso()))
+
+    async def available(self) -> None:
+        await self.status("Available")
+
+    async def start_transaction(self) -> None:
+        """Authorize, then StartTransaction (meterStart: the import register, whole Wh): the transaction
+        id is the one the gateway answers with."""
+        station = self.station
+        await self.status("Preparing")
+        await station.send(self.call().Authorize(id_tag=ID_TOKEN))
+        started = await station.send(self.call().StartTransaction(
+            connector_id=1, id_tag=ID_TOKEN, meter_start=round(station.import_kwh * 1000.0), timestamp=_now_iso()))
+        station.transaction_id = str(started.transaction_id)
+        await self.status("Charging")
+
+    async def report(self, wrong: dict | None = None) -> None:
+        await self.station.send(self.call().MeterValues(connector_id=1, transaction_id=int(self.station.transaction_id),
+                                                        meter_value=self.meter_value(wrong)))
+
+    async def resume(self) -> None:
+        """Back after a dropped link: the transaction goes on."""
+        await self.status("Charging")
+        await self.report()
+
+    async def end_transaction(self) -> None:
+        """StopTransaction at the EV's departure: meterStop (whole Wh) and the slot's meter values."""
+        station = self.station
+        await station.send(self.call().StopTransaction(
+            meter_stop=round(station.import_kwh * 1000.0), timestamp=_now_iso(),
+            transaction_id=int(station.transaction_id), reason="EVDisconnected", id_tag=ID_TOKEN,
+            transaction_data=self.meter_value()))
 
 
 def station_id_of(prefix: str, ev_id: int) -> str:
