@@ -121,3 +121,28 @@ def test_a_mixed_day_one_eva_behind_ocpp_one_on_ev_battery_equals_the_all_ev_bat
     counters = json.loads((tmp_path / "mixed" / "ev_host_1.json").read_text())  # the gateway's EVA
     assert counters["profiles_sent"] == counters["profiles_accepted"] > 0
     assert "profiles_sent" not in json.loads((tmp_path / "mixed" / "ev_host_0.json").read_text())  # ev_battery's
+
+
+def test_a_day_through_one_point_six_stations_charges_only_and_equals_the_day_through_2_0_1_stations(tmp_path):
+    """1.6J and 2.0.1 both charge only: their EVs' contracts have no discharge, so the checkpoint (which
+    discharges on the day's EVs) is never given discharge to commit, and the day goes the same way through
+    either version; 1.6 tells no needs and no SoC at the plug-in, so the gateway uses the day's and counts it."""
+    config = small_config(tmp_path, eva_sizes=EVA_SIZES)
+    checkpoint = scale_free_checkpoint(tmp_path / "scale_free.pt")  # actions that discharge on the day's EVs
+    days = {}
+    for version in ("ocpp1.6", "ocpp2.0.1"):
+        args = bringup_args(config, tmp_path / version, SEED, policy="checkpoint", checkpoint=checkpoint)
+        args.ocpp_version = version
+        with ocpp_graph(args) as processes:
+            assert wait_for_dso(processes, 240) == 0
+        days[version] = (*day_results(tmp_path / version, N_EVA), gateway_counters(tmp_path / version))
+    (dso, evas, counters), (dso_201, evas_201, counters_201) = days["ocpp1.6"], days["ocpp2.0.1"]
+    assert "stations (ocpp1.6)" in (tmp_path / "ocpp1.6" / "ocpp_station_sim.log").read_text()
+    for ours in (counters, counters_201):
+        assert ours["profiles_sent"] == ours["profiles_accepted"] > 0 and ours["setpoints_clipped_to_charging"] == 0
+    assert all(np.all(eva["power_kw"] >= 0.0) for eva in evas)  # no discharge ever committed, so none clipped
+    assert all(np.isfinite(dso[index]) for index in ("load_variance_kw2", "F1", "F2", "F3", "total_cost"))
+    assert_same_day(dso, evas, dso_201, evas_201)
+    # 1.6: every departure is the day's, every plug-in energy the model's (StartTransaction has no SoC)
+    assert counters["departure_from_day"] == counters["transactions_ended"] > 0 and counters_201["departure_from_day"] == 0
+    assert counters["soc_from_model"] == counters["transactions_started"] > 0 and counters_201["soc_from_model"] == 0

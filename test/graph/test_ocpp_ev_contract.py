@@ -54,8 +54,8 @@ def roomy_ev(day) -> int:
     raise AssertionError("no EV of the small day has room for the worked example")
 
 
-def plugged_in_ev(day, context, fleet_index: int, soc_reported: bool):
-    """An OcppEvNode whose station connected (2.1) and started a transaction at the EV's arrival slot."""
+def plugged_in_ev(day, context, fleet_index: int, soc_reported: bool, version: str = "ocpp2.1"):
+    """An OcppEvNode whose station connected (on `version`) and started a transaction at the EV's arrival slot."""
     from v2g_ros.graph.entry import lean_node_options
     from v2g_ros.graph.ev_nodes import SharedSlotData
     from v2g_ros.graph.lockstep import Diagnostics
@@ -72,7 +72,7 @@ def plugged_in_ev(day, context, fleet_index: int, soc_reported: bool):
     battery = node.battery
     while battery.timeslot < battery.arrival_slot[0]:  # the idle slots before it plugs in
         battery.advance(np.zeros(1), battery.energy_kwh)
-    node.on_station_event(StationEvent("cs_x", "connected", values={"version": mapping.OCPP21}))
+    node.on_station_event(StationEvent("cs_x", "connected", values={"version": version}))
     soc_pct = float(battery.energy_kwh[0] / battery.capacity_kwh[0]) * 100.0 if soc_reported else None
     node.on_station_event(StationEvent("cs_x", "started", "tx", mapping.MeterSample(0.0, 0.0, 0.0, soc_pct)))
     return node
@@ -129,3 +129,28 @@ def test_a_charger_that_tells_nothing_gets_the_days_contract_and_says_so(day, co
     assert state.defaults_used == (EvState.DEFAULT_DEPARTURE | EvState.DEFAULT_SOC | EvState.DEFAULT_TARGET
                                    | EvState.DEFAULT_POWER_LIMITS)
     assert node.state_pub.messages[-1].defaults_used == state.defaults_used  # as published at the plug-in
+
+
+def test_a_one_point_six_chargers_ev_cannot_discharge_from_its_plug_in_and_says_it_holds_the_days_contract(day, context):
+    """1.6J charges only and tells no needs: from the StartTransaction on, the EV's discharge limit is 0
+    (state, setpoint clip, and an envelope that never drains below the plug-in energy); the rest is
+    the day's, all four defaults bits set."""
+    from v2g_interfaces.msg import EvState
+
+    from v2g_ros.graph import slot_steps
+
+    i = roomy_ev(day)
+    node = plugged_in_ev(day, context, i, soc_reported=False, version="ocpp1.6")
+    battery = node.battery
+    arrival, departure = int(battery.arrival_slot[0]), int(battery.departure_slot[0])
+    energy_kwh = float(battery.energy_kwh[0])
+    assert node.day_envelope_kwh[0][arrival + 1] < energy_kwh  # the day's envelope lets the EV discharge
+    state = node.state_message()
+    sop_charge, _ = slot_steps.slot_power_limits_kw(day, np.array([i]), battery.energy_kwh)
+    assert state.p_discharge_max_kw == 0.0 and state.p_charge_max_kw == sop_charge[0] > 0.0
+    assert battery.clip(np.array([-5.0]))[0] == 0.0
+    assert np.all(battery.e_min_kwh[0][arrival:departure + 1] >= energy_kwh - 1e-9)
+    assert state.departure_slot == int(day.scenario.fleet.departure_slot[i])
+    assert state.defaults_used == (EvState.DEFAULT_DEPARTURE | EvState.DEFAULT_SOC | EvState.DEFAULT_TARGET
+                                   | EvState.DEFAULT_POWER_LIMITS)
+    assert node.state_pub.messages[-1].p_discharge_max_kw == 0.0  # as published at the plug-in

@@ -125,3 +125,12 @@ def test_a_need_within_the_meters_resolution_of_the_days_is_the_days_and_the_tar
     assert mapping.needs_contract(DAY_CONTRACT, near_day, 30.0, 1e-6, 1.0) == DAY_CONTRACT
     too_much = mapping.needs_contract(DAY_CONTRACT, {"energy_kwh": 40.0}, 30.0, 1e-6, 1.0)
     assert too_much.target_kwh == DAY_CONTRACT.ceiling_kwh  # 70 kWh asked, 54 kWh the most it may hold
+
+
+def test_a_charge_only_version_serves_the_days_contract_without_discharge():
+    assert mapping.contract_for_version(DAY_CONTRACT, mapping.OCPP21) == DAY_CONTRACT
+    for version in (mapping.OCPP201, mapping.OCPP16):
+        served = mapping.contract_for_version(DAY_CONTRACT, version)
+        assert served == mapping.EvContract(18, 48.0, 11.0, 0.0, 12.0, 54.0)
+        # a 2.0.1 charger's needs cannot give the discharge back (they only narrow)
+        assert mapping.needs_contract(served, {"max_discharge_kw": 5.0}, 30.0, 1e-6, 1.0).p_discharge_kw == 0.0

@@ -158,15 +158,20 @@ class OcppEvNode(EvBatteryNode):
                                                              self.gateway.wall_slot_s)
             self.departure_given = True  # after the day's end: it stays to the end
         self.needs = needs
+        configured = mapping.contract_for_version(self.day_contract(), self.version)
+        self.apply_contract(mapping.needs_contract(configured, needs, float(self.battery.energy_kwh[0]),
+                                                   self.gateway.energy_resolution_kwh, self.battery.day.dt_h))
+
+    def apply_contract(self, contract: mapping.EvContract) -> None:
+        """The EV's battery holds the contract: departure, power limits, energy range and envelope
+        (the day's envelope while the contract and the session are the day's)."""
         battery = self.battery
-        configured = self.day_contract()
-        contract = mapping.needs_contract(configured, needs, float(battery.energy_kwh[0]),
-                                          self.gateway.energy_resolution_kwh, battery.day.dt_h)
         battery.departure_slot[0] = contract.departure_slot
         battery.p_charge_hw_kw[0], battery.p_discharge_hw_kw[0] = contract.p_charge_kw, contract.p_discharge_kw
         battery.soc_min_kwh[0], battery.soc_max_kwh[0] = contract.floor_kwh, contract.ceiling_kwh
         i = int(battery.index[0])
-        days_session = (contract == configured and battery.arrival_slot[0] == battery.day.scenario.fleet.arrival_slot[i]
+        days_session = (contract == self.day_contract()
+                        and battery.arrival_slot[0] == battery.day.scenario.fleet.arrival_slot[i]
                         and self.plug_in_energy_kwh == battery.day.arrival_energy_kwh[i])
         battery.e_min_kwh[0], battery.e_max_kwh[0] = (self.day_envelope_kwh if days_session
                                                       else self.contract_envelope_kwh(contract))
@@ -249,6 +254,8 @@ class OcppEvNode(EvBatteryNode):
             battery.advance(np.zeros(1), np.array([energy]))
         else:
             battery.observe(np.array([energy]))
+        if self.version not in mapping.DISCHARGE_VERSIONS:  # from the plug-in on (1.6 tells no needs later)
+            self.apply_contract(mapping.contract_for_version(self.day_contract(), self.version))
         self._slot_done()
 
     def _close_slot(self, sample: mapping.MeterSample) -> None:

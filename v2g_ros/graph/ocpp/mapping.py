@@ -8,6 +8,7 @@
 - charging_profile: a committed setpoint as the version's SetChargingProfile payload (TxProfile in W,
   one schedule period for the slot; discharge only on 2.1: a V2X CentralSetpoint with a negative
   setpoint and discharge limit; 2.0.1 and 1.6 get the setpoint clipped to charging);
+- contract_for_version: the day's contract as the charger's version can serve it (charge-only: no discharge);
 - needs_contract: NotifyEVChargingNeeds' energy and V2X limits as the EV's contract, within the day's.
 """
 
@@ -192,6 +193,12 @@ class EvContract:
     p_discharge_kw: float
     floor_kwh: float
     ceiling_kwh: float
+
+
+def contract_for_version(contract: EvContract, version: str) -> EvContract:
+    """The contract a charger of this version can serve: a charge-only one's EV has no discharge limit
+    (the allocator must not plan discharge that applied_for_version would clip away)."""
+    return contract if version in DISCHARGE_VERSIONS else replace(contract, p_discharge_kw=0.0)
 
 
 def needs_contract(configured: EvContract, needs: dict, energy_kwh: float, resolution_kwh: float,
