@@ -5,8 +5,8 @@ setpoint checks, PoS proposals and votes on its true limits) whose battery is it
 station (ocpp central.CentralSystem, in an asyncio thread) reports the connector, the transaction
 and its meter values, and the node turns a committed setpoint into the slot's SetChargingProfile
 instead of applying it to a model. Per slot k of an EV:
-- in a transaction: the setpoint, clipped to the EV's SOP and SOC headroom (and to charging on
-  2.0.1 / 1.6), goes out as a TxProfile; the first plausible meter report after it closes slot k:
+- in a transaction: the setpoint, clipped to the EV's SOP and SOC headroom, goes out as a
+  TxProfile (clipped to charging on 2.0.1 / 1.6); the first plausible meter report after it closes slot k:
   the power applied is the energy registers' step over the slot, the energy at boundary k+1 the
   reported SoC x capacity (without SoC: the battery model's step on that power, counted as
   soc_from_model). A rejected profile is counted and the EV counted at what it drew.
@@ -15,10 +15,12 @@ instead of applying it to a model. Per slot k of an EV:
   starts with it.
 The EV's arrival is the slot its transaction starts in, its departure the charger's (NotifyEVChargingNeeds
 departureTime) or, without one, the day's (counted as departure_from_day). Its contract (mapping.needs_contract)
-is the day's for that EV, narrowed by what the charger's NotifyEVChargingNeeds told: its energy amount
+is the day's for that EV, without discharge on a charge-only version (2.0.1, 1.6: mapping.contract_for_version,
+from the transaction's start), narrowed by what the charger's NotifyEVChargingNeeds told: its energy amount
 sets the departure target, on 2.1 its V2X limits cap the SOP limits and its min / max energy the
 envelope; the envelope is core envelopes' on those values plus the day's grid-aware raise of its lower
-bound. What the EV state took from the day for want of the charger's word is in its defaults_used bits.
+bound. A 1.6 charger tells no needs, and no SoC at StartTransaction (the plug-in energy is the model's).
+What the EV state took from the day for want of the charger's word is in its defaults_used bits.
 A station that is not connected leaves its EV silent: the allocator marks it unavailable. An EV the
 allocator left out (its link was lost, or it answered late) whose station is connected catches up at
 the next setpoint array without it: the slots it missed run through the slot clock (no profile, no
