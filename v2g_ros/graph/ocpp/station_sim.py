@@ -11,8 +11,8 @@ own limits clip it, and reports the slot's meter values (2.x TransactionEvent Up
 at its EV's departure 2.x TransactionEvent Ended, 1.6 StopTransaction with them); or the gateway's slot clock
 (DataTransfer SlotEnd, no EV): it steps the idle slot and answers whether its EV plugs in now. A
 station told to reject profiles charges at its charger's limit instead (its own default), and
-reports what it really drew. The battery, meter and slot logic is one (SimStation); what differs
-per version is the messages (Ocpp2Messages, Ocpp16Messages) and the profile's handler.
+reports what it really drew. The battery, meter, slots and the answers to the gateway's calls are
+one (SimStation, _StationHandlers); what differs per version is what it sends (Ocpp2Messages, Ocpp16Messages).
 """
 
 from __future__ import annotations
@@ -162,13 +162,11 @@ class SimStation:
     def charge_point_class(self):
         if self.options.version == mapping.OCPP16:
             from ocpp.v16 import ChargePoint
-            profile_handler = _Ocpp16ProfileHandler
+        elif self.options.version == mapping.OCPP201:
+            from ocpp.v201 import ChargePoint
         else:
-            from ocpp.v201 import ChargePoint as ChargePoint201
-            from ocpp.v21 import ChargePoint as ChargePoint21
-            ChargePoint = ChargePoint201 if self.options.version == mapping.OCPP201 else ChargePoint21
-            profile_handler = _Ocpp2ProfileHandler
-        return type("SimChargePoint", (profile_handler, _StationHandlers, ChargePoint), {})
+            from ocpp.v21 import ChargePoint
+        return type("SimChargePoint", (_StationHandlers, ChargePoint), {})
 
     async def run(self, url: str, ssl_context: ssl.SSLContext | None, password: str | None) -> None:
         """Connect (again after a dropped link) until the day is over."""
@@ -220,7 +218,7 @@ class SimStation:
 
 
 class _StationHandlers:
-    """The gateway's calls every version answers alike (the ChargePoint's `station` is its SimStation)."""
+    """The gateway's calls, answered alike in every version (the ChargePoint's `station` is its SimStation)."""
 
     @on("ClearChargingProfile", skip_schema_validation=True)
     def on_clear_charging_profile(self, **_):
@@ -235,36 +233,21 @@ class _StationHandlers:
     async def after_data_transfer(self, vendor_id, message_id=None, data=None, **_):
         await self.station.after_slot_clock(vendor_id)
 
-    def profile_status(self) -> str:
-        return "Rejected" if self.station.options.reject_profiles else "Accepted"
-
-
-class _Ocpp2ProfileHandler:
-    """2.x SetChargingProfile: evse id and chargingProfile."""
-
     @on("SetChargingProfile", skip_schema_validation=True)
-    def on_set_charging_profile(self, evse_id, charging_profile, **_):
-        return self._call_result.SetChargingProfile(status=self.profile_status())
+    def on_set_charging_profile(self, **_):
+        return self._call_result.SetChargingProfile(status="Rejected" if self.station.options.reject_profiles
+                                                    else "Accepted")
 
     @after("SetChargingProfile")
-    async def after_set_charging_profile(self, evse_id, charging_profile, **_):
-        await self.station.after_profile(self.station.profile_power_kw(charging_profile))
-
-
-class _Ocpp16ProfileHandler:
-    """1.6 SetChargingProfile: connector id and csChargingProfiles."""
-
-    @on("SetChargingProfile", skip_schema_validation=True)
-    def on_set_charging_profile(self, connector_id, cs_charging_profiles, **_):
-        return self._call_result.SetChargingProfile(status=self.profile_status())
-
-    @after("SetChargingProfile")
-    async def after_set_charging_profile(self, connector_id, cs_charging_profiles, **_):
-        await self.station.after_profile(self.station.profile_power_kw(cs_charging_profiles))
+    async def after_set_charging_profile(self, **payload):
+        profile = payload[self.station.messages.PROFILE_FIELD]
+        await self.station.after_profile(self.station.profile_power_kw(profile))
 
 
 class Ocpp2Messages:
     """What a 2.1 / 2.0.1 station sends (evse 1, connector 1)."""
+
+    PROFILE_FIELD = "charging_profile"  # SetChargingProfile's profile
 
     def __init__(self, station: SimStation):
         self.station = station
@@ -350,6 +333,8 @@ class Ocpp2Messages:
 class Ocpp16Messages:
     """What a 1.6J station sends (connector 1). 1.6 meter values are strings, meterStart and meterStop
     whole Wh; the transaction id is the gateway's (an integer)."""
+
+    PROFILE_FIELD = "cs_charging_profiles"  # SetChargingProfile's profile
 
     def __init__(self, station: SimStation):
         self.station = station
