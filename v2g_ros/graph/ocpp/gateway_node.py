@@ -5,8 +5,8 @@ setpoint checks, PoS proposals and votes on its true limits) whose battery is it
 station (ocpp central.CentralSystem, in an asyncio thread) reports the connector, the transaction
 and its meter values, and the node turns a committed setpoint into the slot's SetChargingProfile
 instead of applying it to a model. Per slot k of an EV:
-- in a transaction: the setpoint, clipped to the EV's SOP and SOC headroom (and to charging on
-  2.0.1 / 1.6), goes out as a TxProfile; the first plausible meter report after it closes slot k:
+- in a transaction: the setpoint, clipped to the EV's SOP and SOC headroom, goes out as a
+  TxProfile (clipped to charging on 2.0.1 / 1.6); the first plausible meter report after it closes slot k:
   the power applied is the energy registers' step over the slot, the energy at boundary k+1 the
   reported SoC x capacity (without SoC: the battery model's step on that power, counted as
   soc_from_model). A rejected profile is counted and the EV counted at what it drew.
@@ -15,10 +15,12 @@ instead of applying it to a model. Per slot k of an EV:
   starts with it.
 The EV's arrival is the slot its transaction starts in, its departure the charger's (NotifyEVChargingNeeds
 departureTime) or, without one, the day's (counted as departure_from_day). Its contract (mapping.needs_contract)
-is the day's for that EV, narrowed by what the charger's NotifyEVChargingNeeds told: its energy amount
+is the day's for that EV, without discharge on a charge-only version (2.0.1, 1.6: mapping.contract_for_version,
+from the transaction's start), narrowed by what the charger's NotifyEVChargingNeeds told: its energy amount
 sets the departure target, on 2.1 its V2X limits cap the SOP limits and its min / max energy the
 envelope; the envelope is core envelopes' on those values plus the day's grid-aware raise of its lower
-bound. What the EV state took from the day for want of the charger's word is in its defaults_used bits.
+bound. A 1.6 charger tells no needs, and no SoC at StartTransaction (the plug-in energy is the model's).
+What the EV state took from the day for want of the charger's word is in its defaults_used bits.
 A station that is not connected leaves its EV silent: the allocator marks it unavailable. An EV the
 allocator left out (its link was lost, or it answered late) whose station is connected catches up at
 the next setpoint array without it: the slots it missed run through the slot clock (no profile, no
@@ -158,15 +160,20 @@ class OcppEvNode(EvBatteryNode):
                                                              self.gateway.wall_slot_s)
             self.departure_given = True  # after the day's end: it stays to the end
         self.needs = needs
+        configured = mapping.contract_for_version(self.day_contract(), self.version)
+        self.apply_contract(mapping.needs_contract(configured, needs, float(self.battery.energy_kwh[0]),
+                                                   self.gateway.energy_resolution_kwh, self.battery.day.dt_h))
+
+    def apply_contract(self, contract: mapping.EvContract) -> None:
+        """The EV's battery holds the contract: departure, power limits, energy range and envelope
+        (the day's envelope while the contract and the session are the day's)."""
         battery = self.battery
-        configured = self.day_contract()
-        contract = mapping.needs_contract(configured, needs, float(battery.energy_kwh[0]),
-                                          self.gateway.energy_resolution_kwh, battery.day.dt_h)
         battery.departure_slot[0] = contract.departure_slot
         battery.p_charge_hw_kw[0], battery.p_discharge_hw_kw[0] = contract.p_charge_kw, contract.p_discharge_kw
         battery.soc_min_kwh[0], battery.soc_max_kwh[0] = contract.floor_kwh, contract.ceiling_kwh
         i = int(battery.index[0])
-        days_session = (contract == configured and battery.arrival_slot[0] == battery.day.scenario.fleet.arrival_slot[i]
+        days_session = (contract == self.day_contract()
+                        and battery.arrival_slot[0] == battery.day.scenario.fleet.arrival_slot[i]
                         and self.plug_in_energy_kwh == battery.day.arrival_energy_kwh[i])
         battery.e_min_kwh[0], battery.e_max_kwh[0] = (self.day_envelope_kwh if days_session
                                                       else self.contract_envelope_kwh(contract))
@@ -249,6 +256,8 @@ class OcppEvNode(EvBatteryNode):
             battery.advance(np.zeros(1), np.array([energy]))
         else:
             battery.observe(np.array([energy]))
+        if self.version not in mapping.DISCHARGE_VERSIONS:  # from the plug-in on (1.6 tells no needs later)
+            self.apply_contract(mapping.contract_for_version(self.day_contract(), self.version))
         self._slot_done()
 
     def _close_slot(self, sample: mapping.MeterSample) -> None:
