@@ -66,9 +66,7 @@ class GraphPolicy:
             rule = RULE_POLICIES[policy]()
             self.observation_kind, self.action_range, self.action_reference = (rule.observation_kind, rule.action_range,
                                                                                rule.action_reference)
-            self.day_context = slot_steps.day_context(day)
-            self.tariff_tilt = observation_module.tariff_tilt(self.day_context)[0]
-            self.discharge_band = observation_module.discharge_band(self.day_context)[0]
+            self._read_the_day(day)
             return
         if policy != "checkpoint":
             raise ValueError(f"eva_agent parameter policy = {policy!r}: must be one of "
@@ -83,6 +81,10 @@ class GraphPolicy:
         self.version = int(getattr(self._policy, "version", 1))
         self.observation_kind, self.action_range = self._policy.observation_kind, self._policy.action_range
         self.action_reference = self._policy.action_reference
+        self._read_the_day(day)
+
+    def _read_the_day(self, day: DayModel) -> None:
+        """The day-ahead knowledge the scale-free observation and the deadline rule read, once per day."""
         self.day_context = slot_steps.day_context(day)
         self.tariff_tilt = observation_module.tariff_tilt(self.day_context)[0]
         self.discharge_band = observation_module.discharge_band(self.day_context)[0]
