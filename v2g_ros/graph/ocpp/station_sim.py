@@ -244,17 +244,27 @@ class _StationHandlers:
         await self.station.after_profile(self.station.profile_power_kw(profile))
 
 
-class Ocpp2Messages:
+class _Messages:
+    """What a station sends, per version (status, boot, transactions, reports in the subclasses)."""
+
+    def __init__(self, station: SimStation):
+        self.station = station
+
+    def call(self):
+        return self.station.charge_point._call
+
+    async def available(self) -> None:
+        await self.status("Available")
+
+
+class Ocpp2Messages(_Messages):
     """What a 2.1 / 2.0.1 station sends (evse 1, connector 1)."""
 
     PROFILE_FIELD = "charging_profile"  # SetChargingProfile's profile
 
     def __init__(self, station: SimStation):
-        self.station = station
+        super().__init__(station)
         self.seq_no = 0
-
-    def call(self):
-        return self.station.charge_point._call
 
     def meter_value(self, wrong: dict | None = None) -> list[dict]:
         sampled = [{"value": value, "measurand": measurand, "unit_of_measure": {"unit": unit}}
@@ -268,9 +278,6 @@ class Ocpp2Messages:
     async def status(self, connector_status: str) -> None:
         await self.station.send(self.call().StatusNotification(
             timestamp=_now_iso(), connector_status=connector_status, evse_id=1, connector_id=1))
-
-    async def available(self) -> None:
-        await self.status("Available")
 
     async def transaction_event(self, event_type: str, trigger_reason: str, wrong: dict | None = None) -> None:
         self.seq_no += 1
@@ -330,17 +337,11 @@ class Ocpp2Messages:
         return {"charging_needs": needs, "evse_id": 1, **stamped}
 
 
-class Ocpp16Messages:
+class Ocpp16Messages(_Messages):
     """What a 1.6J station sends (connector 1). 1.6 meter values are strings, meterStart and meterStop
     whole Wh; the transaction id is the gateway's (an integer)."""
 
     PROFILE_FIELD = "cs_charging_profiles"  # SetChargingProfile's profile
-
-    def __init__(self, station: SimStation):
-        self.station = station
-
-    def call(self):
-        return self.station.charge_point._call
 
     def meter_value(self, wrong: dict | None = None) -> list[dict]:
         # repr of a float reads back as the same float: the registers keep their precision
@@ -355,9 +356,6 @@ class Ocpp16Messages:
     async def status(self, status: str) -> None:
         await self.station.send(self.call().StatusNotification(connector_id=1, error_code="NoError", status=status,
                                                                timestamp=_now_iso()))
-
-    async def available(self) -> None:
-        await self.status("Available")
 
     async def start_transaction(self) -> None:
         """Authorize, then StartTransaction (meterStart: the import register, whole Wh): the transaction
