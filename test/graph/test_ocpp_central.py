@@ -310,7 +310,7 @@ def test_a_simulated_one_point_six_station_speaks_to_the_endpoint_charges_only_a
     assert clock == ("Accepted", {"plugged": False}) and cleared == ("Accepted", None)
 
 
-def test_a_one_point_six_station_that_dropped_its_link_comes_back_in_its_transaction():
+def test_a_one_point_six_station_that_dropped_its_link_comes_back_in_its_transaction(monkeypatch):
     """The simulator's dropped link on 1.6J: after slot 0's report it goes away for
     DROPPED_LINK_AWAY_SLOTS wall slots, then boots again and goes on with the gateway's transaction
     (StatusNotification Charging, a MeterValues reading of that transaction; no new StartTransaction)."""
@@ -326,6 +326,14 @@ def test_a_one_point_six_station_that_dropped_its_link_comes_back_in_its_transac
     index = int(np.flatnonzero((fleet.arrival_slot == 0) & (fleet.departure_slot > 2))[0])
     station_id = f"cs_{int(fleet.ev_id[index]):04d}"
     time_scale = 3600.0 * 4  # a wall slot of 0.25 s
+    # the waits the station asks for: its time away is one of them (the wall clock would race the test's polling)
+    waits_s, asyncio_sleep = [], asyncio.sleep
+
+    async def recorded_sleep(delay, *args, **kwargs):
+        waits_s.append(delay)
+        return await asyncio_sleep(delay, *args, **kwargs)
+
+    monkeypatch.setattr(asyncio, "sleep", recorded_sleep)
 
     async def check():
         events = []
@@ -334,7 +342,6 @@ def test_a_one_point_six_station_that_dropped_its_link_comes_back_in_its_transac
         options = StationOptions(mapping.OCPP16, time_scale, disconnect_after_slot=0)
         station = SimStation(day, index, station_id, options)
         runner = asyncio.ensure_future(station.run(f"ws://127.0.0.1:{system.port}/ocpp", None, None))
-        loop = asyncio.get_running_loop()
         try:
             while not any(e.kind == "started" for e in events):
                 await asyncio.sleep(0.01)
@@ -342,22 +349,22 @@ def test_a_one_point_six_station_that_dropped_its_link_comes_back_in_its_transac
             await system.set_profile(station_id, 1.0, 1, started.transaction_id, 1)
             while not any(e.kind == "disconnected" for e in events):
                 await asyncio.sleep(0.01)
-            dropped_at = loop.time()
             while sum(e.kind == "connected" for e in events) < 2 or events[-1].kind != "meter":
                 await asyncio.sleep(0.01)
-            away_s, seen = loop.time() - dropped_at, list(events)  # before the shutdown's own events
+            seen = list(events)  # before the shutdown's own events
         finally:
             runner.cancel()
             await system.close()
-        return seen, away_s
+        return seen
 
-    events, away_s = run(check())
+    events = run(check())
     kinds = [e.kind for e in events]
     back = len(kinds) - 1 - kinds[::-1].index("connected")
     assert kinds.count("started") == 1 and kinds[back + 1:] == ["status", "meter"]
     assert events[back + 1].values["connector_status"] == "Occupied" and events[-1].transaction_id == "1"
     assert events[-1].sample.import_kwh == pytest.approx(1.0 * day.dt_h)  # the register slot 0 left
-    assert away_s >= DROPPED_LINK_AWAY_SLOTS * 3600.0 * day.dt_h / time_scale
+    away_s = DROPPED_LINK_AWAY_SLOTS * 3600.0 * day.dt_h / time_scale  # 0.75 s
+    assert any(wait == pytest.approx(away_s) for wait in waits_s)
 
 
 def test_credentials_and_id_tokens_come_from_files_and_a_bad_line_names_file_and_line(tmp_path):
