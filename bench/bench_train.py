@@ -114,7 +114,7 @@ def _scale_free_decision_us(checkpoint: Path, repeats: int = 500) -> float | Non
         aggregate = slot_steps.eva_aggregate(day, ledger)
         needed = slot_steps.ledger_needs_kwh(day, ledger)
         obs = slot_steps.scale_free_agent_observation(day, context, 0, k, window, ledger, aggregate, 10.0, needed)
-        action = float(policy(np.tile(obs, (day.n_eva, 1)))[0])
+        action = policy.own_action(obs, 0)
         if policy.action_reference == "none":
             return action
         deadline = (slot_steps.agent_deadline_inputs(day, tilt, band, k, ledger, needed)

@@ -166,6 +166,21 @@ def test_fresh_checkpoint_actions_equal_the_torch_load_path(tmp_path):
     assert actions.shape == (len(obs), N_AGENTS) and np.all(np.abs(actions) <= 1.0)
 
 
+@pytest.mark.parametrize("path", SHIPPED + [REPO / "checkpoints" / "macpo_deadline.pt"], ids=lambda p: p.name)
+def test_own_action_is_the_agents_entry_of_the_all_agents_call_to_the_last_bit(path):
+    """An eva_agent knows only its own row: own_action(obs, i) is entry i of the call on every row set to obs."""
+    policy = load_policy(path)
+    rng = np.random.default_rng(5)
+    for obs in rng.normal(size=(20, policy.obs_dim)) * rng.uniform(0.01, 2.0, size=policy.obs_dim):
+        everyone = policy(np.tile(obs, (policy.n_agents, 1)))
+        own = [policy.own_action(obs, agent) for agent in range(policy.n_agents)]
+        assert np.array_equal(np.array(own).view(np.uint64), everyone.view(np.uint64))
+    if policy.algo == "macpo":  # each agent's own network: the entries differ, so a wrong network would show
+        assert len(set(own)) == policy.n_agents
+    with pytest.raises(ValueError, match=rf"expected \({policy.obs_dim},\)"):
+        policy.own_action(np.zeros(policy.obs_dim + 1), 0)
+
+
 def test_legacy_torch_format_still_loads(tmp_path):
     zip_path = small_policy_checkpoint(tmp_path / "small.pt", seed=5)
     legacy = tmp_path / "legacy.pt"

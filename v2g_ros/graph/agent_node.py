@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from rclpy.node import Node
@@ -34,6 +34,9 @@ from v2g_ros.graph.lockstep import Diagnostics
 from v2g_ros.graph.messages import ledger_arrays, now_ns
 from v2g_ros.graph.signing import Trust
 from v2g_ros.graph.validation import Rejection, validate_grid_state
+
+if TYPE_CHECKING:  # the checkpoint reader is imported where a checkpoint is loaded
+    from v2g_ros.rl.checkpoint import LoadedPolicy
 
 FALLBACK_ACTIONS = {"zero": 0.0, "uncontrolled": 1.0}
 RULE_POLICIES = {"flat_load": FlatLoadRule, "flat_deadline": DeadlineFlatRule}  # the in-process FLAT, FLAT_DEADLINE
@@ -58,7 +61,7 @@ class GraphPolicy:
     def __init__(self, day: DayModel, eva_id: int, policy: str, checkpoint: str):
         self.day, self.eva_id, self.kind = day, eva_id, policy
         self.version = 0
-        self._policy: Callable | None = None
+        self._policy: LoadedPolicy | None = None
         self.observation_kind, self.action_range, self.action_reference = "paper", "sop", "none"
         if policy in FALLBACK_ACTIONS:
             return
@@ -100,11 +103,9 @@ class GraphPolicy:
             return self.reference(observation(), deadline)
         if self._policy is None:
             return FALLBACK_ACTIONS[self.kind]
-        # The checkpoint maps (n_agents, obs_dim) -> (n_agents,), each agent's row by its own network;
-        # this agent only knows its own row, so it fills every row with it and keeps its entry.
+        # this agent only knows its own row: its own network's action on it
         own = observation()
-        rows = np.tile(own, (self.day.n_eva, 1))
-        action = float(np.asarray(self._policy(rows))[self.eva_id])
+        action = self._policy.own_action(own, self.eva_id)
         if self.action_reference == "none":
             return action
         # the policy corrects its reference rule, as in the env (observation.reference_action)

@@ -421,6 +421,9 @@ class LoadedPolicy:
         self.metadata: dict[str, Any] = data.get("metadata", {})
         self.normalizer = RunningNormalizer.from_state_dict(data["obs_normalizer"])  # arrays or tensors
         self.policies = [NumpyMLPPolicy.from_state_dict(state) for state in data["policies"]]
+        self._agent_normalizers = [  # row i of the normaliser, for own_action
+            RunningNormalizer(mean, var, self.normalizer.count, self.normalizer.clip, self.normalizer.eps)
+            for mean, var in zip(self.normalizer.mean, self.normalizer.var)]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
@@ -433,6 +436,18 @@ class LoadedPolicy:
             return np.repeat(action[..., None], self.n_agents, axis=-1)
         normalized = self.normalizer.normalize(obs).astype(np.float64)
         return np.stack([policy(normalized[..., i, :]) for i, policy in enumerate(self.policies)], axis=-1)
+
+    def own_action(self, obs: np.ndarray, agent: int) -> float:
+        """Agent `agent`'s action when every agent observes obs (obs_dim,): self(np.tile(obs, (n_agents, 1)))[agent],
+        what an eva_agent asks, knowing only its own row. MACPO evaluates that agent's network alone (its row of the
+        normaliser, its MLP: the same numbers as the all-agents call); the PPO fleet policy reads every row."""
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.shape != (self.obs_dim,):
+            raise ValueError(f"observation shape {obs.shape}: expected ({self.obs_dim},), the "
+                             f"'{self.observation_kind}' observation this policy was trained on")
+        if self.algo == "ppo":
+            return float(self(np.tile(obs, (self.n_agents, 1)))[agent])
+        return float(self.policies[agent](self._agent_normalizers[agent].normalize(obs).astype(np.float64)))
 
 
 def load_policy(path: str | Path, n_agents: int | None = None, obs_dim: int | None = None) -> LoadedPolicy:
