@@ -56,6 +56,7 @@ function applied to the fleet's sums.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -150,6 +151,22 @@ class DayContext:
     def n_slots(self) -> int:
         return int(self.exogenous_kw.shape[1])
 
+    # The common block's day-ahead parts, computed at the first slot that reads them.
+    @cached_property
+    def tariff_position(self) -> np.ndarray:
+        """(B, K) each slot's tariff within the day's, (c - c_min) / (c_max - c_min); 0.5 for a flat tariff."""
+        low, high = self.tariff_per_kwh.min(axis=1), self.tariff_per_kwh.max(axis=1)
+        return _tariff_position(self.tariff_per_kwh, low, high - low)
+
+    @cached_property
+    def price_weights(self) -> np.ndarray:
+        """(B, 2) the tariff's spread and its level against the load-fluctuation cost, (c_max - c_min) and c_mean
+        over alpha P_lim 1 h, times PRICE_WEIGHT_SCALE."""
+        tariff = self.tariff_per_kwh
+        price_unit = self.alpha_per_kw2 * self.transformer_limit_kw * 1.0  # currency per kWh of alpha * P_lim over 1 h
+        return np.stack([PRICE_WEIGHT_SCALE * (tariff.max(axis=1) - tariff.min(axis=1)) / price_unit,
+                         PRICE_WEIGHT_SCALE * tariff.mean(axis=1) / price_unit], axis=1)
+
 
 @dataclass(frozen=True)
 class GroupState:
@@ -194,24 +211,20 @@ def common_features(day: DayContext, k: int, window_kw: np.ndarray) -> np.ndarra
     b = day.exogenous_kw.shape[0]
     hour = 2.0 * np.pi * ((day.start_hour + k * day.slot_hours) % 24.0) / 24.0
     window = np.asarray(window_kw, dtype=float)
-    tariff = day.tariff_per_kwh
-    low, high = tariff.min(axis=1), tariff.max(axis=1)
-    spread = high - low
-    price_unit = day.alpha_per_kw2 * limit * 1.0  # currency per kWh of alpha * P_lim over one hour
     exogenous_now = day.exogenous_kw[:, slot] if k < n_slots else window[:, -1]
-    columns = [
-        np.full(b, k / n_slots), np.full(b, (n_slots - k) / FORECAST_SLOTS), np.full(b, np.sin(hour)),
-        np.full(b, np.cos(hour)), exogenous_now / limit, window.mean(axis=1) / limit, window.std(axis=1) / limit,
-    ]
     common = np.empty((b, _COMMON))
-    common[:, :_FORECAST.start] = np.stack(columns, axis=1)
+    # column by column, not np.stack: this runs for every agent and slot
+    common[:, 0], common[:, 1] = k / n_slots, (n_slots - k) / FORECAST_SLOTS
+    common[:, 2], common[:, 3] = np.sin(hour), np.cos(hour)
+    common[:, 4] = exogenous_now / limit
+    common[:, 5] = np.add.reduce(window, axis=1) / window.shape[1] / limit  # window.mean(axis=1), as numpy computes it
+    common[:, 6] = np.sqrt(row_variance(window)) / limit  # window.std(axis=1)
     common[:, _FORECAST] = _forecast(day.exogenous_kw, k) / limit
-    position = _tariff_position(tariff, low, spread)
+    position = day.tariff_position
     tariff_now = _FORECAST.stop
     common[:, tariff_now] = position[:, slot]
     common[:, tariff_now + 1:tariff_now + 1 + FORECAST_SLOTS] = _forecast(position, k)
-    common[:, tariff_now + 1 + FORECAST_SLOTS] = PRICE_WEIGHT_SCALE * spread / price_unit
-    common[:, tariff_now + 2 + FORECAST_SLOTS] = PRICE_WEIGHT_SCALE * tariff.mean(axis=1) / price_unit
+    common[:, tariff_now + 1 + FORECAST_SLOTS:] = day.price_weights
     return common
 
 
@@ -228,6 +241,11 @@ def extensive_features(day: DayContext, group: GroupState) -> np.ndarray:
     ], axis=-1)
 
 
+def _at(values: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """(...,) values[..., index] of each row of values (..., n) (np.take_along_axis without building its index arrays)."""
+    return values.reshape(-1, values.shape[-1])[np.arange(index.size), index.ravel()].reshape(index.shape)
+
+
 def valley_level(forecast: np.ndarray, slots_left: np.ndarray, energy: np.ndarray) -> np.ndarray:
     """(...,) the level L with sum_{j < slots_left} max(L - x_j, 0) = energy (water filling of the
     forecast x (..., FORECAST_SLOTS) from below; energy in units of x times one slot)."""
@@ -238,7 +256,7 @@ def valley_level(forecast: np.ndarray, slots_left: np.ndarray, energy: np.ndarra
     # the fill covers the n lowest slots while the level stays at or above the n-th lowest
     covered = inside & (ordered <= levels)
     last = np.maximum(covered.sum(axis=-1) - 1, 0)
-    return np.take_along_axis(levels, last[..., None], axis=-1)[..., 0]
+    return _at(levels, last)
 
 
 def _action(power: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -252,16 +270,19 @@ def derived_features(extensive: np.ndarray, common: np.ndarray) -> np.ndarray:
     (sop_low, sop_high, feasible_low, feasible_high, energy, capacity, needed, moved, plugged,
      enrolled) = np.moveaxis(extensive, -1, 0)
     slots_to_need = np.clip(_ratio(needed, sop_high), 0.0, MAX_SLOTS_TO_NEED)
-    forecast = np.broadcast_to(common[..., None, _FORECAST], extensive.shape[:-1] + (FORECAST_SLOTS,))
+    forecast = common[..., None, _FORECAST]  # the groups' rows alike: broadcast, one sort for them all
     slots_left = np.rint(common[..., None, _SLOTS_LEFT] * FORECAST_SLOTS)
-    level = valley_level(forecast, np.broadcast_to(slots_left, needed.shape), _ratio(needed, enrolled))
+    level = valley_level(forecast, slots_left, _ratio(needed, enrolled))
     valley_power = enrolled * np.maximum(level - forecast[..., 0], 0.0)
-    return np.stack([_ratio(energy, capacity), _ratio(needed, capacity),
-                     _action(feasible_low, sop_low, sop_high), _action(feasible_high, sop_low, sop_high),
-                     _ratio(plugged, enrolled), slots_to_need, _ratio(moved, capacity), level, valley_power,
-                     np.clip(_action(valley_power, sop_low, sop_high), -VALLEY_ACTION_CLIP, VALLEY_ACTION_CLIP),
-                     np.clip(_action(valley_power, feasible_low, feasible_high), -VALLEY_ACTION_CLIP,
-                             VALLEY_ACTION_CLIP)], axis=-1)
+    columns = (_ratio(energy, capacity), _ratio(needed, capacity),
+               _action(feasible_low, sop_low, sop_high), _action(feasible_high, sop_low, sop_high),
+               _ratio(plugged, enrolled), slots_to_need, _ratio(moved, capacity), level, valley_power,
+               np.clip(_action(valley_power, sop_low, sop_high), -VALLEY_ACTION_CLIP, VALLEY_ACTION_CLIP),
+               np.clip(_action(valley_power, feasible_low, feasible_high), -VALLEY_ACTION_CLIP, VALLEY_ACTION_CLIP))
+    derived = np.empty(needed.shape + (len(DERIVED_FEATURES),))
+    for i, column in enumerate(columns):  # column by column, not np.stack: this runs for every agent and slot
+        derived[..., i] = column
+    return derived
 
 
 def flat_load_power(obs: np.ndarray) -> np.ndarray:
@@ -359,8 +380,7 @@ def banded_level(forecast: np.ndarray, slots_left: np.ndarray, energy: np.ndarra
     first = np.where(reached.any(axis=-1), reached.argmax(axis=-1), last + 1)
 
     def kink(index):
-        index = index[..., None]
-        return np.take_along_axis(kinks, index, axis=-1)[..., 0], np.take_along_axis(at_kinks, index, axis=-1)[..., 0]
+        return _at(kinks, index), _at(at_kinks, index)
 
     low_kink, low_energy = kink(np.maximum(first - 1, 0))
     high_kink, high_energy = kink(np.minimum(first, last))
@@ -400,8 +420,7 @@ def deadline_flat_power(obs: np.ndarray, deadline: DeadlineInputs) -> np.ndarray
     prefix = np.arange(1, FORECAST_SLOTS + 1)
     prefix_left = np.minimum(prefix, slots_left[..., None])
     needs = np.asarray(deadline.needs_by, dtype=np.float64)
-    prefix_levels = valley_level(np.broadcast_to(forecast[..., None, :], forecast.shape[:-1] + (FORECAST_SLOTS,) * 2),
-                                 prefix_left, _ratio(needs, enrolled[..., None]))
+    prefix_levels = valley_level(forecast[..., None, :], prefix_left, _ratio(needs, enrolled[..., None]))
     binding = (needs > 0.0) & (prefix <= slots_left[..., None])
     level = np.maximum(flat_level, np.where(binding, prefix_levels, -np.inf).max(axis=-1))
     return enrolled * banded_power(level, forecast[..., 0], band)
