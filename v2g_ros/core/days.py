@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -58,6 +59,17 @@ class DayModel:
 
     def ev_index_of_eva(self, eva_id: int) -> np.ndarray:
         return np.flatnonzero(self.scenario.fleet.eva_index == eva_id)
+
+    # Per-day lookups the agents read every slot, computed at the first.
+    @cached_property
+    def ev_id_order(self) -> np.ndarray:
+        """np.argsort of the fleet's ev_id: the sorter for finding EVs by id (np.searchsorted)."""
+        return np.argsort(self.scenario.fleet.ev_id)
+
+    @cached_property
+    def enrolled_per_eva(self) -> np.ndarray:
+        """(n_eva,) the EVs enrolled in each EVA."""
+        return np.bincount(self.scenario.fleet.eva_index, minlength=self.n_eva)
 
 
 def save_day(day: DayModel, path: str | Path) -> None:

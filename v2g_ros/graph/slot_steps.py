@@ -133,7 +133,7 @@ def ledger_needs_kwh(day: DayModel, ledger: dict[str, np.ndarray]) -> np.ndarray
     """The energy each ledger EV still needs for its departure target (0 when not participating):
     computed once per slot, read by the observation and the deadline inputs."""
     fleet = day.scenario.fleet
-    order = np.argsort(fleet.ev_id)
+    order = day.ev_id_order
     position = order[np.searchsorted(fleet.ev_id, ledger["ev_id"], sorter=order)]
     target_kwh = fleet.soc_departure_target[position] * fleet.capacity_kwh[position]
     return np.where(participating(ledger), np.maximum(target_kwh - ledger["energy_kwh"], 0.0), 0.0)
@@ -158,7 +158,6 @@ def scale_free_agent_observation(day: DayModel, context: observation.DayContext,
     """One agent's scale-free observation (core observation.scale_free_observation) from its
     EVA's ledger of slot k with each EV's need (ledger_needs_kwh), the DSO's 24-load window and the
     day; float32 (SCALE_FREE_OBS_DIM,)."""
-    fleet = day.scenario.fleet
     active = participating(ledger)
     group = observation.GroupState(
         sop_low_kw=np.array([[aggregate.power_min_kw]]), sop_high_kw=np.array([[aggregate.power_max_kw]]),
@@ -167,5 +166,5 @@ def scale_free_agent_observation(day: DayModel, context: observation.DayContext,
         plugged_capacity_kwh=np.array([[float(np.sum(np.where(active, ledger["capacity_kwh"], 0.0)))]]),
         energy_needed_kwh=np.array([[float(np.sum(needed))]]), energy_moved_kwh=np.array([[energy_moved_kwh]]),
         plugged_count=np.array([[float(np.sum(active))]]),
-        enrolled_count=np.array([[float(np.sum(fleet.eva_index == eva_id))]]))
+        enrolled_count=np.array([[float(day.enrolled_per_eva[eva_id])]]))
     return observation.scale_free_observation(context, k, np.asarray(window_kw, dtype=float)[None, :], group)[0, 0]
