@@ -152,8 +152,9 @@ def run() -> list[dict]:
                          "per decision", decision_us, "us"))
     decision_us = _scale_free_decision_us(DEADLINE_CHECKPOINT)
     if decision_us is not None:
-        rows.append(_row("eva_agent decision (macpo_deadline.pt: observation, deadline inputs and rule from a 128-EV "
-                         "ledger + policy)", "per decision", decision_us, "us"))
+        rows.append(_row("eva_agent decision (macpo_deadline.pt: observation, deadline inputs and the rule with its "
+                         "discharge band from a 128-EV ledger + the agent's own policy network)", "per decision",
+                         decision_us, "us"))
     rows.append(_row("train benchmark process", "peak RSS",
                      resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, "MB"))
     return rows
