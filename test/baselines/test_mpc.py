@@ -123,3 +123,22 @@ def test_strategies_survive_the_trip_to_a_worker_process(small_day):
         strategy = strategies.strategy_by_name(name, config, config.battery_params)
         assert pickle.loads(pickle.dumps(strategy)) == strategy
     assert isinstance(strategies.strategy_by_name("MPC", config, config.battery_params), MpcStrategy)
+
+
+def test_the_compiled_problems_kept_are_bounded_and_the_newest_stay(monkeypatch):
+    from v2g_ros.core.baselines import optimisation
+    from v2g_ros.core.baselines.mpc import MPC_SPEC
+
+    monkeypatch.setattr(optimisation, "_PROBLEM_CACHE", optimisation.OrderedDict())
+    monkeypatch.setattr(optimisation, "MAX_CACHED_PROBLEMS", 2)
+    scenario = sample_scenario(small_config(8, (2, 2, 2, 2)), 0)
+
+    def compile_for(headroom):  # one problem per SOP headroom fraction, as MPC compiles per day
+        return optimisation.compiled_problem(MPC_SPEC, scenario, (np.full(2, headroom), np.full(2, headroom)),
+                                             n_fixed_slots=15)
+
+    first, second = compile_for(0.9), compile_for(0.8)
+    assert compile_for(0.9) is first  # a hit makes the first the most recently used
+    compile_for(0.7)  # the third drops the least recently used: the second
+    assert len(optimisation._PROBLEM_CACHE) == 2
+    assert compile_for(0.9) is first and compile_for(0.8) is not second

@@ -37,6 +37,7 @@ days before it in its block, whichever process solves the block.
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import cvxpy as cp
@@ -346,7 +347,11 @@ class FleetProblem:
         return estimate / need_kwh
 
 
-_PROBLEM_CACHE: dict[tuple, FleetProblem] = {}
+# The compiled problems, the least recently used dropped beyond MAX_CACHED_PROBLEMS: MPC compiles about a dozen
+# per day for the day's SOP headroom (~0.35 GB at 509 EVs), so a process planning day after day of new fleets
+# (DAgger's labels, held-out days) would otherwise grow by that each day; one year of one fleet needs a few.
+_PROBLEM_CACHE: OrderedDict[tuple, FleetProblem] = OrderedDict()
+MAX_CACHED_PROBLEMS = 32
 
 
 def reset_solver_history() -> None:
@@ -368,11 +373,15 @@ def compiled_problem(spec: StrategySpec, scenario: Scenario, rho: tuple[np.ndarr
     n_slots = scenario.time.n_slots - n_fixed_slots
     key = (spec.name, n_rows, n_slots, n_fixed_slots, scenario.eta_charge, scenario.eta_discharge,
            scenario.time.slot_hours, scenario.costs.alpha_per_kw2, rho[0].tobytes(), rho[1].tobytes())
-    if key not in _PROBLEM_CACHE:
-        _PROBLEM_CACHE[key] = FleetProblem(
-            spec, n_rows, n_slots, scenario.eta_charge, scenario.eta_discharge, scenario.time.slot_hours,
-            VARIANCE_SCALE_KW, scenario.costs.alpha_per_kw2, rho, n_fixed_slots,
-        )
+    if key in _PROBLEM_CACHE:
+        _PROBLEM_CACHE.move_to_end(key)
+        return _PROBLEM_CACHE[key]
+    _PROBLEM_CACHE[key] = FleetProblem(
+        spec, n_rows, n_slots, scenario.eta_charge, scenario.eta_discharge, scenario.time.slot_hours,
+        VARIANCE_SCALE_KW, scenario.costs.alpha_per_kw2, rho, n_fixed_slots,
+    )
+    if len(_PROBLEM_CACHE) > MAX_CACHED_PROBLEMS:
+        _PROBLEM_CACHE.popitem(last=False)
     return _PROBLEM_CACHE[key]
 
 
