@@ -92,6 +92,15 @@ ppo_target_kl: 0.01
 # 337.3 after 2000 episodes and 359.7 after 3500 (it degrades); with MACPO's floor (-3) 339.6 after 3500.
 ppo_min_log_std: null
 
+# Imitation of MPC before the first episode (v2g_ros/rl/imitation.py, docs/training.md): DAgger rounds, the
+# training days each round labels (MPC re-plans every slot, ~10 s a day at 509 EVs), and each round's fit of
+# one network to all labels so far (full-batch Adam). 0 rounds: MACPO starts from its random initial policies
+# (the paper).
+imitation_rounds: 0
+imitation_days: 100
+imitation_epochs: 1000
+imitation_lr: 1.0e-3
+
 # Wall time in seconds between resumable training states (training_state.pt, written atomically
 # after the episode in which the interval ran out, and after the last episode): a killed run loses
 # at most about this much work (the default 3500 episodes took 13.5 min here, ~0.23 s each).

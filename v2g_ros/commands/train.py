@@ -40,6 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help="output directory (default runs/train_<algo>_seed<seed>)")
     parser.add_argument("--resume", default=None, help="training_state.pt to continue from (same config but --episodes); "
                         "when its episode count is already reached, only exports policy.pt and the figures")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="processes for the imitation's MPC labels (default 2; the labels do not depend on it)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
@@ -65,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     command = " ".join([program] + [shlex.quote(a) for a in sys.argv[1:]])
     try:
         result = train(cfg, out, resume=args.resume, progress=not args.no_progress,
-                       make_figures=not args.no_figures, command=command)
+                       make_figures=not args.no_figures, command=command, workers=args.workers)
     except CheckpointError as error:  # a refused, foreign or differently configured training state
         print(f"v2g train: --resume {error}", file=sys.stderr)
         return 2

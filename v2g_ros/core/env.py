@@ -335,11 +335,24 @@ class V2GVecEnv:
         return np.concatenate([fixed, per_agent.reshape(self.n_days, -1)], axis=1).astype(np.float32)
 
     # ------------------------------------------------------------------ step
+    @property
+    def reference_action(self) -> np.ndarray:
+        """(B, G) the action of the rule the policy corrects, at the slot just observed (0 without a reference)."""
+        if self.action_reference == "none":
+            return np.zeros((self.n_days, self.n_agents))
+        return self._reference_action
+
+    def action_interval_kw(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high), each (B, G): the current slot's powers of the actions -1 and 1 (the action range's interval)."""
+        if self.action_range == "sop":
+            return self.sop_low_kw, self.sop_high_kw
+        return self.eva_low_kw, self.eva_high_kw
+
     def action_to_power_kw(self, actions: np.ndarray) -> np.ndarray:
         """Actions in [-1, 1] linearly onto the current slot's interval of the action range: eq. (7)'s
         [P_min, P_max] (`sop`) or the safety layer's feasible interval (`feasible`); with an action
         reference the action applied is clip(a_ref + a, -1, 1)."""
-        low, high = (self.sop_low_kw, self.sop_high_kw) if self.action_range == "sop" else (self.eva_low_kw, self.eva_high_kw)
+        low, high = self.action_interval_kw()
         actions = np.asarray(actions, dtype=float)
         if self.action_reference != "none":
             actions = np.clip(self._reference_action + actions, -1.0, 1.0)

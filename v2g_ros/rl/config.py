@@ -68,6 +68,12 @@ class TrainConfig:
     ppo_max_grad_norm: float = 0.5
     ppo_target_kl: float = 0.01
     ppo_min_log_std: float | None = None  # floor of BL5's log std (None: unbounded)
+    # DAgger rounds imitating MPC before the first episode (rl/imitation.py; 0: none), the days each round
+    # labels, the full-batch Adam epochs and learning rate of each round's fit
+    imitation_rounds: int = 0
+    imitation_days: int = 100
+    imitation_epochs: int = 1000
+    imitation_lr: float = 1e-3
     checkpoint_every_s: float = 120.0  # wall time between resumable training states (and one at the end)
     day_seed_offset: int = 1_000_000
 
@@ -82,9 +88,9 @@ class TrainConfig:
 
 
 _POSITIVE_INT = ("episodes", "n_parallel_days", "cg_iterations", "line_search_steps", "critic_epochs",
-                 "ppo_epochs", "ppo_minibatches", "day_seed_offset")
+                 "ppo_epochs", "ppo_minibatches", "day_seed_offset", "imitation_days", "imitation_epochs")
 _POSITIVE_FLOAT = ("obs_clip", "max_kl", "critic_lr", "ppo_lr", "ppo_clip", "ppo_max_grad_norm", "ppo_target_kl",
-                   "checkpoint_every_s")
+                   "checkpoint_every_s", "imitation_lr")
 # Keys that change neither the trajectory nor the weights: a resumed run may set them anew.
 RESUMABLE_CHANGES = ("episodes", "checkpoint_every_s")
 _UNIT_INTERVAL = ("gamma", "gae_lambda", "line_search_backtrack")
@@ -97,7 +103,8 @@ def _fail(source: str, key: str, value: Any, rule: str) -> None:
 # Plausible upper bounds (docs/data_formats.md, "Plausible ranges"): far above any run of this project, low enough that a
 # typo fails on load instead of allocating networks or buffers that exhaust memory.
 _MAX_INT = {"episodes": 10_000_000, "n_parallel_days": 1_000, "cg_iterations": 1_000, "line_search_steps": 1_000,
-            "critic_epochs": 1_000, "ppo_epochs": 1_000, "ppo_minibatches": 10_000}
+            "critic_epochs": 1_000, "ppo_epochs": 1_000, "ppo_minibatches": 10_000, "imitation_rounds": 100,
+            "imitation_days": 100_000, "imitation_epochs": 1_000_000}
 MAX_HIDDEN_SIZE = 4_096
 
 
@@ -169,6 +176,13 @@ def train_config_from_dict(data: dict[str, Any], source: str = "<dict>") -> Trai
               "needs observation: scale_free (the rule reads its forecast)")
     if "reward_normalization" in values and values["reward_normalization"] not in REWARD_NORMALIZATIONS:
         _fail(source, "reward_normalization", values["reward_normalization"], f"must be one of {REWARD_NORMALIZATIONS}")
+    rounds = values.get("imitation_rounds", 0)
+    if not isinstance(rounds, int) or isinstance(rounds, bool) or rounds < 0:
+        _fail(source, "imitation_rounds", rounds, "must be a non-negative integer")
+    if rounds and values.get("algo", TrainConfig.algo) != "macpo":
+        _fail(source, "imitation_rounds", rounds, "imitation fits MACPO's per-agent policies: needs algo: macpo")
+    if rounds and values.get("observation", TrainConfig.observation) != "scale_free":
+        _fail(source, "imitation_rounds", rounds, "one network learns every EVA's labels: needs observation: scale_free")
     if "seed" in values and (not isinstance(values["seed"], int) or values["seed"] < 0):
         _fail(source, "seed", values["seed"], "must be a non-negative integer")
     return TrainConfig(**values)

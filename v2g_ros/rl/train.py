@@ -38,6 +38,7 @@ from v2g_ros.rl.ppo import PPO
 TRAINING_STATE_NAME = "training_state.pt"
 POLICY_NAME = "policy.pt"
 LOG_NAME = "train_log.csv"
+IMITATION_NAME = "imitation.json"  # the imitation rounds' fit reports (rl/imitation.py)
 
 
 class VecEnv(Protocol):
@@ -166,7 +167,9 @@ SUMMARY_KEYS = ("reward", "paper_reward", "cost", "raw_violation_rate", "load_va
 
 def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = default_env_factory,
           resume: str | Path | None = None, progress: bool = True, make_figures: bool = True,
-          command: str | None = None) -> TrainResult:
+          command: str | None = None, workers: int = 2) -> TrainResult:
+    """Train cfg's agents into out_dir (module docstring); a fresh run with cfg.imitation_rounds first
+    fits the policies to MPC (rl/imitation.py, its labels over `workers` processes)."""
     torch.set_num_threads(1)  # 2 cores shared by many processes
     started = time.perf_counter()
     out_dir = Path(out_dir)
@@ -182,6 +185,14 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
     )
     if resume is not None:
         _restore(state, Path(resume), cfg)
+    elif cfg.imitation_rounds:
+        from v2g_ros.rl.imitation import imitate
+
+        state.obs_normalizer, imitation_rounds = imitate(cfg, algorithm, env_factory, workers, progress)
+        (out_dir / IMITATION_NAME).write_text(json.dumps(imitation_rounds, indent=2))
+        # the labels took most of an hour: a killed run resumes from the fitted policies
+        save_training_state(out_dir / TRAINING_STATE_NAME, algorithm, optimizers_of(algorithm), state.obs_normalizer,
+                            state.state_normalizer, state.rng, state.generator, state.episode, cfg.to_dict())
     log_path = out_dir / LOG_NAME
     rows: list[dict[str, Any]] = []
     if resume is not None:
@@ -250,6 +261,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
         "training_days_seeds": [cfg.day_seed(0), cfg.day_seed(state.episode - 1)],
         "window_means": window_means(rows, SUMMARY_KEYS, window=min(100, max(1, len(rows) // 2))),
     }
+    imitation_log = out_dir / IMITATION_NAME if (out_dir / IMITATION_NAME).is_file() else (
+        Path(resume).parent / IMITATION_NAME if resume is not None else None)
+    if imitation_log is not None and imitation_log.is_file():
+        summary["imitation"] = json.loads(imitation_log.read_text())
     policy_path = save_policy_checkpoint(out_dir / POLICY_NAME, cfg.algo, env.n_agents, env.obs_dim, cfg.to_dict(),
                                          algorithm.policy_state(), state.obs_normalizer, metadata=summary)
     (out_dir / "policy.json").write_text(json.dumps(summary, indent=2))
