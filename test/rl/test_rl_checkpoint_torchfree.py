@@ -166,7 +166,10 @@ def test_fresh_checkpoint_actions_equal_the_torch_load_path(tmp_path):
     assert actions.shape == (len(obs), N_AGENTS) and np.all(np.abs(actions) <= 1.0)
 
 
-@pytest.mark.parametrize("path", SHIPPED + [REPO / "checkpoints" / "macpo_deadline.pt"], ids=lambda p: p.name)
+RULE_CORRECTING = [REPO / "checkpoints" / name for name in ("macpo_deadline.pt", "macpo_imitation.pt")]
+
+
+@pytest.mark.parametrize("path", SHIPPED + RULE_CORRECTING, ids=lambda p: p.name)
 def test_own_action_is_the_agents_entry_of_the_all_agents_call_to_the_last_bit(path):
     """An eva_agent knows only its own row: own_action(obs, i) is entry i of the call on every row set to obs."""
     policy = load_policy(path)
