@@ -259,7 +259,7 @@ def valley_level(forecast: np.ndarray, slots_left: np.ndarray, energy: np.ndarra
     return _at(levels, last)
 
 
-def _action(power: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+def power_to_action(power: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     """Where power lands in the action coordinates of [low, high] (eq. 7: a = 2 (P - low) / (high - low) - 1); 0 when empty."""
     span = high - low
     return np.where(span > 0.0, 2.0 * _ratio(power - low, span) - 1.0, 0.0)
@@ -275,10 +275,10 @@ def derived_features(extensive: np.ndarray, common: np.ndarray) -> np.ndarray:
     level = valley_level(forecast, slots_left, _ratio(needed, enrolled))
     valley_power = enrolled * np.maximum(level - forecast[..., 0], 0.0)
     columns = (_ratio(energy, capacity), _ratio(needed, capacity),
-               _action(feasible_low, sop_low, sop_high), _action(feasible_high, sop_low, sop_high),
+               power_to_action(feasible_low, sop_low, sop_high), power_to_action(feasible_high, sop_low, sop_high),
                _ratio(plugged, enrolled), slots_to_need, _ratio(moved, capacity), level, valley_power,
-               np.clip(_action(valley_power, sop_low, sop_high), -VALLEY_ACTION_CLIP, VALLEY_ACTION_CLIP),
-               np.clip(_action(valley_power, feasible_low, feasible_high), -VALLEY_ACTION_CLIP, VALLEY_ACTION_CLIP))
+               np.clip(power_to_action(valley_power, sop_low, sop_high), -VALLEY_ACTION_CLIP, VALLEY_ACTION_CLIP),
+               np.clip(power_to_action(valley_power, feasible_low, feasible_high), -VALLEY_ACTION_CLIP, VALLEY_ACTION_CLIP))
     derived = np.empty(needed.shape + (len(DERIVED_FEATURES),))
     for i, column in enumerate(columns):  # column by column, not np.stack: this runs for every agent and slot
         derived[..., i] = column
@@ -440,7 +440,7 @@ def reference_action(obs: np.ndarray, action_reference: str, action_range: str,
         raise ValueError("action_reference = 'deadline_flat' needs its DeadlineInputs (observation.deadline_inputs)")
     power = flat_load_power(obs) if action_reference == "flat_load" else deadline_flat_power(obs, deadline)
     low, high = ("sop_low", "sop_high") if action_range == "sop" else ("feasible_low", "feasible_high")
-    return np.clip(_action(power, obs[..., _FEATURE[low]], obs[..., _FEATURE[high]]), -1.0, 1.0)
+    return np.clip(power_to_action(power, obs[..., _FEATURE[low]], obs[..., _FEATURE[high]]), -1.0, 1.0)
 
 
 def scale_free_observation(day: DayContext, k: int, window_kw: np.ndarray, group: GroupState) -> np.ndarray:

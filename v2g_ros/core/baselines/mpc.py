@@ -266,6 +266,12 @@ class MpcPlanner:
         rho = tuple(np.full(rows, value) for value in self.rho)
         return compiled_problem(MPC_SPEC, self.scenario, rho, n_fixed_slots=n_slots - horizon), rows, n_slots - horizon
 
+    def propose_for_env(self, env, k: int) -> np.ndarray:
+        """(G,) EVA powers for slot k of the environment's (one) day: its plugged EVs, their energy and the fleet's
+        realised powers so far (core.env.V2GVecEnv)."""
+        realised_fleet_kw = env.eva_power_kw[0, :, :k].sum(axis=0)
+        return self.propose_kw(k, env.plugged[0], env.energy_kwh[0], realised_fleet_kw)
+
     def propose_kw(self, k: int, plugged: np.ndarray, energy_kwh: np.ndarray, realised_fleet_kw: np.ndarray) -> np.ndarray:
         """(G,) EVA powers for slot k: plugged (N,) and energy_kwh (N,) now, realised_fleet_kw (k,) so far.
 
@@ -385,10 +391,6 @@ class MpcStrategy:
         planner = MpcPlanner(scenario, day_fleet_statistics(scenario, self.config.fleet), self.battery_params,
                              self.degradation_price)
 
-        def propose(env, k: int) -> np.ndarray:
-            realised = env.eva_power_kw[0, :, :k].sum(axis=0)
-            return planner.propose_kw(k, env.plugged[0], env.energy_kwh[0], realised)
-
-        day = run_power_day(scenario, self.config, propose)
+        day = run_power_day(scenario, self.config, planner.propose_for_env)
         day.solve_time_s = planner.solve_time_s
         return day
