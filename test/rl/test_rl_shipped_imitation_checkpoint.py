@@ -4,7 +4,6 @@ it keeps every constraint, brings every EV to its target and costs less than the
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from v2g_ros.core.config import load_config
@@ -24,7 +23,7 @@ def test_the_imitation_checkpoint_records_its_rounds():
     policy = load_policy(str(CHECKPOINT))
     assert (policy.observation_kind, policy.action_range, policy.action_reference) == (
         "scale_free", "feasible", "deadline_flat")
-    rounds = json.loads(CHECKPOINT.with_suffix(".json").read_text())["imitation"]
+    rounds = policy.metadata["imitation"]
     assert [row["days"] for row in rounds] == [100, 200, 300]
     # each round's fit beats the rule alone on its held-back days (the labels are MPC's, not the rule's)
     assert all(row["fitted_loss"] < row["rule_loss"] for row in rounds)

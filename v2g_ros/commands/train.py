@@ -57,6 +57,9 @@ def run(args: argparse.Namespace) -> int:
     except (TrainConfigError, FileNotFoundError) as error:
         print(f"v2g train: {error}", file=sys.stderr)
         return 2
+    if args.workers < 1:
+        print(f"v2g train: --workers {args.workers}: must be at least 1", file=sys.stderr)
+        return 2
     out = args.out or f"runs/train_{cfg.algo}_seed{cfg.seed}"
     if args.resume is not None and not Path(args.resume).is_file():
         print(f"v2g train: --resume {args.resume}: no training state there; a run writes "

@@ -17,6 +17,9 @@ from v2g_ros.core.config import load_yaml_file
 from v2g_ros.core.observation import ACTION_REFERENCES, OBSERVATION_KINDS
 
 DEFAULT_TRAIN_CONFIG_NAME = "train_default.yaml"
+# The imitation's days (rl/imitation.py) take the seeds day_seed(IMITATION_SEED_START + j): above every
+# training episode's and below the next training seed's block (the rules at the end of train_config_from_dict).
+IMITATION_SEED_START = 500_000
 ALGORITHMS = ("macpo", "ppo")
 OBSERVATIONS = OBSERVATION_KINDS
 TRAINING_DAYS = ("scenario", "distribution", "user")
@@ -183,6 +186,14 @@ def train_config_from_dict(data: dict[str, Any], source: str = "<dict>") -> Trai
         _fail(source, "imitation_rounds", rounds, "imitation fits MACPO's per-agent policies: needs algo: macpo")
     if rounds and values.get("observation", TrainConfig.observation) != "scale_free":
         _fail(source, "imitation_rounds", rounds, "one network learns every EVA's labels: needs observation: scale_free")
+    if rounds and values.get("episodes", TrainConfig.episodes) > IMITATION_SEED_START:
+        _fail(source, "episodes", values["episodes"],
+              f"with imitation_rounds the episodes' day seeds must stay below the imitation's (<= {IMITATION_SEED_START})")
+    offset = values.get("day_seed_offset", TrainConfig.day_seed_offset)
+    if rounds and rounds * values.get("imitation_days", TrainConfig.imitation_days) > offset - IMITATION_SEED_START:
+        _fail(source, "imitation_days", values.get("imitation_days", TrainConfig.imitation_days),
+              f"imitation_rounds x imitation_days must be <= day_seed_offset - {IMITATION_SEED_START} "
+              f"= {offset - IMITATION_SEED_START} (the imitation's day seeds stay in this seed's block)")
     if "seed" in values and (not isinstance(values["seed"], int) or values["seed"] < 0):
         _fail(source, "seed", values["seed"], "must be a non-negative integer")
     return TrainConfig(**values)

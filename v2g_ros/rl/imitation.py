@@ -33,15 +33,13 @@ from typing import Callable
 import numpy as np
 import torch
 
+from v2g_ros.core import observation
 from v2g_ros.rl.checkpoint import load_policy, save_policy_checkpoint
-from v2g_ros.rl.config import TrainConfig
+from v2g_ros.rl.config import IMITATION_SEED_START, TrainConfig
 from v2g_ros.rl.normalizer import RunningNormalizer
 
 # An action interval narrower than this maps every action onto (nearly) the same power: no label.
 MIN_INTERVAL_KW = 1.0
-# Imitation days' seeds start here above the training episodes' (cfg.day_seed(episode) for episode
-# < episodes): far above any episode count, so the two never share a day.
-IMITATION_SEED_START = 500_000
 HELD_BACK_EVERY = 10  # every tenth labelled day reports the fit instead of entering it
 
 
@@ -62,19 +60,23 @@ def imitation_day_seed(cfg: TrainConfig, round_index: int, day: int) -> int:
 
 
 def teacher_action(power_kw: np.ndarray, low_kw: np.ndarray, high_kw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(action, weight): where the power lies in [low, high] as an action in [-1, 1], and 1 where the
-    interval is wide enough to tell actions apart (MIN_INTERVAL_KW), else action 0 and weight 0."""
-    width = high_kw - low_kw
-    labelled = width > MIN_INTERVAL_KW
-    position = (np.clip(power_kw, low_kw, high_kw) - low_kw) / np.where(labelled, width, 1.0)
-    return np.where(labelled, 2.0 * position - 1.0, 0.0), labelled.astype(float)
+    """(action, weight): where the power lies in [low, high] as an action in [-1, 1] (observation.power_to_action,
+    clipped), and 1 where the interval is wide enough to tell actions apart (MIN_INTERVAL_KW), else action 0 and
+    weight 0."""
+    labelled = high_kw - low_kw > MIN_INTERVAL_KW
+    action = np.clip(observation.power_to_action(power_kw, low_kw, high_kw), -1.0, 1.0)
+    return np.where(labelled, action, 0.0), labelled.astype(float)
 
 
 def label_day(cfg: TrainConfig, seed: int, env_factory: Callable, learner_path: str | None) -> LabelledDay:
     """Roll out the training day of `seed` (reset seed, one day), applying the teacher's powers
     (learner_path None) or the learner's actions, and label every slot with the teacher's action."""
+    from v2g_ros.core.baselines import reset_solver_history
     from v2g_ros.core.baselines.mpc import MpcPlanner, day_fleet_statistics
 
+    # the compiled problems outlive a day and a solve starts from the last one's: fresh solvers make the
+    # day's labels independent of which days this worker labelled before it
+    reset_solver_history()
     env = env_factory(dataclasses.replace(cfg, n_parallel_days=1))
     obs = env.reset(seed=seed)
     scenario = env.scenarios[0]
@@ -83,8 +85,7 @@ def label_day(cfg: TrainConfig, seed: int, env_factory: Callable, learner_path: 
     rows: list[tuple[np.ndarray, ...]] = []
     for k in range(env.n_slots):
         low_kw, high_kw = env.action_interval_kw()
-        realised_fleet_kw = env.eva_power_kw[0, :, :k].sum(axis=0)
-        power_kw = planner.propose_kw(k, env.plugged[0], env.energy_kwh[0], realised_fleet_kw)
+        power_kw = planner.propose_for_env(env, k)
         action, weight = teacher_action(power_kw, low_kw[0], high_kw[0])
         rows.append((obs[0].astype(np.float32), env.reference_action[0].copy(), action, weight))
         if learner is None:
@@ -128,10 +129,11 @@ def applied_action_loss(mean_action: torch.Tensor, reference: torch.Tensor, teac
 
 @dataclass
 class FitReport:
-    fitted_loss: float  # on the held-back days
+    fitted_loss: float  # on the held-back days (on the fitted ones when none is held back)
     rule_loss: float  # the same days with mu = 0
     train_loss: float
-    labelled_slots: int
+    labelled_slots: int  # fitted
+    held_back_days: int
 
 
 def fit_policies(policies: torch.nn.ModuleList, days: list[LabelledDay], epochs: int, lr: float,
@@ -144,13 +146,11 @@ def fit_policies(policies: torch.nn.ModuleList, days: list[LabelledDay], epochs:
     normalizer.update(obs)
     held_back = np.concatenate([np.full(day.obs.shape[0], i % HELD_BACK_EVERY == HELD_BACK_EVERY - 1)
                                 for i, day in enumerate(days)])
-    if held_back.all() or not held_back.any():  # too few days to hold any back: report on the fitted ones
-        held_back = np.zeros_like(held_back)
     inputs = torch.as_tensor(normalizer.normalize(obs)).reshape(-1, obs_dim)
     columns = [torch.as_tensor(np.concatenate([getattr(day, name) for day in days]), dtype=torch.float32).reshape(-1)
                for name in ("reference", "teacher_action", "weight")]
     fitted = torch.as_tensor(np.repeat(~held_back, n_agents))
-    report_rows = ~fitted if (~fitted).any() else fitted
+    report_rows = ~fitted if held_back.any() else fitted  # fewer than HELD_BACK_EVERY days: the fitted ones
     network = policies[0]
     optimizer = torch.optim.Adam(network.mean_net.parameters(), lr=lr)
 
@@ -165,7 +165,8 @@ def fit_policies(policies: torch.nn.ModuleList, days: list[LabelledDay], epochs:
         optimizer.step()
     with torch.no_grad():
         report = FitReport(float(loss(report_rows)), float(loss(report_rows, torch.zeros(int(report_rows.sum())))),
-                           float(loss(fitted)), int(columns[2][fitted].sum()))
+                           float(loss(fitted)), int(columns[2][fitted].sum()),
+                           sum(i % HELD_BACK_EVERY == HELD_BACK_EVERY - 1 for i in range(len(days))))
     for policy in policies[1:]:
         policy.mean_net.load_state_dict(network.mean_net.state_dict())
     return normalizer, report
@@ -177,7 +178,6 @@ def imitate(cfg: TrainConfig, algorithm, env_factory: Callable, workers: int = 2
     observation normaliser to train on and one report row per round."""
     days: list[LabelledDay] = []
     reports = []
-    normalizer = None
     with tempfile.TemporaryDirectory(prefix="v2g-imitation-") as scratch:
         learner_path = None
         for round_index in range(cfg.imitation_rounds):

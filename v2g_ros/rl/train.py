@@ -261,10 +261,12 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
         "training_days_seeds": [cfg.day_seed(0), cfg.day_seed(state.episode - 1)],
         "window_means": window_means(rows, SUMMARY_KEYS, window=min(100, max(1, len(rows) // 2))),
     }
-    imitation_log = out_dir / IMITATION_NAME if (out_dir / IMITATION_NAME).is_file() else (
-        Path(resume).parent / IMITATION_NAME if resume is not None else None)
-    if imitation_log is not None and imitation_log.is_file():
-        summary["imitation"] = json.loads(imitation_log.read_text())
+    if cfg.imitation_rounds:  # this run's rounds, or on resume those beside the resumed state
+        imitation_log = out_dir / IMITATION_NAME
+        if not imitation_log.is_file() and resume is not None:
+            imitation_log = Path(resume).parent / IMITATION_NAME
+        if imitation_log.is_file():
+            summary["imitation"] = json.loads(imitation_log.read_text())
     policy_path = save_policy_checkpoint(out_dir / POLICY_NAME, cfg.algo, env.n_agents, env.obs_dim, cfg.to_dict(),
                                          algorithm.policy_state(), state.obs_normalizer, metadata=summary)
     (out_dir / "policy.json").write_text(json.dumps(summary, indent=2))
