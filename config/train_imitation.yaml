@@ -8,7 +8,7 @@ algo: macpo             # macpo | ppo (BL5)
 seed: 0                 # network init, exploration noise, update order; training days use seeds
                         # day_seed_offset * (seed + 1) + episode (evaluation seeds below the offset stay unseen)
 # The 200-episode run's states (every ~30 s, checkpoint_every_s) were scored on the 30 validation days and the
-# one at episode 97 ships (docs/training.md): this file's first 97 episodes are always the same (deterministic).
+# one at episode 97 ships (docs/training.md, which says how exactly a rerun reproduces it).
 episodes: 97
 # 20 days of the distribution per update (one EV population per episode): with 10 days and max_kl 0.01
 # (train_flat.yaml's settings) the corrections walked away from the rule (screened without its horizon
@@ -103,7 +103,7 @@ ppo_target_kl: 0.01
 ppo_min_log_std: null
 
 # Wall time in seconds between resumable training states (training_state.pt, written atomically after the
-# episode in which the interval ran out, and after the last episode): ~25 episodes apart here (1.2 s each),
+# episode in which the interval ran out, and after the last episode): ~33 episodes apart here (0.9 s each),
 # the states the validation days scored. One is also written right after the imitation (episode 0).
 checkpoint_every_s: 30
 day_seed_offset: 1000000
