@@ -144,8 +144,8 @@ def fit_policies(policies: torch.nn.ModuleList, days: list[LabelledDay], epochs:
     n_agents, obs_dim = obs.shape[1:]
     normalizer = RunningNormalizer.zeros((n_agents, obs_dim), clip=obs_clip)
     normalizer.update(obs)
-    held_back = np.concatenate([np.full(day.obs.shape[0], i % HELD_BACK_EVERY == HELD_BACK_EVERY - 1)
-                                for i, day in enumerate(days)])
+    held_back_day = np.arange(len(days)) % HELD_BACK_EVERY == HELD_BACK_EVERY - 1
+    held_back = np.repeat(held_back_day, [day.obs.shape[0] for day in days])
     inputs = torch.as_tensor(normalizer.normalize(obs)).reshape(-1, obs_dim)
     columns = [torch.as_tensor(np.concatenate([getattr(day, name) for day in days]), dtype=torch.float32).reshape(-1)
                for name in ("reference", "teacher_action", "weight")]
@@ -166,7 +166,7 @@ def fit_policies(policies: torch.nn.ModuleList, days: list[LabelledDay], epochs:
     with torch.no_grad():
         report = FitReport(float(loss(report_rows)), float(loss(report_rows, torch.zeros(int(report_rows.sum())))),
                            float(loss(fitted)), int(columns[2][fitted].sum()),
-                           sum(i % HELD_BACK_EVERY == HELD_BACK_EVERY - 1 for i in range(len(days))))
+                           int(held_back_day.sum()))
     for policy in policies[1:]:
         policy.mean_net.load_state_dict(network.mean_net.state_dict())
     return normalizer, report
