@@ -132,7 +132,11 @@ def test_the_default_day_through_bringup_keeps_its_bounds_under_every_forgery(tm
     finally:
         if forger is not None:
             forger.send_signal(2)
-            forger.communicate(timeout=30)
+            try:
+                forger.communicate(timeout=30)
+            except subprocess.TimeoutExpired:  # the attacker's own rclpy shutdown is not under test
+                forger.kill()
+                forger.communicate()
         if bringup.poll() is None:
             bringup.send_signal(2)
             bringup.wait(timeout=60)
