@@ -71,8 +71,9 @@ def test_the_recorded_default_day_holds_every_message_the_graph_published(tmp_pa
     assert dict(recorded) == {t: n for t, n in published.items() if t in planned}
     assert sum(recorded[t] for t in recorded if "/pos/" in t) > 1000  # the rounds' messages are in
     # Logged as they came, not in a late rush: the log times span the day as its publication stamps do
-    # (a recorder that matched late squeezed a 13 s day into 4 s of log time). How far the log lags
+    # (a recorder that matched late squeezed a 13 s day into 4 s of log time, 0.3 of it; under CI load a
+    # recorder matching each topic as it came spanned 15.1 s of an 18.8 s day, 0.8). How far the log lags
     # the stamps depends on the machine's load, so it is not bounded here.
     log_times, stamps = np.array(log_times), np.array(stamps)
-    assert (log_times.max() - log_times.min()) >= 0.9 * (stamps.max() - stamps.min())
+    assert (log_times.max() - log_times.min()) >= 0.6 * (stamps.max() - stamps.min())
     assert (stamps.max() - stamps.min()) / 1e9 >= 20 * PACED["slot_period_s"]
