@@ -191,8 +191,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
         state.obs_normalizer, imitation_rounds = imitate(cfg, algorithm, env_factory, workers, progress)
         (out_dir / IMITATION_NAME).write_text(json.dumps(imitation_rounds, indent=2))
         # the labels took most of an hour: a killed run resumes from the fitted policies
-        save_training_state(out_dir / TRAINING_STATE_NAME, algorithm, optimizers_of(algorithm), state.obs_normalizer,
-                            state.state_normalizer, state.rng, state.generator, state.episode, cfg.to_dict())
+        _save_state(out_dir, state, cfg)
     log_path = out_dir / LOG_NAME
     rows: list[dict[str, Any]] = []
     if resume is not None:
@@ -238,9 +237,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
             state.episode += 1
             # only between episodes: mid-episode the normalisers and RNGs hold part of a rollout
             if state.episode == cfg.episodes or time.monotonic() - last_saved >= cfg.checkpoint_every_s:
-                save_training_state(out_dir / TRAINING_STATE_NAME, algorithm, optimizers_of(algorithm),
-                                    state.obs_normalizer, state.state_normalizer, state.rng, state.generator,
-                                    state.episode, cfg.to_dict())
+                _save_state(out_dir, state, cfg)
                 last_saved = time.monotonic()
             if bar is not None:
                 bar.update(1)
@@ -277,6 +274,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, env_factory: EnvFactory = defau
         plot_diagnostics(log_path, out_dir / "learning_diagnostics.png", title=f"{cfg.algo.upper()} diagnostics",
                          cost_limit=cfg.cost_limit)
     return TrainResult(out_dir, policy_path, log_path, state.episode, wall_s, peak_rss_mb, summary)
+
+
+def _save_state(out_dir: Path, state: TrainingState, cfg: TrainConfig) -> None:
+    """The resumable training state (out_dir/training_state.pt) of the episodes done so far."""
+    save_training_state(out_dir / TRAINING_STATE_NAME, state.algorithm, optimizers_of(state.algorithm),
+                        state.obs_normalizer, state.state_normalizer, state.rng, state.generator, state.episode,
+                        cfg.to_dict())
 
 
 def _restore(state: TrainingState, path: Path, cfg: TrainConfig) -> None:
